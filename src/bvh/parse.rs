@@ -1,0 +1,282 @@
+//! BVH text → [`Bvh`]. A hand-written parser: hierarchy by tokens (with line numbers), motion by lines.
+
+use super::{Bvh, BvhJoint, Channel};
+use crate::error::{Error, Result};
+use std::path::Path;
+
+/// Read and parse a BVH file.
+pub fn read_bvh(path: impl AsRef<Path>) -> Result<Bvh> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8_lossy(&bytes);
+    parse_bvh(&text, path)
+}
+
+struct Tokens<'a> {
+    toks: Vec<(usize, &'a str)>,
+    pos: usize,
+    last_line: usize,
+}
+
+impl<'a> Tokens<'a> {
+    fn next(&mut self) -> Option<(usize, &'a str)> {
+        let t = self.toks.get(self.pos).copied();
+        if let Some((l, _)) = t {
+            self.last_line = l;
+        }
+        self.pos += 1;
+        t
+    }
+    fn peek(&self) -> Option<(usize, &'a str)> {
+        self.toks.get(self.pos).copied()
+    }
+}
+
+/// Parse BVH text; `path` is only used in error messages.
+pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
+    let err = |line: usize, msg: String| Error::Parse { path: path.to_path_buf(), line, msg };
+    let lines: Vec<&str> = text.lines().collect();
+    // Locate MOTION (a line whose first token is MOTION).
+    let motion_line = lines.iter().position(|l| l.split_whitespace().next().map(|t| t.eq_ignore_ascii_case("MOTION")) == Some(true));
+    let hier_end = motion_line.unwrap_or(lines.len());
+    let mut toks = Vec::new();
+    for (i, l) in lines[..hier_end].iter().enumerate() {
+        // a `#` starts a comment, but `End Site #name: X` keeps the name as a token pair
+        for t in l.split_whitespace() {
+            toks.push((i + 1, t));
+        }
+    }
+    let mut t = Tokens { toks, pos: 0, last_line: 1 };
+    match t.next() {
+        Some((_, h)) if h.eq_ignore_ascii_case("HIERARCHY") => {}
+        Some((l, h)) => return Err(err(l, format!("expected HIERARCHY, found '{h}'"))),
+        None => return Err(err(1, "empty file: expected HIERARCHY".into())),
+    }
+    let mut joints: Vec<BvhJoint> = Vec::new();
+    let mut stack: Vec<usize> = Vec::new(); // open joints
+    let mut channel_count = 0usize;
+    let mut roots = 0;
+    // Parsing state machine over tokens.
+    loop {
+        let Some((line, tok)) = t.next() else { break };
+        let upper = tok.to_ascii_uppercase();
+        match upper.as_str() {
+            "ROOT" | "JOINT" => {
+                if upper == "ROOT" {
+                    roots += 1;
+                    if roots > 1 {
+                        return Err(err(line, "several ROOT joints: only single-root hierarchies are supported".into()));
+                    }
+                    if !stack.is_empty() {
+                        return Err(err(line, "ROOT inside another joint (unbalanced braces?)".into()));
+                    }
+                } else if stack.is_empty() {
+                    if joints.is_empty() {
+                        return Err(err(line, "JOINT before any ROOT".into()));
+                    }
+                    return Err(err(line, "JOINT outside the ROOT's braces: several roots or unbalanced braces".into()));
+                }
+                let Some((l2, name)) = t.next() else { return Err(err(line, "truncated hierarchy: joint name missing".into())) };
+                if name == "{" {
+                    return Err(err(l2, format!("{upper} without a name")));
+                }
+                let parent = stack.last().copied();
+                if let Some(p) = parent {
+                    if joints[p].end_site {
+                        return Err(err(line, "a joint inside an End Site".into()));
+                    }
+                }
+                expect_open(&mut t, &err)?;
+                let offset = expect_offset(&mut t, &err)?;
+                let mut channels = Vec::new();
+                if let Some((l3, c)) = t.peek() {
+                    if c.eq_ignore_ascii_case("CHANNELS") {
+                        t.next();
+                        channels = parse_channels(&mut t, l3, &err)?;
+                    }
+                }
+                joints.push(BvhJoint { name: name.to_string(), parent, offset, channels, end_site: false, first_channel: channel_count });
+                channel_count += joints.last().unwrap().channels.len();
+                stack.push(joints.len() - 1);
+            }
+            "END" => {
+                // `End Site [#name: X]`
+                match t.next() {
+                    Some((_, s)) if s.eq_ignore_ascii_case("SITE") => {}
+                    Some((l, s)) => return Err(err(l, format!("expected 'Site' after 'End', found '{s}'"))),
+                    None => return Err(err(line, "truncated hierarchy after 'End'".into())),
+                }
+                let Some(&parent) = stack.last() else { return Err(err(line, "End Site outside any joint".into())) };
+                let mut name = format!("{}_end_site", joints[parent].name);
+                if let Some((l, s)) = t.peek() {
+                    if l == line && s.starts_with('#') {
+                        // comment name: `#name: X` or `#X`
+                        let mut parts = Vec::new();
+                        while let Some((l2, s2)) = t.peek() {
+                            if l2 != line {
+                                break;
+                            }
+                            parts.push(s2);
+                            t.next();
+                        }
+                        let joined = parts.join(" ");
+                        let joined = joined.trim_start_matches('#').trim();
+                        let joined = joined.strip_prefix("name:").unwrap_or(joined).trim();
+                        if !joined.is_empty() {
+                            name = joined.to_string();
+                        }
+                    }
+                }
+                expect_open(&mut t, &err)?;
+                let offset = expect_offset(&mut t, &err)?;
+                match t.next() {
+                    Some((_, "}")) => {}
+                    Some((l, s)) => return Err(err(l, format!("expected '}}' closing End Site, found '{s}'"))),
+                    None => return Err(err(t.last_line, "truncated hierarchy: End Site not closed".into())),
+                }
+                joints.push(BvhJoint { name, parent: Some(parent), offset, channels: vec![], end_site: true, first_channel: channel_count });
+            }
+            "}" => {
+                if stack.pop().is_none() {
+                    return Err(err(line, "unbalanced braces: '}' without an open joint".into()));
+                }
+            }
+            "{" => return Err(err(line, "unexpected '{'".into())),
+            "OFFSET" | "CHANNELS" => return Err(err(line, format!("{tok} outside a joint header (or repeated)"))),
+            _ => return Err(err(line, format!("unexpected token '{tok}' in HIERARCHY"))),
+        }
+    }
+    if let Some(&open) = stack.last() {
+        let line = if motion_line.is_some() { hier_end } else { t.last_line };
+        return Err(err(line, format!("truncated hierarchy or unbalanced braces: joint '{}' is never closed", joints[open].name)));
+    }
+    if joints.is_empty() {
+        return Err(err(t.last_line, "no ROOT joint in HIERARCHY".into()));
+    }
+    let Some(ml) = motion_line else {
+        return Err(err(lines.len().max(1), "truncated file: no MOTION section".into()));
+    };
+    // MOTION header: Frames: N / Frame Time: t (possibly without spaces after ':').
+    let mut li = ml + 1;
+    let next_nonempty = |li: &mut usize| -> Option<(usize, &str)> {
+        while *li < lines.len() {
+            let l = lines[*li].trim();
+            *li += 1;
+            if !l.is_empty() {
+                return Some((*li, l));
+            }
+        }
+        None
+    };
+    let (fl, frames_line) = next_nonempty(&mut li).ok_or_else(|| err(ml + 1, "truncated MOTION: 'Frames:' missing".into()))?;
+    let num_frames = header_value(frames_line, "frames:")
+        .ok_or_else(|| err(fl, format!("expected 'Frames: N', found '{frames_line}'")))?
+        .parse::<usize>()
+        .map_err(|_| err(fl, format!("'Frames:' is not a non-negative integer: '{frames_line}'")))?;
+    let (tl, time_line) = next_nonempty(&mut li).ok_or_else(|| err(fl, "truncated MOTION: 'Frame Time:' missing".into()))?;
+    let compact: String = time_line.split_whitespace().collect::<Vec<_>>().join(" ");
+    let ft_text = header_value(&compact, "frame time:").ok_or_else(|| err(tl, format!("expected 'Frame Time: t', found '{time_line}'")))?;
+    let frame_time: f64 = ft_text.parse().map_err(|_| err(tl, format!("'Frame Time:' is not a number: '{ft_text}'")))?;
+    if !(frame_time.is_finite() && frame_time > 0.0) {
+        return Err(err(tl, format!("'Frame Time:' must be a positive number, found {ft_text}")));
+    }
+    if num_frames == 0 {
+        return Err(err(fl, "zero frames: the file has no motion".into()));
+    }
+    let mut motion = Vec::with_capacity(num_frames * channel_count);
+    let mut rows = 0usize;
+    let mut warnings = Vec::new();
+    let mut extra = 0usize;
+    while li < lines.len() {
+        let lno = li + 1;
+        let l = lines[li].trim();
+        li += 1;
+        if l.is_empty() {
+            continue;
+        }
+        if rows == num_frames {
+            extra += 1;
+            continue;
+        }
+        let before = motion.len();
+        for tok in l.split_whitespace() {
+            let v: f64 = tok.parse().map_err(|_| err(lno, format!("motion value '{tok}' is not a number")))?;
+            if !v.is_finite() {
+                return Err(err(lno, format!("motion value '{tok}' is not finite")));
+            }
+            motion.push(v);
+        }
+        let n = motion.len() - before;
+        if n != channel_count {
+            return Err(err(lno, format!("motion row {} has {n} values, the hierarchy declares {channel_count} channels", rows + 1)));
+        }
+        rows += 1;
+    }
+    if rows < num_frames {
+        return Err(err(lines.len(), format!("truncated motion: 'Frames: {num_frames}' but only {rows} rows")));
+    }
+    if extra > 0 {
+        warnings.push(format!("{}: {extra} motion row(s) beyond 'Frames: {num_frames}' ignored", path.display()));
+    }
+    Ok(Bvh { joints, frame_time, num_frames, motion, warnings })
+}
+
+fn header_value<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    let lower = line.to_ascii_lowercase();
+    if !lower.starts_with(key) {
+        return None;
+    }
+    Some(line[key.len()..].trim())
+}
+
+fn expect_open<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Result<()> {
+    match t.next() {
+        Some((_, "{")) => Ok(()),
+        Some((l, s)) => Err(err(l, format!("expected '{{', found '{s}'"))),
+        None => Err(err(t.last_line, "truncated hierarchy: '{' missing".into())),
+    }
+}
+
+fn number<E: Fn(usize, String) -> Error>(t: &mut Tokens, what: &str, err: &E) -> Result<f64> {
+    match t.next() {
+        Some((l, s)) => {
+            let v: f64 = s.parse().map_err(|_| err(l, format!("{what}: '{s}' is not a number")))?;
+            if !v.is_finite() {
+                return Err(err(l, format!("{what}: '{s}' is not finite")));
+            }
+            Ok(v)
+        }
+        None => Err(err(t.last_line, format!("truncated hierarchy: {what} missing"))),
+    }
+}
+
+fn expect_offset<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Result<[f64; 3]> {
+    match t.next() {
+        Some((_, s)) if s.eq_ignore_ascii_case("OFFSET") => {}
+        Some((l, s)) => return Err(err(l, format!("expected OFFSET, found '{s}'"))),
+        None => return Err(err(t.last_line, "truncated hierarchy: OFFSET missing".into())),
+    }
+    Ok([number(t, "OFFSET x", err)?, number(t, "OFFSET y", err)?, number(t, "OFFSET z", err)?])
+}
+
+fn parse_channels<E: Fn(usize, String) -> Error>(t: &mut Tokens, line: usize, err: &E) -> Result<Vec<Channel>> {
+    let (l, n) = t.next().ok_or_else(|| err(line, "truncated hierarchy: channel count missing".into()))?;
+    let n: usize = n.parse().map_err(|_| err(l, format!("channel count '{n}' is not an integer")))?;
+    if n > 6 {
+        return Err(err(l, format!("{n} channels: at most 6 (3 positions, 3 rotations) are supported")));
+    }
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        let (l2, s) = t.next().ok_or_else(|| err(l, "truncated hierarchy: channel names missing".into()))?;
+        let c = Channel::parse(s).ok_or_else(|| err(l2, format!("unknown channel '{s}' (expected e.g. Xposition, Zrotation)")))?;
+        if out.contains(&c) {
+            return Err(err(l2, format!("channel '{s}' listed twice")));
+        }
+        out.push(c);
+    }
+    let rots = out.iter().filter(|c| matches!(c, Channel::Rotation(_))).count();
+    if rots != 0 && rots != 3 {
+        return Err(err(l, format!("{rots} rotation channels: a joint needs 0 or 3")));
+    }
+    Ok(out)
+}

@@ -1,0 +1,490 @@
+//! `preprocess`: BVH folders → a processed dataset (reference §2.3–2.9). Parallel over files with rayon;
+//! deterministic output (sorted inputs, no timestamps); written to a staging directory and renamed, so an
+//! error never leaves a partial dataset behind.
+
+use super::{to_array2, ClipEntry, Manifest, SkeletonCond, SkeletonEntry, SkeletonRecipe};
+use crate::bvh::read_bvh;
+use crate::error::{Error, Result};
+use crate::motion::process::{self, FaceJoints};
+use crate::motion::{compute_stats, Animation, FEATURE_LEN};
+use crate::skeleton::{self, ChainPolicy, MAX_JOINTS};
+use indicatif::{ProgressBar, ProgressStyle};
+use ndarray::Array3;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Options of `anytop preprocess`.
+#[derive(Clone, Debug, Default)]
+pub struct PreprocessOptions {
+    pub inputs: Vec<PathBuf>,
+    pub out: PathBuf,
+    /// Rest-pose file (applies to the skeleton whose files include it, or to a single skeleton).
+    pub rest_pose: Option<PathBuf>,
+    pub face_joints: Option<[String; 4]>,
+    pub recipe: Option<super::Recipe>,
+    pub recipe_path: Option<PathBuf>,
+    /// Resample every clip to this frame rate (default: keep the source rate, as the reference does).
+    pub fps: Option<f64>,
+    /// Graph distances are clipped at this many hops.
+    pub d_max: usize,
+    pub max_joints: usize,
+    /// Skeleton name (only when the inputs form a single skeleton; default: folder or rig-prefix name).
+    pub name: Option<String>,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl PreprocessOptions {
+    pub fn new(inputs: Vec<PathBuf>, out: PathBuf) -> Self {
+        PreprocessOptions { inputs, out, d_max: skeleton::DEFAULT_D_MAX, max_joints: MAX_JOINTS, ..Default::default() }
+    }
+}
+
+/// Per-skeleton line of the summary table.
+#[derive(Clone, Debug)]
+pub struct SkeletonSummary {
+    pub name: String,
+    pub joints: usize,
+    pub clips: usize,
+    pub frames: usize,
+    pub fps: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct PreprocessSummary {
+    pub out: PathBuf,
+    pub skeletons: Vec<SkeletonSummary>,
+    pub warnings: Vec<String>,
+}
+
+/// The files of one skeleton.
+#[derive(Clone, Debug)]
+struct SkeletonInput {
+    name: String,
+    files: Vec<PathBuf>,
+}
+
+fn is_bvh(p: &Path) -> bool {
+    p.extension().map(|e| e.eq_ignore_ascii_case("bvh")).unwrap_or(false)
+}
+
+/// `<rig>__<clip>.bvh` → `rig`.
+fn rig_prefix(p: &Path) -> Option<String> {
+    let stem = p.file_stem()?.to_string_lossy().into_owned();
+    stem.split_once("__").map(|(r, _)| r.to_string()).filter(|r| !r.is_empty())
+}
+
+fn clip_stem(p: &Path) -> String {
+    let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    match stem.split_once("__") {
+        Some((r, c)) if !r.is_empty() && !c.is_empty() => c.to_string(),
+        _ => stem,
+    }
+}
+
+fn list_bvh(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && is_bvh(p))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn dir_name(p: &Path) -> String {
+    let p = std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "skeleton".into())
+}
+
+/// Group input paths into skeletons: a folder of sub-folders is one skeleton per sub-folder; files named
+/// `<rig>__<clip>.bvh` group by rig; other files group by their folder's name.
+fn group_inputs(inputs: &[PathBuf]) -> Result<Vec<SkeletonInput>> {
+    let mut groups: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    let mut add_files = |files: Vec<PathBuf>, folder_name: String| {
+        for f in files {
+            let name = rig_prefix(&f).unwrap_or_else(|| folder_name.clone());
+            groups.entry(name).or_default().push(f);
+        }
+    };
+    for input in inputs {
+        if input.is_dir() {
+            let files = list_bvh(input)?;
+            if !files.is_empty() {
+                add_files(files, dir_name(input));
+                continue;
+            }
+            let mut subdirs: Vec<PathBuf> = std::fs::read_dir(input)
+                .map_err(|e| Error::io(input, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir())
+                .collect();
+            subdirs.sort();
+            let mut any = false;
+            for d in subdirs {
+                let files = list_bvh(&d)?;
+                if !files.is_empty() {
+                    any = true;
+                    add_files(files, dir_name(&d));
+                }
+            }
+            if !any {
+                return Err(Error::file(input, "no .bvh files in this folder or its sub-folders"));
+            }
+        } else if input.is_file() {
+            if !is_bvh(input) {
+                return Err(Error::file(input, "not a .bvh file"));
+            }
+            let folder = input.parent().map(dir_name).unwrap_or_else(|| "skeleton".into());
+            add_files(vec![input.clone()], folder);
+        } else {
+            return Err(Error::file(input, "no such file or folder"));
+        }
+    }
+    Ok(groups
+        .into_iter()
+        .map(|(name, mut files)| {
+            files.sort();
+            files.dedup();
+            SkeletonInput { name, files }
+        })
+        .collect())
+}
+
+fn joint_index(names: &[String], name: &str, what: &str, file: &Path) -> Result<usize> {
+    names.iter().position(|n| n == name).ok_or_else(|| {
+        let close: Vec<&String> = names.iter().filter(|n| n.to_lowercase().contains(&name.to_lowercase())).take(5).collect();
+        Error::file(file, format!("{what} joint '{name}' is not in the skeleton{}", if close.is_empty() { String::new() } else { format!(" (similar: {close:?})") }))
+    })
+}
+
+struct Loaded {
+    path: PathBuf,
+    anim: Animation,
+    fps: f64,
+    warnings: Vec<String>,
+}
+
+/// Choose the rest pose: explicit file, recipe, a file whose name contains `tpos`, an idle clip, the first file.
+/// Returns (index into files, rule, used for training).
+fn choose_rest(files: &[PathBuf], explicit: Option<&Path>, recipe: &SkeletonRecipe) -> Option<(usize, &'static str, bool)> {
+    let name_of = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    if let Some(e) = explicit {
+        let en = name_of(e);
+        if let Some(i) = files.iter().position(|f| f == e || name_of(f) == en) {
+            return Some((i, "explicit", false));
+        }
+    }
+    if let Some(r) = &recipe.rest_pose {
+        if let Some(i) = files.iter().position(|f| &name_of(f) == r) {
+            return Some((i, "recipe", false));
+        }
+    }
+    if let Some(i) = files.iter().position(|f| f.to_string_lossy().to_lowercase().contains("tpos")) {
+        return Some((i, "tpos-name", false));
+    }
+    if let Some(i) = files.iter().position(|f| {
+        let c = clip_stem(f).to_lowercase();
+        c.starts_with("idle") || c.starts_with("__idle")
+    }) {
+        return Some((i, "idle-clip", true));
+    }
+    (!files.is_empty()).then_some((0, "first-file", true))
+}
+
+struct Processed {
+    cond: SkeletonCond,
+    entry: SkeletonEntry,
+    clips: Vec<Array3<f32>>,
+    warnings: Vec<String>,
+}
+
+fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &ProgressBar) -> Result<Processed> {
+    let recipe = opts.recipe.as_ref().map(|r| r.for_skeleton(&input.name)).unwrap_or_default();
+    let mut files: Vec<PathBuf> = input
+        .files
+        .iter()
+        .filter(|f| !recipe.exclude.iter().any(|x| f.file_name().map(|n| n.to_string_lossy() == x.as_str()).unwrap_or(false)))
+        .cloned()
+        .collect();
+    // An explicit rest-pose file outside the input folders joins this skeleton if it is the only one.
+    if let Some(rp) = &opts.rest_pose {
+        if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && opts_single_skeleton(opts) {
+            files.push(rp.clone());
+        }
+    }
+    let mut warnings = Vec::new();
+    let loaded: Vec<Loaded> = files
+        .par_iter()
+        .map(|f| {
+            let bvh = read_bvh(f)?;
+            let pose = bvh.to_local_pose();
+            let anim = Animation::from_local_pose(&pose);
+            bar.inc(1);
+            Ok(Loaded { path: f.clone(), anim, fps: bvh.fps(), warnings: bvh.warnings })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    for l in &loaded {
+        warnings.extend(l.warnings.iter().cloned());
+    }
+    let first = &loaded[0];
+    let nj = first.anim.num_joints();
+    if nj > opts.max_joints {
+        return Err(Error::file(&first.path, format!("{nj} joints: more than the model maximum of {}", opts.max_joints)));
+    }
+    if nj < 2 {
+        return Err(Error::file(&first.path, "a skeleton needs at least two joints"));
+    }
+    first.anim.check_order().map_err(|e| e.in_file(&first.path))?;
+    for l in &loaded[1..] {
+        if l.anim.names != first.anim.names || l.anim.parents != first.anim.parents {
+            return Err(Error::file(
+                &l.path,
+                format!("hierarchy differs from {} (same skeleton '{}'): every clip of a skeleton must share joints and parents", first.path.display(), input.name),
+            ));
+        }
+    }
+    let names = first.anim.names.clone();
+    let parents = first.anim.parents.clone();
+    // rest pose
+    let (ri, rule, rest_in_training) = choose_rest(&files, opts.rest_pose.as_deref(), &recipe).expect("non-empty");
+    if rule == "first-file" || rule == "idle-clip" {
+        warnings.push(format!(
+            "{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose",
+            input.name,
+            files[ri].display()
+        ));
+    }
+    // face joints
+    let face: FaceJoints = if let Some(fj) = opts.face_joints.as_ref().or(recipe.face_joints.as_ref()) {
+        let mut out = [0; 4];
+        for (k, n) in fj.iter().enumerate() {
+            out[k] = joint_index(&names, n, "face", &files[ri])?;
+        }
+        out
+    } else {
+        skeleton::detect_face_joints(&names, &parents).ok_or_else(|| {
+            Error::file(
+                &files[ri],
+                format!(
+                    "skeleton '{}': cannot detect the face joints (right/left hip or thigh, right/left shoulder or front leg) by name; \
+                     pass --face-joints RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER or add a recipe entry",
+                    input.name
+                ),
+            )
+        })?
+    };
+    let foot: Vec<usize> = match &recipe.foot_joints {
+        Some(list) => {
+            let mut roots = Vec::new();
+            for n in list {
+                roots.push(joint_index(&names, n, "foot", &files[ri])?);
+            }
+            let mut all: Vec<usize> = roots.iter().flat_map(|&r| skeleton::subtree(&parents, r)).collect();
+            all.sort_unstable();
+            all.dedup();
+            all
+        }
+        None => skeleton::foot_joints(&names, &parents),
+    };
+    if foot.is_empty() {
+        warnings.push(format!("{}: no foot joints (names with toe/foot/phalanx/hoof/ashi): foot contact is always 0", input.name));
+    }
+    let source_fps = first.fps;
+    let fps = opts.fps.unwrap_or(source_fps);
+    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-6 { a.resample(src, fps) } else { a.clone() };
+    let rest_raw = resample(&loaded[ri].anim, loaded[ri].fps);
+    let p0 = rest_raw.slice(0, 1).global_positions();
+    let across = crate::math::add(crate::math::sub(p0[face[0]], p0[face[1]]), crate::math::sub(p0[face[2]], p0[face[3]]));
+    let fwd = crate::math::cross([0.0, 1.0, 0.0], across);
+    if crate::math::norm(fwd) < 1e-9 {
+        return Err(Error::file(
+            &files[ri],
+            format!("skeleton '{}': face joints {:?} give no horizontal right-left direction in the rest pose", input.name, face.map(|j| &names[j])),
+        ));
+    }
+    let rest = process::rest_pose(&rest_raw, &face);
+    let tpos = process::rest_features(&rest, &face, &foot);
+    // clips
+    let mut jobs = Vec::new();
+    for (i, l) in loaded.iter().enumerate() {
+        if i == ri && !rest_in_training {
+            continue;
+        }
+        if (l.fps - source_fps).abs() > 1e-6 && opts.fps.is_none() {
+            warnings.push(format!("{}: {:.3} fps while {} has {:.3} fps; pass --fps to resample", l.path.display(), l.fps, first.path.display(), source_fps));
+        }
+        let a = resample(&l.anim, l.fps);
+        if a.num_frames < 2 {
+            warnings.push(format!("{}: fewer than 2 frames, skipped", l.path.display()));
+            continue;
+        }
+        for (b, e) in process::chunks(a.num_frames) {
+            if e - b >= 2 {
+                jobs.push((i, b, e, a.slice(b, e)));
+            }
+        }
+    }
+    if jobs.is_empty() {
+        return Err(Error::file(&files[ri], format!("skeleton '{}': no motion clips besides the rest pose", input.name)));
+    }
+    let feats: Vec<Vec<f64>> = jobs.par_iter().map(|(_, _, _, a)| process::clip_features(a, &rest, &face, &foot)).collect();
+    for ((i, _, _, _), f) in jobs.iter().zip(&feats) {
+        if f.iter().any(|v| !v.is_finite()) {
+            return Err(Error::file(&loaded[*i].path, "features contain NaN/inf (degenerate pose: coincident face joints or zero-length bones?)"));
+        }
+    }
+    let refs: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
+    let stats = compute_stats(&refs, nj);
+    if stats.zero_variance {
+        warnings.push(format!("{}: its motions have zero variance (static): a model would only generate a static pose for it", input.name));
+    }
+    let relations = skeleton::joint_relations(&parents);
+    let dist = skeleton::graph_distances(&parents, opts.d_max);
+    let cond = SkeletonCond {
+        name: input.name.clone(),
+        joint_names: names.clone(),
+        parents: parents.clone(),
+        offsets: to_array2(&rest.offsets.iter().flatten().copied().collect::<Vec<_>>(), nj, 3),
+        tpos_first_frame: to_array2(&tpos, nj, FEATURE_LEN),
+        joint_relations: to_array2(&relations.iter().map(|&v| v as f64).collect::<Vec<_>>(), nj, nj),
+        graph_distances: to_array2(&dist.iter().map(|&v| v as f64).collect::<Vec<_>>(), nj, nj),
+        mean: to_array2(&stats.mean, nj, FEATURE_LEN),
+        std: to_array2(&stats.std, nj, FEATURE_LEN),
+        kinematic_chains: skeleton::kinematic_chains(&parents, ChainPolicy::HFirst),
+        foot_joints: foot.clone(),
+        face_joints: face,
+    };
+    let mut clips = Vec::new();
+    let mut entries = Vec::new();
+    for (k, ((i, b, e, _), f)) in jobs.iter().zip(feats).enumerate() {
+        let frames = f.len() / (nj * FEATURE_LEN);
+        let file = format!("motions/{}_{}_{}.npy", input.name, clip_stem(&loaded[*i].path), k + 1);
+        entries.push(ClipEntry { file, source: loaded[*i].path.display().to_string(), source_frames: [*b, *e], frames });
+        clips.push(Array3::from_shape_vec((frames, nj, FEATURE_LEN), f.into_iter().map(|v| v as f32).collect()).expect("shape"));
+    }
+    let entry = SkeletonEntry {
+        name: input.name.clone(),
+        dir: format!("skeletons/{}", input.name),
+        num_joints: nj,
+        fps,
+        source_fps,
+        rest_pose: files[ri].display().to_string(),
+        rest_pose_rule: rule.to_string(),
+        rest_pose_used_for_training: rest_in_training,
+        face_joints: face.map(|j| names[j].clone()),
+        foot_joints: foot.iter().map(|&j| names[j].clone()).collect(),
+        scale: rest.placement.scale,
+        ground_height: rest.placement.ground_height,
+        root_xz: rest.placement.root_xz,
+        ik_iterations: rest.ik.iterations,
+        ik_final_error: rest.ik.errors.last().copied().unwrap_or(0.0),
+        zero_variance: stats.zero_variance,
+        clips: entries,
+        augmentation: None,
+    };
+    Ok(Processed { cond, entry, clips, warnings })
+}
+
+fn opts_single_skeleton(opts: &PreprocessOptions) -> bool {
+    group_inputs(&opts.inputs).map(|g| g.len() == 1).unwrap_or(false)
+}
+
+/// Run the whole preprocessing and write the dataset directory.
+pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
+    if opts.inputs.is_empty() {
+        return Err(Error::invalid("no input given: pass --input PATH (a BVH folder or files)"));
+    }
+    let mut groups = group_inputs(&opts.inputs)?;
+    if let Some(n) = &opts.name {
+        if groups.len() != 1 {
+            return Err(Error::invalid(format!("--name given but the inputs hold {} skeletons", groups.len())));
+        }
+        groups[0].name = n.clone();
+    }
+    for g in &groups {
+        if g.name.is_empty() || g.name.contains(['/', '\\']) || g.name.starts_with('.') {
+            return Err(Error::invalid(format!("invalid skeleton name '{}'", g.name)));
+        }
+    }
+    let total: usize = groups.iter().map(|g| g.files.len()).sum();
+    let bar = if opts.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("{spinner} preprocess [{bar:30}] {pos}/{len} files {elapsed}").unwrap().progress_chars("=> "));
+    let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, &bar)).collect::<Result<Vec<_>>>()?;
+    bar.finish_and_clear();
+    let warnings: Vec<String> = processed.iter().flat_map(|p| p.warnings.clone()).collect();
+    let manifest = Manifest {
+        format: "anytop-dataset".into(),
+        feature_layout_version: crate::FEATURE_LAYOUT_VERSION,
+        code_version: env!("CARGO_PKG_VERSION").into(),
+        parameters: serde_json::json!({
+            "inputs": opts.inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+            "rest_pose": opts.rest_pose.as_ref().map(|p| p.display().to_string()),
+            "face_joints": opts.face_joints,
+            "recipe": opts.recipe_path.as_ref().map(|p| p.display().to_string()),
+            "fps": opts.fps,
+            "d_max": opts.d_max,
+            "max_joints": opts.max_joints,
+            "mean_bone_length": process::MEAN_BONE_LENGTH,
+            "foot_contact_velocity_threshold": process::FOOT_CONTACT_VEL_THRESH,
+            "foot_contact_height_threshold": process::FOOT_CONTACT_HEIGHT_THRESH,
+            "max_clip_len": process::MAX_CLIP_LEN,
+            "chunk_len": process::CHUNK_LEN,
+            "ik_iterations": process::IK_ITERATIONS,
+            "ik_threshold": process::IK_THRESHOLD,
+            "std_pooling": "2025-09 (per group, root and non-root joints separately; contact std: mean of non-zero, zeros -> 1)",
+            "kinematic_chain_policy": "h_first",
+        }),
+        skeletons: processed.iter().map(|p| p.entry.clone()).collect(),
+        warnings: warnings.clone(),
+    };
+    write_dataset(&opts.out, &manifest, processed.iter().map(|p| (&p.cond, &p.clips)))?;
+    let skeletons = processed
+        .iter()
+        .map(|p| SkeletonSummary {
+            name: p.entry.name.clone(),
+            joints: p.entry.num_joints,
+            clips: p.entry.clips.len(),
+            frames: p.entry.clips.iter().map(|c| c.frames).sum(),
+            fps: p.entry.fps,
+        })
+        .collect();
+    Ok(PreprocessSummary { out: opts.out.clone(), skeletons, warnings })
+}
+
+/// Write a dataset (conditions, clips, manifest) into `out` through a staging directory: on error nothing
+/// is left behind, and an existing dataset at `out` is replaced only once the new one is complete.
+pub fn write_dataset<'a>(out: &Path, manifest: &Manifest, items: impl Iterator<Item = (&'a SkeletonCond, &'a Vec<Array3<f32>>)>) -> Result<()> {
+    if out.exists() {
+        let is_dataset = out.join(super::MANIFEST).exists();
+        let empty = std::fs::read_dir(out).map(|mut d| d.next().is_none()).unwrap_or(false);
+        if !is_dataset && !empty {
+            return Err(Error::file(out, "output folder exists and is not an anytop dataset: refusing to overwrite it"));
+        }
+    }
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or("dataset".into());
+    let staging = parent.join(format!(".{name}.staging-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&staging);
+    let res = (|| -> Result<()> {
+        let items: Vec<_> = items.collect();
+        for ((cond, clips), entry) in items.iter().zip(&manifest.skeletons) {
+            let dir = staging.join(&entry.dir);
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            cond.write(&dir)?;
+            std::fs::create_dir_all(staging.join("motions")).map_err(|e| Error::io(staging.join("motions"), e))?;
+            clips.par_iter().zip(&entry.clips).try_for_each(|(clip, c)| crate::io::write_npy(&staging.join(&c.file), clip))?;
+        }
+        manifest.write(&staging)
+    })();
+    if let Err(e) = res {
+        let _ = std::fs::remove_dir_all(&staging);
+        return Err(e);
+    }
+    if out.exists() {
+        std::fs::remove_dir_all(out).map_err(|e| Error::io(out, e))?;
+    }
+    std::fs::rename(&staging, out).map_err(|e| Error::io(out, e))
+}

@@ -1,0 +1,19 @@
+//! anytop: character animation diffusion for skeletons of any topology (AnyTop, SIGGRAPH 2025), in Rust.
+//!
+//! Rooms: [`bvh`] (read/write), [`skeleton`] (hierarchy, topology, names), [`motion`] (the 13-feature
+//! representation and its inverse), [`dataset`] (processed datasets, `preprocess`), [`augment`] (joint
+//! removal / insertion). Shared helpers: [`math`], [`io`], [`error`].
+
+pub mod augment;
+pub mod bvh;
+pub mod dataset;
+pub mod error;
+pub mod io;
+pub mod math;
+pub mod motion;
+pub mod skeleton;
+
+pub use error::{Error, Result};
+
+/// Version of the feature layout written by `preprocess` (recorded in manifests and checkpoints).
+pub const FEATURE_LAYOUT_VERSION: u32 = 1;

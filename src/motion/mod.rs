@@ -1,0 +1,11 @@
+//! The motion representation: animations over a skeleton, forward and inverse kinematics, the 13-feature
+//! per-joint encoding of the reference (`(F-1, J, 13)`) and its inverse, and per-skeleton statistics.
+
+mod animation;
+pub mod ik;
+pub mod process;
+pub mod stats;
+
+pub use animation::Animation;
+pub use process::{FaceJoints, Placement, RestPose, FEATURE_LEN};
+pub use stats::{compute_stats, Stats};

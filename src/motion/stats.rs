@@ -1,0 +1,60 @@
+//! Per-skeleton normalisation statistics (`anytop-reference.md` §2.8, the September-2025 version):
+//! mean and standard deviation over all frames of all clips, std pooled per feature group (root and
+//! non-root joints separately), foot-contact std replaced by the mean of its non-zero entries (zeros → 1).
+
+use super::FEATURE_LEN;
+
+/// Mean and pooled std, both `J x 13` row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stats {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    /// True when every pooled position / rotation / velocity std is zero: the skeleton's clips never move,
+    /// and a model would only ever generate a static pose for it.
+    pub zero_variance: bool,
+}
+
+/// Statistics of `clips` (each `F x J x 13`, frame-major) for a skeleton of `nj` joints.
+pub fn compute_stats(clips: &[&[f64]], nj: usize) -> Stats {
+    let w = nj * FEATURE_LEN;
+    let n: usize = clips.iter().map(|c| c.len() / w).sum();
+    let mut mean = vec![0.0; w];
+    for c in clips {
+        for row in c.chunks(w) {
+            mean.iter_mut().zip(row).for_each(|(m, v)| *m += v);
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= n.max(1) as f64);
+    let mut var = vec![0.0; w];
+    for c in clips {
+        for row in c.chunks(w) {
+            var.iter_mut().zip(row.iter().zip(&mean)).for_each(|(s, (v, m))| *s += (v - m) * (v - m));
+        }
+    }
+    let mut std: Vec<f64> = var.iter().map(|s| (s / n.max(1) as f64).sqrt()).collect();
+    let groups = [(0usize, 3usize), (3, 9), (9, 12)];
+    let mut all_zero = true;
+    for (a, b) in groups {
+        // root
+        let m = (a..b).map(|k| std[k]).sum::<f64>() / (b - a) as f64;
+        (a..b).for_each(|k| std[k] = m);
+        // all non-root joints together
+        if nj > 1 {
+            let cnt = ((nj - 1) * (b - a)) as f64;
+            let m = (1..nj).flat_map(|j| (a..b).map(move |k| (j, k))).map(|(j, k)| std[j * FEATURE_LEN + k]).sum::<f64>() / cnt;
+            for j in 1..nj {
+                (a..b).for_each(|k| std[j * FEATURE_LEN + k] = m);
+            }
+            if m > 0.0 {
+                all_zero = false;
+            }
+        }
+    }
+    let contact: Vec<f64> = (0..nj).map(|j| std[j * FEATURE_LEN + 12]).filter(|&s| s != 0.0).collect();
+    let cm = if contact.is_empty() { 1.0 } else { contact.iter().sum::<f64>() / contact.len() as f64 };
+    for j in 0..nj {
+        let s = &mut std[j * FEATURE_LEN + 12];
+        *s = if *s != 0.0 { cm } else { 1.0 };
+    }
+    Stats { mean, std, zero_variance: all_zero }
+}
