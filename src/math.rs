@@ -84,9 +84,21 @@ impl Quat {
     }
 
     /// The shortest-arc rotation taking direction `a` to direction `b` (Holden's `Quaternions.between`).
+    /// For opposite directions, where that formula gives 0/0 (a character facing exactly -Z: NaN in the
+    /// reference), it returns the half turn about the axis perpendicular to `a` nearest to +Y.
     pub fn between(a: Vec3, b: Vec3) -> Self {
         let c = cross(a, b);
-        let w = (dot(a, a) * dot(b, b)).sqrt() + dot(a, b);
+        let len = (dot(a, a) * dot(b, b)).sqrt();
+        let w = len + dot(a, b);
+        if w <= 1e-12 * len.max(1e-300) {
+            let up = [0.0, 1.0, 0.0];
+            let mut axis = sub(up, scale(a, dot(a, up) / dot(a, a).max(1e-300)));
+            if norm(axis) < 1e-9 {
+                axis = cross(a, [1.0, 0.0, 0.0]);
+            }
+            let axis = scale(axis, 1.0 / norm(axis));
+            return Quat::new(0.0, axis[0], axis[1], axis[2]);
+        }
         Quat::new(w, c[0], c[1], c[2]).normalized()
     }
 
@@ -288,6 +300,10 @@ mod tests {
         let r = Quat::between(a, [0.0, 0.0, 1.0]);
         let v = r.rotate(scale(a, 1.0 / norm(a)));
         assert!((v[2] - 1.0).abs() < 1e-12 && v[0].abs() < 1e-12);
+        // opposite directions: a half turn about Y, no NaN
+        let r = Quat::between([0.0, 0.0, -1.0], [0.0, 0.0, 1.0]);
+        let v = r.rotate([0.0, 0.0, -1.0]);
+        assert!((v[2] - 1.0).abs() < 1e-12 && r.y.abs() > 0.99, "{r:?}");
     }
 
     #[test]

@@ -63,6 +63,8 @@ pub struct PreprocessSummary {
 struct SkeletonInput {
     name: String,
     files: Vec<PathBuf>,
+    /// Named after a folder (not a `<rig>__` prefix): files with different hierarchies may be split apart.
+    by_folder: bool,
 }
 
 fn is_bvh(p: &Path) -> bool {
@@ -101,11 +103,16 @@ fn dir_name(p: &Path) -> String {
 /// Group input paths into skeletons: a folder of sub-folders is one skeleton per sub-folder; files named
 /// `<rig>__<clip>.bvh` group by rig; other files group by their folder's name.
 fn group_inputs(inputs: &[PathBuf]) -> Result<Vec<SkeletonInput>> {
-    let mut groups: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    let mut groups: BTreeMap<String, (Vec<PathBuf>, bool)> = BTreeMap::new();
     let mut add_files = |files: Vec<PathBuf>, folder_name: String| {
         for f in files {
-            let name = rig_prefix(&f).unwrap_or_else(|| folder_name.clone());
-            groups.entry(name).or_default().push(f);
+            let (name, by_folder) = match rig_prefix(&f) {
+                Some(r) => (r, false),
+                None => (folder_name.clone(), true),
+            };
+            let e = groups.entry(name).or_insert_with(|| (Vec::new(), by_folder));
+            e.0.push(f);
+            e.1 &= by_folder;
         }
     };
     for input in inputs {
@@ -142,13 +149,48 @@ fn group_inputs(inputs: &[PathBuf]) -> Result<Vec<SkeletonInput>> {
             return Err(Error::file(input, "no such file or folder"));
         }
     }
-    Ok(groups
+    let groups: Vec<SkeletonInput> = groups
         .into_iter()
-        .map(|(name, mut files)| {
+        .map(|(name, (mut files, by_folder))| {
             files.sort();
             files.dedup();
-            SkeletonInput { name, files }
+            SkeletonInput { name, files, by_folder }
         })
+        .collect();
+    let mut out = Vec::new();
+    for g in groups {
+        out.extend(split_by_hierarchy(g)?);
+    }
+    Ok(out)
+}
+
+/// A folder of unrelated BVHs (different hierarchies) becomes one skeleton per hierarchy, named
+/// `<folder>-<first file's stem>`. Rig-prefixed groups must share one hierarchy (checked later).
+fn split_by_hierarchy(g: SkeletonInput) -> Result<Vec<SkeletonInput>> {
+    if !g.by_folder || g.files.len() < 2 {
+        return Ok(vec![g]);
+    }
+    let sigs: Vec<(Vec<String>, Vec<i64>)> = g
+        .files
+        .par_iter()
+        .map(|f| {
+            let p = read_bvh(f)?.to_local_pose();
+            Ok((p.names, p.parents))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut buckets: Vec<(usize, Vec<PathBuf>)> = Vec::new();
+    for (i, f) in g.files.iter().enumerate() {
+        match buckets.iter_mut().find(|(k, _)| sigs[*k] == sigs[i]) {
+            Some(b) => b.1.push(f.clone()),
+            None => buckets.push((i, vec![f.clone()])),
+        }
+    }
+    if buckets.len() == 1 {
+        return Ok(vec![g]);
+    }
+    Ok(buckets
+        .into_iter()
+        .map(|(_, files)| SkeletonInput { name: format!("{}-{}", g.name, clip_stem(&files[0])), files, by_folder: false })
         .collect())
 }
 
@@ -293,7 +335,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
     }
     let source_fps = first.fps;
     let fps = opts.fps.unwrap_or(source_fps);
-    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-6 { a.resample(src, fps) } else { a.clone() };
+    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-3 * fps { a.resample(src, fps) } else { a.clone() };
     let rest_raw = resample(&loaded[ri].anim, loaded[ri].fps);
     let p0 = rest_raw.slice(0, 1).global_positions();
     let across = crate::math::add(crate::math::sub(p0[face[0]], p0[face[1]]), crate::math::sub(p0[face[2]], p0[face[3]]));
@@ -312,7 +354,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
         if i == ri && !rest_in_training {
             continue;
         }
-        if (l.fps - source_fps).abs() > 1e-6 && opts.fps.is_none() {
+        if (l.fps - source_fps).abs() > 1e-3 * source_fps && opts.fps.is_none() {
             warnings.push(format!("{}: {:.3} fps while {} has {:.3} fps; pass --fps to resample", l.path.display(), l.fps, first.path.display(), source_fps));
         }
         let a = resample(&l.anim, l.fps);
@@ -408,12 +450,26 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
             return Err(Error::invalid(format!("invalid skeleton name '{}'", g.name)));
         }
     }
+    let mut skipped = Vec::new();
+    if let Some(r) = &opts.recipe {
+        groups.retain(|g| match r.for_skeleton(&g.name).skip {
+            Some(why) => {
+                skipped.push(format!("{}: skipped by the recipe: {why}", g.name));
+                false
+            }
+            None => true,
+        });
+    }
+    if groups.is_empty() {
+        return Err(Error::invalid("no skeleton left to process"));
+    }
     let total: usize = groups.iter().map(|g| g.files.len()).sum();
     let bar = if opts.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{spinner} preprocess [{bar:30}] {pos}/{len} files {elapsed}").unwrap().progress_chars("=> "));
     let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, &bar)).collect::<Result<Vec<_>>>()?;
     bar.finish_and_clear();
-    let warnings: Vec<String> = processed.iter().flat_map(|p| p.warnings.clone()).collect();
+    let mut warnings: Vec<String> = skipped;
+    warnings.extend(processed.iter().flat_map(|p| p.warnings.clone()));
     let manifest = Manifest {
         format: "anytop-dataset".into(),
         feature_layout_version: crate::FEATURE_LAYOUT_VERSION,

@@ -22,6 +22,9 @@ pub struct SkeletonRecipe {
     /// File names to skip.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub exclude: Vec<String>,
+    /// Leave the whole skeleton out, for this reason (reported as a warning).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skip: Option<String>,
 }
 
 /// A recipe file: a description and settings per skeleton name (`"*"` applies to all others).

@@ -61,12 +61,11 @@ pub fn basic_ik(anim: &mut Animation, targets: &[Vec3], max_iterations: usize, t
             if c.is_empty() {
                 continue;
             }
-            // children with a usable bone (frame-0 length > 1e-4) take part in the average
-            let kept: Vec<usize> = if c.len() == 1 {
-                c.clone()
-            } else {
-                c.iter().copied().filter(|&k| norm(sub(gpos[k], gpos[j])) > 1e-4).collect()
-            };
+            // children with a usable bone (frame-0 length > 1e-4) take part in the average. The reference
+            // filters only multi-child joints; a zero-length single bone there yields a non-unit quaternion
+            // (angle pi/2 about a zero axis) that shrinks the joint's rotation every iteration until it
+            // underflows to NaN, so we skip such bones too.
+            let kept: Vec<usize> = c.iter().copied().filter(|&k| norm(sub(gpos[k], gpos[j])) > 1e-4).collect();
             if kept.is_empty() {
                 continue;
             }
@@ -87,6 +86,12 @@ pub fn basic_ik(anim: &mut Animation, targets: &[Vec3], max_iterations: usize, t
                 for &k in &kept {
                     let jd = sub(gpos[b + k], gpos[b + j]);
                     let dd = sub(targets[b + k], targets[b + j]);
+                    if norm(dd) < 1e-12 {
+                        // target bone of zero length: no direction to match (the reference gets a
+                        // non-unit quaternion here)
+                        rots.push(Quat::IDENTITY);
+                        continue;
+                    }
                     let jd = scale(jd, 1.0 / (norm(jd) + 1e-20));
                     let dd = scale(dd, 1.0 / (norm(dd) + 1e-20));
                     let angle = dot(jd, dd).clamp(-1.0, 1.0).acos();

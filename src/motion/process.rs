@@ -138,9 +138,25 @@ pub fn relative_to_rest(anim: &Animation, rest: &RestPose) -> Animation {
     }
 }
 
-/// Per-frame heading rotation (about Y) that takes the facing direction to +Z.
+/// Per-frame heading rotation (about Y) that takes the facing direction to +Z. A frame whose face joints
+/// give no horizontal direction (e.g. a vertical across-vector) keeps the previous frame's heading.
 pub fn heading_rotations(positions: &[Vec3], nj: usize, face: &FaceJoints) -> Vec<Quat> {
-    positions.chunks(nj).map(|p| Quat::between(forward_direction(p, face), [0.0, 0.0, 1.0])).collect()
+    let mut out: Vec<Option<Quat>> = positions
+        .chunks(nj)
+        .map(|p| {
+            let f = forward_direction(p, face);
+            f.iter().all(|v| v.is_finite()).then(|| Quat::between(f, [0.0, 0.0, 1.0]))
+        })
+        .collect();
+    let first_valid = out.iter().flatten().next().copied().unwrap_or(Quat::IDENTITY);
+    let mut prev = first_valid;
+    for q in out.iter_mut() {
+        match q {
+            Some(v) => prev = *v,
+            None => *q = Some(prev),
+        }
+    }
+    out.into_iter().map(|q| q.expect("filled")).collect()
 }
 
 /// Features `(F-1) x J x 13` (frame-major, f64) of an animation already relative to the rest pose.

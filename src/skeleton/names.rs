@@ -186,6 +186,9 @@ fn shoulder_rank(w: &[String]) -> Option<u8> {
     if has(w, "wing") {
         return Some(5);
     }
+    if has(w, "fin") || has(w, "pectoral") {
+        return Some(6);
+    }
     None
 }
 
@@ -207,7 +210,7 @@ fn best_pair(names: &[String], parents: &[i64], rank: fn(&[String]) -> Option<u8
             cands.push((r, depth(parents, j), s, j));
         }
     }
-    for r in 0..=5u8 {
+    for r in 0..=6u8 {
         let pick = |side: Side| cands.iter().filter(|c| c.0 == r && c.2 == side).min_by_key(|c| (c.1, c.3)).map(|c| c.3);
         if let (Some(a), Some(b)) = (pick(Side::Right), pick(Side::Left)) {
             return Some((a, b));
