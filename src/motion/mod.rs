@@ -4,6 +4,7 @@
 mod animation;
 pub mod ik;
 pub mod process;
+pub mod recover;
 pub mod stats;
 
 pub use animation::Animation;

@@ -45,7 +45,8 @@ pub fn compute_stats(clips: &[&[f64]], nj: usize) -> Stats {
             for j in 1..nj {
                 (a..b).for_each(|k| std[j * FEATURE_LEN + k] = m);
             }
-            if m > 0.0 {
+            // rounding of the mean leaves ~1e-17 of spread in a constant channel
+            if m > 1e-8 {
                 all_zero = false;
             }
         }

@@ -58,7 +58,7 @@ pub fn synthetic_bvh(frames: usize, frame_time: f64) -> String {
     }
     s += "    JOINT Head\n    {\n      OFFSET 0 0.3 0.05\n      CHANNELS 3 Zrotation Xrotation Yrotation\n      End Site\n      {\n        OFFSET 0 0.15 0\n      }\n    }\n  }\n}\n";
     s += &format!("MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n");
-    let nch = 6 + 3 * 10;
+    let nch = 6 + 3 * 12;
     for f in 0..frames {
         let t = f as f64 * frame_time;
         let mut row = vec![0.0; nch];
@@ -66,7 +66,7 @@ pub fn synthetic_bvh(frames: usize, frame_time: f64) -> String {
         row[1] = 1.0 + 0.02 * (6.0 * t).sin();
         row[2] = 0.8 * t;
         row[5] = 40.0 * t; // yaw (Yrotation is the third rotation channel)
-        for j in 0..10 {
+        for j in 0..12 {
             row[6 + 3 * j + 1] = 25.0 * (4.0 * t + j as f64).sin();
         }
         s += &row.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(" ");
