@@ -1,1 +1,141 @@
-fn main(){}
+//! `make bench`: timings of the foundation's hot paths, printed next to the official implementation's
+//! numbers measured on this machine kind (`../shared/reference/README.md`). Ratios, not absolute claims.
+
+use anytop::dataset::{preprocess, PreprocessOptions, Recipe};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+fn time<F: FnMut()>(reps: usize, mut f: F) -> f64 {
+    f(); // warm-up
+    median((0..reps).map(|_| {
+        let t = Instant::now();
+        f();
+        t.elapsed().as_secs_f64()
+    }).collect())
+}
+
+fn fmt(s: f64) -> String {
+    if s < 1e-3 {
+        format!("{:.1} us", s * 1e6)
+    } else if s < 1.0 {
+        format!("{:.1} ms", s * 1e3)
+    } else {
+        format!("{s:.2} s")
+    }
+}
+
+fn row(what: &str, ours: f64, official: Option<f64>) {
+    match official {
+        Some(o) => println!("{what:<62} {:>10}   official {:>9}   {:>6.1}x faster", fmt(ours), fmt(o), o / ours),
+        None => println!("{what:<62} {:>10}", fmt(ours)),
+    }
+}
+
+fn bvh_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p)
+            } else if p.extension().is_some_and(|e| e == "bvh") {
+                out.push(p)
+            }
+        }
+    }
+    out
+}
+
+fn main() {
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
+    let tmp = std::env::temp_dir().join(format!("anytop-bench-{}", std::process::id()));
+    println!("threads: {}", rayon::current_num_threads());
+    // topology of a 143-joint random tree (the reference's random143 recipe: parents[j] in 0..j)
+    let mut state = 143u64;
+    let parents: Vec<i64> = (0..143)
+        .map(|j| {
+            if j == 0 {
+                return -1;
+            }
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) % j as u64) as i64
+        })
+        .collect();
+    let t = time(2000, || {
+        std::hint::black_box(anytop::skeleton::joint_relations(&parents));
+        std::hint::black_box(anytop::skeleton::graph_distances(&parents, 5));
+    });
+    row("relations + graph distances, 143-joint tree", t, Some(0.0078));
+    let tr = time(2000, || {
+        std::hint::black_box(anytop::skeleton::joint_relations(&parents));
+    });
+    row("  of which relations", tr, None);
+    let sample = anytop::augment::Sample {
+        name: "r".into(),
+        joint_names: (0..143).map(|j| format!("j{j}")).collect(),
+        parents: parents.clone(),
+        motion: ndarray::Array3::zeros((40, 143, 13)),
+        tpos: ndarray::Array2::zeros((143, 13)),
+        offsets: ndarray::Array2::ones((143, 3)),
+        mean: ndarray::Array2::zeros((143, 13)),
+        std: ndarray::Array2::ones((143, 13)),
+        name_embeddings: Some(ndarray::Array2::zeros((143, 384))),
+        foot_joints: vec![],
+    };
+    let cand = anytop::augment::insertion_candidates(&parents);
+    let t = time(500, || {
+        let s = anytop::augment::insert_joint(&sample, cand[0]).unwrap();
+        std::hint::black_box(anytop::augment::topology(&s.parents, 5));
+    });
+    row("one insertion augmentation + topology, 143 joints, 40 frames", t, None);
+
+    if shared.join("data").is_dir() {
+        let files = bvh_files(&shared.join("data"));
+        let bytes: u64 = files.iter().map(|f| std::fs::metadata(f).unwrap().len()).sum();
+        let t = time(3, || {
+            for f in &files {
+                std::hint::black_box(anytop::bvh::read_bvh(f).unwrap());
+            }
+        });
+        row(&format!("parse {} BVH files ({:.1} MB)", files.len(), bytes as f64 / 1e6), t, None);
+        let chicken = shared.join("reference/chicken/input_bvh");
+        let t = time(5, || {
+            let mut o = PreprocessOptions::new(vec![chicken.clone()], tmp.join("chicken"));
+            o.rest_pose = Some(chicken.join("Chicken_TPOSE.bvh"));
+            o.face_joints = Some(["Bip01_R_Thigh", "Bip01_L_Thigh", "BN_Finger_R_01", "BN_Finger_L_01"].map(String::from));
+            preprocess(&o).unwrap();
+        });
+        row("preprocess the 4 chicken files (incl. writing)", t, Some(1.5));
+        let crab = shared.join("data/truebones/crab");
+        let t = time(5, || {
+            let mut o = PreprocessOptions::new(vec![crab.clone()], tmp.join("crab"));
+            o.face_joints = Some(["DEF_BN_Leg_R_11", "DEF_BN_Leg_L_11", "DEF_BN_Arm_R_01", "DEF_BN_Arm_L_01"].map(String::from));
+            preprocess(&o).unwrap();
+        });
+        row("preprocess the crab", t, Some(0.7));
+        let recipes = Path::new(env!("CARGO_MANIFEST_DIR")).join("data-recipes");
+        let t = time(3, || {
+            for c in ["truebones", "quaternius", "zeroad", "human"] {
+                let mut o = PreprocessOptions::new(vec![shared.join("data").join(c)], tmp.join(c));
+                o.recipe = Some(Recipe::load(&recipes.join(format!("{c}.json"))).unwrap());
+                preprocess(&o).unwrap();
+            }
+        });
+        row(&format!("preprocess the whole shared corpus ({} files)", files.len()), t, None);
+    } else {
+        println!("(../shared not found: corpus timings skipped)");
+        let dir = tmp.join("synth");
+        anytop::synth::write_corpus(&dir).unwrap();
+        let t = time(5, || {
+            preprocess(&PreprocessOptions::new(vec![dir.clone()], tmp.join("synth-ds"))).unwrap();
+        });
+        row("preprocess the generated corpus (8 files)", t, None);
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+}

@@ -12,6 +12,7 @@ pub mod io;
 pub mod math;
 pub mod motion;
 pub mod skeleton;
+pub mod synth;
 
 pub use error::{Error, Result};
 

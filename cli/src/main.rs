@@ -17,6 +17,12 @@ enum Command {
     Preprocess(PreprocessArgs),
     /// Joint removal / insertion variants of a processed dataset.
     Augment(AugmentArgs),
+    /// Write a small generated BVH corpus (two rigs, four clips each) for demos and tests.
+    Synth {
+        /// Output folder.
+        #[arg(long, short)]
+        out: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -74,6 +80,7 @@ fn main() {
     let res = match cli.command {
         Command::Preprocess(a) => preprocess(a),
         Command::Augment(a) => augment(a),
+        Command::Synth { out } => synth(out),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
@@ -121,5 +128,11 @@ fn augment(a: AugmentArgs) -> Result<()> {
         println!("{line}");
     }
     println!("augmented dataset written to {}", a.out.display());
+    Ok(())
+}
+
+fn synth(out: PathBuf) -> Result<()> {
+    let files = anytop::synth::write_corpus(&out)?;
+    println!("{} generated BVH files in {}", files.len(), out.display());
     Ok(())
 }

@@ -1,7 +1,7 @@
 //! Topology conditions: joint relations and clipped graph distances (reference §2.6) and kinematic chains
 //! (§2.7).
 
-use super::{children_of, topological_order};
+use super::children_of;
 use rayon::prelude::*;
 
 /// Relation of joint `j` with respect to joint `i` (row `i`, column `j`), with the reference's codes.
@@ -18,39 +18,34 @@ pub enum Relation {
 }
 
 /// Rows below this size are computed serially: rayon's task overhead exceeds the work.
-const PAR_MIN_JOINTS: usize = 96;
+const PAR_MIN_JOINTS: usize = 256;
 
 /// `J x J` relation codes, row-major: `rel[i*J + j]` is the relation of `j` w.r.t. `i` —
 /// 0 self, 1 `j` is `i`'s parent, 2 `j` is `i`'s child, 3 sibling, 4 none, 5 end effector (diagonal of leaves).
 pub fn joint_relations(parents: &[i64]) -> Vec<u8> {
     let n = parents.len();
-    let mut has_child = vec![false; n];
-    for &p in parents {
-        if p >= 0 {
-            has_child[p as usize] = true;
-        }
-    }
-    let mut out = vec![0u8; n * n];
+    let children = children_of(parents);
+    let mut out = vec![Relation::NoRelation as u8; n * n];
+    // Fill each row from the adjacency lists (in the reference's precedence: self, child, parent, sibling).
     let row = |i: usize, r: &mut [u8]| {
-        let pi = parents[i];
-        for (j, v) in r.iter_mut().enumerate() {
-            let pj = parents[j];
-            *v = if i == j {
-                if has_child[i] {
-                    Relation::SelfLoop as u8
-                } else {
-                    Relation::EndEffector as u8
+        let p = parents[i];
+        if p >= 0 {
+            for &s in &children[p as usize] {
+                r[s] = Relation::Sibling as u8;
+            }
+            r[p as usize] = Relation::Parent as u8;
+        } else {
+            // roots are siblings of each other (parents equal); a validated skeleton has only one
+            for (j, &q) in parents.iter().enumerate() {
+                if q < 0 {
+                    r[j] = Relation::Sibling as u8;
                 }
-            } else if pj == i as i64 {
-                Relation::Child as u8
-            } else if j as i64 == pi {
-                Relation::Parent as u8
-            } else if pj == pi {
-                Relation::Sibling as u8
-            } else {
-                Relation::NoRelation as u8
-            };
+            }
         }
+        for &c in &children[i] {
+            r[c] = Relation::Child as u8;
+        }
+        r[i] = if children[i].is_empty() { Relation::EndEffector as u8 } else { Relation::SelfLoop as u8 };
     };
     if n >= PAR_MIN_JOINTS {
         out.par_chunks_mut(n).enumerate().for_each(|(i, r)| row(i, r));
@@ -62,41 +57,62 @@ pub fn joint_relations(parents: &[i64]) -> Vec<u8> {
 
 /// `J x J` tree hop distances clipped at `d_max` (row-major). `d_max = usize::MAX` gives unclipped distances.
 ///
-/// Row `i`: ancestors of `i` get their depth difference; every other joint `j` is reached through its parent,
-/// so `d(i, j) = d(i, parent(j)) + 1` visiting joints parents-first. O(J^2) in all.
+/// Rows are built in depth-first order, where every subtree is a contiguous range: a child's row is its
+/// parent's row minus one inside the child's subtree and plus one outside. O(J^2) additions in all, then one
+/// gather back to joint order with the clip.
 pub fn graph_distances(parents: &[i64], d_max: usize) -> Vec<u16> {
     let n = parents.len();
-    let order = topological_order(parents);
+    let order = super::dfs_order(parents);
+    let mut pos = vec![0usize; n];
+    for (k, &j) in order.iter().enumerate() {
+        pos[j] = k;
+    }
+    // subtree sizes, children after parents in `order`
+    let mut size = vec![1usize; n];
+    for &j in order.iter().rev() {
+        if parents[j] >= 0 {
+            size[parents[j] as usize] += size[j];
+        }
+    }
+    // rows in DFS-position space
+    let mut rows = vec![0u32; n * n];
+    for (k, &j) in order.iter().enumerate().skip(1) {
+        let p = parents[j] as usize;
+        rows[k] = rows[pos[p]] + 1; // depth, row 0 = the root's distances
+    }
+    for k in 1..n {
+        let j = order[k];
+        let pk = pos[parents[j] as usize];
+        let (done, rest) = rows.split_at_mut(k * n);
+        let parent_row = &done[pk * n..(pk + 1) * n];
+        let row = &mut rest[..n];
+        let (a, b) = (k, k + size[j]);
+        for (x, &v) in row[..a].iter_mut().zip(&parent_row[..a]) {
+            *x = v + 1;
+        }
+        for (x, &v) in row[a..b].iter_mut().zip(&parent_row[a..b]) {
+            *x = v - 1;
+        }
+        for (x, &v) in row[b..].iter_mut().zip(&parent_row[b..]) {
+            *x = v + 1;
+        }
+    }
+    let cap = d_max.min(u16::MAX as usize) as u32;
+    if order.iter().enumerate().all(|(k, &j)| k == j) {
+        // joints already in depth-first order (every BVH): no gather needed
+        return rows.into_iter().map(|v| v.min(cap) as u16).collect();
+    }
     let mut out = vec![0u16; n * n];
-    let cap = d_max.min(u16::MAX as usize) as u16;
-    let row = |i: usize, r: &mut [u16]| {
-        let mut is_anc = vec![false; n];
-        // unclipped distances in a scratch row; clip at the end
-        let mut d = vec![0u32; n];
-        let mut a = i;
-        let mut k = 0u32;
-        loop {
-            is_anc[a] = true;
-            d[a] = k;
-            if parents[a] < 0 {
-                break;
-            }
-            a = parents[a] as usize;
-            k += 1;
-        }
-        for &j in &order[1..] {
-            if !is_anc[j] {
-                d[j] = d[parents[j] as usize] + 1;
-            }
-        }
-        for (o, v) in r.iter_mut().zip(d) {
-            *o = v.min(cap as u32) as u16;
+    let gather = |i: usize, r: &mut [u16]| {
+        let src = &rows[pos[i] * n..(pos[i] + 1) * n];
+        for (j, o) in r.iter_mut().enumerate() {
+            *o = src[pos[j]].min(cap) as u16;
         }
     };
-    if n >= PAR_MIN_JOINTS {
-        out.par_chunks_mut(n).enumerate().for_each(|(i, r)| row(i, r));
+    if n >= PAR_MIN_JOINTS * 4 {
+        out.par_chunks_mut(n).enumerate().for_each(|(i, r)| gather(i, r));
     } else {
-        out.chunks_mut(n).enumerate().for_each(|(i, r)| row(i, r));
+        out.chunks_mut(n).enumerate().for_each(|(i, r)| gather(i, r));
     }
     out
 }
