@@ -10,6 +10,7 @@ pub mod dataset;
 pub mod error;
 pub mod io;
 pub mod math;
+pub mod model;
 pub mod motion;
 pub mod skeleton;
 pub mod synth;

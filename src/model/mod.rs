@@ -1,0 +1,253 @@
+//! The AnyTop denoiser (`anytop-reference.md` §3): enrichment of per-joint tokens (motion, rest pose as
+//! frame 0, joint-name embedding, positional encoding), four skeletal-temporal transformer (STT) layers —
+//! skeletal attention over joints with topology biases (GRPE-style graph distance and relation embeddings),
+//! temporal attention within a window — and per-joint output heads predicting the clean motion x0.
+//!
+//! Tensor layout: `(B, T, J, D)` with `T = F + 1` (token 0 is the rest pose). Batches pad joints to the
+//! batch maximum and frames to the batch's crop length; masks are built per sample. Weight names are the
+//! official PyTorch state-dict keys, so `anytop_init.safetensors` loads as it is.
+
+mod layers;
+
+pub use layers::{sinusoidal_embedding, SttLayer};
+
+use crate::error::{Error, Result as AResult};
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::{Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+/// Hyper-parameters of the denoiser.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub latent_dim: usize,
+    pub ff_size: usize,
+    pub num_layers: usize,
+    pub num_heads: usize,
+    pub dropout: f32,
+    pub feature_len: usize,
+    /// Width of the joint-name embeddings (768 for T5-base, 384 for MiniLM).
+    pub text_dim: usize,
+    /// Temporal attention window W: a frame sees (W-1)/2 frames back and (W-1)/2 + 1 forward (the
+    /// reference's off-by-one), plus the rest-pose token.
+    pub temporal_window: usize,
+    /// Graph distances are clipped at `d_max`: `d_max + 1` distance embeddings.
+    pub d_max: usize,
+    pub num_relations: usize,
+}
+
+impl Default for ModelConfig {
+    /// The paper's / official sizes.
+    fn default() -> Self {
+        ModelConfig {
+            latent_dim: 128,
+            ff_size: 1024,
+            num_layers: 4,
+            num_heads: 4,
+            dropout: 0.1,
+            feature_len: 13,
+            text_dim: 768,
+            temporal_window: 31,
+            d_max: 5,
+            num_relations: 6,
+        }
+    }
+}
+
+/// Everything the denoiser is conditioned on, for a batch padded to `J` joints and `F` frames.
+#[derive(Clone, Debug)]
+pub struct Conditions {
+    /// `(B, J, 13)` normalised rest-pose features.
+    pub tpos: Tensor,
+    /// `(B, J, text_dim)` joint-name embeddings (zero rows for padding).
+    pub names: Tensor,
+    /// `(B, J, J)` u32 clipped graph distances.
+    pub graph_dist: Tensor,
+    /// `(B, J, J)` u32 relation codes.
+    pub relations: Tensor,
+    /// Valid joints per sample.
+    pub n_joints: Vec<usize>,
+    /// Valid frames per sample.
+    pub lengths: Vec<usize>,
+    /// Frame offset of each sample's crop (positional encoding), per sample.
+    pub crop_start: Vec<usize>,
+}
+
+/// Output of one forward pass.
+pub struct Output {
+    /// `(B, F, J, 13)` predicted clean motion (normalised).
+    pub x0: Tensor,
+    /// Each layer's output `(B, T, J, D)` when requested (DIFT features).
+    pub layers: Vec<Tensor>,
+    /// The enriched input tokens `(B, T, J, D)` when requested.
+    pub input: Option<Tensor>,
+}
+
+/// The AnyTop denoiser.
+pub struct AnyTop {
+    pub config: ModelConfig,
+    root_embedding: Linear,
+    joint_embedding: Linear,
+    tpos_root_embedding: Linear,
+    tpos_joint_embedding: Linear,
+    text_embedding: Linear,
+    topology_query: Tensor,
+    topology_key: Tensor,
+    edge_query: Tensor,
+    edge_key: Tensor,
+    layers: Vec<SttLayer>,
+    root_out: Linear,
+    joint_out: Linear,
+}
+
+fn linear(i: usize, o: usize, vb: VarBuilder) -> Result<Linear> {
+    candle_nn::linear(i, o, vb)
+}
+
+impl AnyTop {
+    pub fn new(config: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let (d, f) = (config.latent_dim, config.feature_len);
+        let ip = vb.pp("input_process");
+        let dec = vb.pp("seqTransDecoder");
+        let n_dist = config.d_max + 1;
+        let emb = |name: &str, n: usize| dec.pp(name).get_with_hints((n, d), "weight", candle_nn::init::Init::Randn { mean: 0.0, stdev: 1.0 });
+        let layers = (0..config.num_layers).map(|l| SttLayer::new(config, dec.pp(format!("layers.{l}")))).collect::<Result<Vec<_>>>()?;
+        let op = vb.pp("output_process");
+        Ok(AnyTop {
+            config: config.clone(),
+            root_embedding: linear(f, d, ip.pp("root_embedding"))?,
+            joint_embedding: linear(f, d, ip.pp("joint_embedding"))?,
+            tpos_root_embedding: linear(f, d, ip.pp("tpos_root_embedding"))?,
+            tpos_joint_embedding: linear(f, d, ip.pp("tpos_joint_embedding"))?,
+            text_embedding: linear(config.text_dim, d, ip.pp("text_embedding"))?,
+            topology_query: emb("topology_query_emb", n_dist)?,
+            topology_key: emb("topology_key_emb", n_dist)?,
+            edge_query: emb("edge_query_emb", config.num_relations)?,
+            edge_key: emb("edge_key_emb", config.num_relations)?,
+            layers,
+            root_out: linear(d, f, op.pp("root_dembedding"))?,
+            joint_out: linear(d, f, op.pp("joint_dembedding"))?,
+        })
+    }
+
+    /// Per-joint linear maps: joint 0 through `root`, the others through `joint`. `x: (B, T, J, C)`.
+    fn split_linear(x: &Tensor, root: &Linear, joint: &Linear) -> Result<Tensor> {
+        let nj = x.dim(2)?;
+        let r = root.forward(&x.narrow(2, 0, 1)?)?;
+        if nj == 1 {
+            return Ok(r);
+        }
+        let j = joint.forward(&x.narrow(2, 1, nj - 1)?)?;
+        Tensor::cat(&[r, j], 2)
+    }
+
+    /// Enriched input tokens `(B, F+1, J, D)`.
+    pub fn input_tokens(&self, x: &Tensor, c: &Conditions, train: bool) -> Result<Tensor> {
+        let (b, nf, nj, _) = x.dims4()?;
+        let d = self.config.latent_dim;
+        let motion = Self::split_linear(x, &self.root_embedding, &self.joint_embedding)?;
+        let rest = Self::split_linear(&c.tpos.unsqueeze(1)?, &self.tpos_root_embedding, &self.tpos_joint_embedding)?;
+        let tokens = Tensor::cat(&[rest, motion], 1)?; // (B, T, J, D)
+        let names = if train { candle_nn::ops::dropout(&c.names, self.config.dropout)? } else { c.names.clone() };
+        let text = self.text_embedding.forward(&names)?.unsqueeze(1)?; // (B, 1, J, D)
+        // positional encoding: token 0 (rest pose) at 0, frame f at f + 1 + crop_start (per sample)
+        let mut pe = Vec::with_capacity(b);
+        for s in 0..b {
+            let off = c.crop_start.get(s).copied().unwrap_or(0) as f32;
+            let pos: Vec<f32> = (0..=nf).map(|t| if t == 0 { 0.0 } else { t as f32 + off }).collect();
+            pe.push(sinusoidal_embedding(&pos, d, x.device())?);
+        }
+        let pe = Tensor::stack(&pe, 0)?.unsqueeze(2)?; // (B, T, 1, D)
+        let _ = nj;
+        tokens.broadcast_add(&text)?.broadcast_add(&pe)
+    }
+
+    /// Additive masks: spatial `(B, 1, 1, J, J)` (padding joints as keys) and temporal `(B, 1, T, T)`
+    /// (window, rest-pose token, padding frames).
+    pub fn masks(&self, c: &Conditions, nj: usize, nf: usize, device: &Device) -> Result<(Tensor, Tensor)> {
+        let b = c.n_joints.len();
+        let t = nf + 1;
+        let neg = -1e9f32;
+        let mut sp = vec![0f32; b * nj * nj];
+        for (s, &n) in c.n_joints.iter().enumerate() {
+            for i in 0..nj {
+                for j in 0..nj {
+                    if !(i < n && j < n) {
+                        sp[(s * nj + i) * nj + j] = neg;
+                    }
+                }
+            }
+        }
+        let half = (self.config.temporal_window - 1) / 2;
+        let mut tm = vec![neg; b * t * t];
+        for (s, &len) in c.lengths.iter().enumerate() {
+            let valid = len + 1; // tokens 0..=len
+            for i in 0..valid.min(t) {
+                let row = &mut tm[(s * t + i) * t..(s * t + i + 1) * t];
+                row[0] = 0.0;
+                let lo = i.saturating_sub(half);
+                let hi = (i + half + 2).min(valid).min(t);
+                for v in row.iter_mut().take(hi).skip(lo) {
+                    *v = 0.0;
+                }
+            }
+        }
+        Ok((Tensor::from_vec(sp, (b, 1, 1, nj, nj), device)?, Tensor::from_vec(tm, (b, 1, t, t), device)?))
+    }
+
+    /// Topology bias tables: one-hot `(B, J, 12, J)` of [distance (d_max+1) | relation (6)] per (i, j)
+    /// pair, laid out so that `coef (B, J_i, T*H, 12) @ onehot` gives the biases.
+    fn topology_onehot(&self, c: &Conditions) -> Result<Tensor> {
+        let nd = self.config.d_max + 1;
+        let nr = self.config.num_relations;
+        let dist = c.graph_dist.clamp(0u32, self.config.d_max as u32)?;
+        let d1 = one_hot(&dist, nd)?; // (B, J, J, nd)
+        let r1 = one_hot(&c.relations, nr)?;
+        Tensor::cat(&[d1, r1], D::Minus1)?.transpose(2, 3)?.contiguous() // (B, J_i, nd+nr, J_j)
+    }
+
+    /// Predict x0 from the noisy motion `x: (B, F, J, 13)` at `timesteps: (B,)`.
+    pub fn forward(&self, x: &Tensor, timesteps: &[u32], c: &Conditions, train: bool, keep_layers: bool) -> Result<Output> {
+        let (_b, nf, nj, _) = x.dims4()?;
+        let dev = x.device();
+        let d = self.config.latent_dim;
+        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let t_emb = sinusoidal_embedding(&ts, d, dev)?; // (B, D)
+        let tokens = self.input_tokens(x, c, train)?;
+        let (spatial_mask, temporal_mask) = self.masks(c, nj, nf, dev)?;
+        let onehot = self.topology_onehot(c)?;
+        let emb = TopologyEmbeddings { dist_q: &self.topology_query, dist_k: &self.topology_key, rel_q: &self.edge_query, rel_k: &self.edge_key, onehot: &onehot };
+        let mut h = tokens.clone();
+        let mut outs = Vec::new();
+        for layer in &self.layers {
+            h = layer.forward(&h, &t_emb, &emb, &spatial_mask, &temporal_mask, train)?;
+            if keep_layers {
+                outs.push(h.clone());
+            }
+        }
+        let y = Self::split_linear(&h, &self.root_out, &self.joint_out)?;
+        let x0 = y.narrow(1, 1, nf)?;
+        Ok(Output { x0, layers: outs, input: keep_layers.then_some(tokens) })
+    }
+
+    /// Load weights (official key names) into a model built on `varmap`.
+    pub fn load_weights(varmap: &mut candle_nn::VarMap, path: &std::path::Path) -> AResult<()> {
+        varmap.load(path).map_err(|e| Error::file(path, format!("cannot load model weights: {e}")))
+    }
+}
+
+/// The shared topology embedding tables of the skeletal attention, and the one-hot pair table.
+pub struct TopologyEmbeddings<'a> {
+    pub dist_q: &'a Tensor,
+    pub dist_k: &'a Tensor,
+    pub rel_q: &'a Tensor,
+    pub rel_k: &'a Tensor,
+    pub onehot: &'a Tensor,
+}
+
+/// One-hot of u32 codes along a new last axis, f32.
+pub fn one_hot(codes: &Tensor, n: usize) -> Result<Tensor> {
+    let classes = Tensor::arange(0u32, n as u32, codes.device())?;
+    let mut shape = codes.dims().to_vec();
+    shape.push(1);
+    codes.reshape(shape)?.broadcast_eq(&classes)?.to_dtype(DType::F32)
+}
