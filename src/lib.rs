@@ -7,6 +7,7 @@
 pub mod augment;
 pub mod bvh;
 pub mod dataset;
+pub mod diffusion;
 pub mod error;
 pub mod io;
 pub mod math;

@@ -1,0 +1,126 @@
+//! Gaussian diffusion as the reference configures it (`anytop-reference.md` §4): cosine schedule, T = 100,
+//! the network predicts x0, fixed-small (posterior) variance, ancestral DDPM sampling; plus a respaced
+//! sampler with fewer steps (a documented deviation from the paper, for speed), and the training losses.
+
+mod loss;
+
+pub use loss::{geodesic_loss, masked_mse, valid_mask, LossTerms};
+
+use candle_core::{Result, Tensor};
+
+/// The noise schedule and the derived posterior coefficients, in f64.
+#[derive(Clone, Debug)]
+pub struct Diffusion {
+    /// Model timestep of each step of this process (identity for the full 100-step process).
+    pub timestep_map: Vec<u32>,
+    pub betas: Vec<f64>,
+    pub alphas_cumprod: Vec<f64>,
+    pub alphas_cumprod_prev: Vec<f64>,
+    pub sqrt_alphas_cumprod: Vec<f64>,
+    pub sqrt_one_minus_alphas_cumprod: Vec<f64>,
+    pub posterior_variance: Vec<f64>,
+    pub posterior_log_variance_clipped: Vec<f64>,
+    pub posterior_mean_coef1: Vec<f64>,
+    pub posterior_mean_coef2: Vec<f64>,
+}
+
+/// `alpha_bar(t) = cos(((t + 0.008) / 1.008) * pi / 2)^2`, betas clipped at 0.999.
+pub fn cosine_betas(steps: usize) -> Vec<f64> {
+    let ab = |t: f64| (((t + 0.008) / 1.008) * std::f64::consts::FRAC_PI_2).cos().powi(2);
+    (0..steps).map(|i| (1.0 - ab((i + 1) as f64 / steps as f64) / ab(i as f64 / steps as f64)).min(0.999)).collect()
+}
+
+impl Diffusion {
+    /// The paper's process: cosine schedule with `steps` (100) steps.
+    pub fn cosine(steps: usize) -> Self {
+        Self::from_betas(cosine_betas(steps), (0..steps as u32).collect())
+    }
+
+    /// A respaced process using only `num_steps` of the base schedule's timesteps, evenly spaced (the
+    /// guided-diffusion `space_timesteps` rule); the model is still called with the original timesteps.
+    pub fn respaced(base_steps: usize, num_steps: usize) -> Self {
+        let base = Self::cosine(base_steps);
+        if num_steps >= base_steps {
+            return base;
+        }
+        let n = num_steps.max(1);
+        let keep: Vec<usize> = if n == 1 {
+            vec![base_steps - 1]
+        } else {
+            let frac = (base_steps - 1) as f64 / (n - 1) as f64;
+            (0..n).map(|i| (i as f64 * frac).round() as usize).collect()
+        };
+        let mut last = 1.0;
+        let mut betas = Vec::new();
+        for &k in &keep {
+            let ac = base.alphas_cumprod[k];
+            betas.push(1.0 - ac / last);
+            last = ac;
+        }
+        Self::from_betas(betas, keep.iter().map(|&k| k as u32).collect())
+    }
+
+    fn from_betas(betas: Vec<f64>, timestep_map: Vec<u32>) -> Self {
+        let n = betas.len();
+        let mut ac = Vec::with_capacity(n);
+        let mut prod = 1.0;
+        for b in &betas {
+            prod *= 1.0 - b;
+            ac.push(prod);
+        }
+        let mut acp = vec![1.0];
+        acp.extend_from_slice(&ac[..n - 1]);
+        let pv: Vec<f64> = (0..n).map(|i| betas[i] * (1.0 - acp[i]) / (1.0 - ac[i])).collect();
+        let mut plv = Vec::with_capacity(n);
+        for i in 0..n {
+            plv.push(if i == 0 { pv.get(1).copied().unwrap_or(pv[0]).ln() } else { pv[i].ln() });
+        }
+        Diffusion {
+            timestep_map,
+            sqrt_alphas_cumprod: ac.iter().map(|v| v.sqrt()).collect(),
+            sqrt_one_minus_alphas_cumprod: ac.iter().map(|v| (1.0 - v).sqrt()).collect(),
+            posterior_mean_coef1: (0..n).map(|i| betas[i] * acp[i].sqrt() / (1.0 - ac[i])).collect(),
+            posterior_mean_coef2: (0..n).map(|i| (1.0 - acp[i]) * (1.0 - betas[i]).sqrt() / (1.0 - ac[i])).collect(),
+            posterior_variance: pv,
+            posterior_log_variance_clipped: plv,
+            alphas_cumprod_prev: acp,
+            alphas_cumprod: ac,
+            betas,
+        }
+    }
+
+    pub fn num_steps(&self) -> usize {
+        self.betas.len()
+    }
+
+    /// Per-sample scalars broadcast over `(B, ...)`.
+    fn per_sample(v: &[f64], t: &[usize], like: &Tensor) -> Result<Tensor> {
+        let vals: Vec<f32> = t.iter().map(|&i| v[i] as f32).collect();
+        let mut shape = vec![1usize; like.rank()];
+        shape[0] = t.len();
+        Tensor::from_vec(vals, shape, like.device())
+    }
+
+    /// `x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps` (`t` = step indices of this process).
+    pub fn q_sample(&self, x0: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
+        let a = Self::per_sample(&self.sqrt_alphas_cumprod, t, x0)?;
+        let b = Self::per_sample(&self.sqrt_one_minus_alphas_cumprod, t, x0)?;
+        x0.broadcast_mul(&a)? + noise.broadcast_mul(&b)?
+    }
+
+    /// Posterior `q(x_{t-1} | x_t, x0)`: mean, and the per-sample log variance (fixed small).
+    pub fn posterior(&self, x0: &Tensor, x_t: &Tensor, t: &[usize]) -> Result<(Tensor, Vec<f64>)> {
+        let c1 = Self::per_sample(&self.posterior_mean_coef1, t, x0)?;
+        let c2 = Self::per_sample(&self.posterior_mean_coef2, t, x0)?;
+        let mean = (x0.broadcast_mul(&c1)? + x_t.broadcast_mul(&c2)?)?;
+        Ok((mean, t.iter().map(|&i| self.posterior_log_variance_clipped[i]).collect()))
+    }
+
+    /// One ancestral step: `x_{t-1} = mean + 1[t>0] exp(logvar/2) z`.
+    pub fn p_sample(&self, x0: &Tensor, x_t: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
+        let (mean, logvar) = self.posterior(x0, x_t, t)?;
+        let sd: Vec<f64> = t.iter().zip(&logvar).map(|(&i, lv)| if i > 0 { (0.5 * lv).exp() } else { 0.0 }).collect();
+        let s = Self::per_sample(&sd, &(0..t.len()).collect::<Vec<_>>(), x0)?;
+        mean + noise.broadcast_mul(&s)?
+    }
+}

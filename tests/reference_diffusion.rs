@@ -1,0 +1,101 @@
+//! Diffusion schedule, posterior, ancestral step and losses against `../shared/reference/model`.
+
+mod common;
+use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
+use candle_core::{Device, Tensor};
+use std::path::Path;
+
+fn t4(p: &Path, nj: usize) -> Tensor {
+    let a = anytop::io::read_npy_f32(p).unwrap();
+    let s = a.shape().to_vec();
+    let t = Tensor::from_vec(a.iter().copied().collect::<Vec<f32>>(), s, &Device::Cpu).unwrap();
+    t.narrow(1, 0, nj).unwrap().permute((0, 3, 1, 2)).unwrap().contiguous().unwrap() // (B, F, J, 13)
+}
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap()
+}
+
+#[test]
+fn schedule_arrays_match() {
+    let Some(shared) = common::shared() else { return };
+    let d = shared.join("reference/model/diffusion");
+    let ours = Diffusion::cosine(100);
+    for (name, v) in [
+        ("betas", &ours.betas),
+        ("alphas_cumprod", &ours.alphas_cumprod),
+        ("alphas_cumprod_prev", &ours.alphas_cumprod_prev),
+        ("sqrt_alphas_cumprod", &ours.sqrt_alphas_cumprod),
+        ("sqrt_one_minus_alphas_cumprod", &ours.sqrt_one_minus_alphas_cumprod),
+        ("posterior_variance", &ours.posterior_variance),
+        ("posterior_log_variance_clipped", &ours.posterior_log_variance_clipped),
+        ("posterior_mean_coef1", &ours.posterior_mean_coef1),
+        ("posterior_mean_coef2", &ours.posterior_mean_coef2),
+    ] {
+        let gold = common::npy_f64(&d.join(format!("{name}.npy")));
+        let worst = v.iter().zip(&gold).map(|(a, b)| ((a - b) / b.abs().max(1e-12)).abs()).fold(0f64, f64::max);
+        assert!(worst < 1e-9, "{name}: rel diff {worst}");
+    }
+}
+
+#[test]
+fn posterior_and_p_sample_match() {
+    let Some(shared) = common::shared() else { return };
+    let r = shared.join("reference/model");
+    let diff = Diffusion::cosine(100);
+    let x0 = t4(&r.join("caseA/x0_pred.npy"), 143);
+    let xt = t4(&r.join("caseA/x_t.npy"), 143);
+    let t = [5usize, 73];
+    let (mean, logvar) = diff.posterior(&x0, &xt, &t).unwrap();
+    let e = max_abs(&mean, &t4(&r.join("diffusion/pmv_caseA_mean.npy"), 143));
+    assert!(e < 1e-5, "posterior mean {e}");
+    let gl = common::npy_f32(&r.join("diffusion/pmv_caseA_log_variance_per_sample.npy"));
+    for (a, b) in logvar.iter().zip(&gl) {
+        assert!((*a as f32 - b).abs() < 1e-5);
+    }
+    let noise = t4(&r.join("diffusion/p_sample_caseA_noise.npy"), 143);
+    let s = diff.p_sample(&x0, &xt, &t, &noise).unwrap();
+    let e = max_abs(&s, &t4(&r.join("diffusion/p_sample_caseA_sample.npy"), 143));
+    assert!(e < 1e-5, "p_sample {e}");
+}
+
+#[test]
+fn losses_match() {
+    let Some(shared) = common::shared() else { return };
+    let r = shared.join("reference/model");
+    let nj = 40;
+    let diff = Diffusion::cosine(100);
+    let x0 = t4(&r.join("loss/x0.npy"), nj);
+    let noise = t4(&r.join("loss/noise.npy"), nj);
+    let xt = diff.q_sample(&x0, &[5, 73], &noise).unwrap();
+    let e = max_abs(&xt, &t4(&r.join("loss/x_t_q_sample.npy"), nj));
+    assert!(e < 1e-5, "q_sample {e}");
+    let pred = t4(&r.join("loss/model_out.npy"), nj);
+    let mask = valid_mask(2, 40, nj, &[40, 40], &[nj, nj], &Device::Cpu).unwrap();
+    let mse: Vec<f32> = masked_mse(&x0, &pred, &mask, &[40, 40], &[nj, nj]).unwrap().to_vec1().unwrap();
+    let ld = |name: &str| {
+        let a = anytop::io::read_npy_f32(&r.join(name)).unwrap();
+        let s = a.shape().to_vec();
+        Tensor::from_vec(a.iter().copied().collect::<Vec<f32>>(), s, &Device::Cpu).unwrap().narrow(1, 0, nj).unwrap().unsqueeze(1).unwrap()
+    };
+    let geo: Vec<f32> = geodesic_loss(&x0, &pred, &ld("caseA/y_mean.npy"), &ld("loss/y_std.npy"), &mask, &[40, 40], &[nj, nj]).unwrap().to_vec1().unwrap();
+    for (ours, gold) in mse.iter().zip([5.810197353363037f32, 2.4332027435302734]) {
+        assert!((ours - gold).abs() / gold < 1e-4, "l_simple {ours} vs {gold}");
+    }
+    for (ours, gold) in geo.iter().zip([0.35766080021858215f32, 0.47976890206336975]) {
+        assert!((ours - gold).abs() / gold < 1e-4, "geodesic {ours} vs {gold}");
+    }
+}
+
+#[test]
+fn respaced_process_is_consistent() {
+    let full = Diffusion::cosine(100);
+    let r = Diffusion::respaced(100, 25);
+    assert_eq!(r.num_steps(), 25);
+    assert_eq!((r.timestep_map[0], r.timestep_map[24]), (0, 99));
+    // alphas_cumprod of the kept steps are the base ones
+    for (i, &k) in r.timestep_map.iter().enumerate() {
+        assert!((r.alphas_cumprod[i] - full.alphas_cumprod[k as usize]).abs() < 1e-12);
+    }
+    assert!(Diffusion::respaced(100, 100).betas == full.betas);
+}
