@@ -1,6 +1,9 @@
 //! `make bench`: timings of the foundation's hot paths, printed next to the official implementation's
 //! numbers measured on this machine kind (`../shared/reference/README.md`). Ratios, not absolute claims.
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use anytop::dataset::{preprocess, PreprocessOptions, Recipe};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -53,6 +56,10 @@ fn bvh_files(dir: &Path) -> Vec<PathBuf> {
 }
 
 fn main() {
+    unsafe { libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1) };
+    if std::env::args().nth(1).as_deref() == Some("model") {
+        return model_bench();
+    }
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
     let tmp = std::env::temp_dir().join(format!("anytop-bench-{}", std::process::id()));
     println!("threads: {}", rayon::current_num_threads());
@@ -138,4 +145,48 @@ fn main() {
         row("preprocess the generated corpus (8 files)", t, None);
     }
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// Training step and sampling timings (chicken-sized batches), run with `bench model`.
+pub fn model_bench() {
+    use anytop::candle_core::{Device, Tensor};
+    use anytop::model::{Conditions, Dropper};
+    let dev = Device::Cpu;
+    let (mcfg, _) = anytop::train::preset("paper", 384).unwrap();
+    let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
+    let diff = anytop::diffusion::Diffusion::cosine(100);
+    let (b, f, j) = (16usize, 40usize, 40usize);
+    let parents: Vec<i64> = (0..j as i64).map(|k| if k == 0 { -1 } else { (k - 1) / 2 }).collect();
+    let topo = anytop::augment::topology(&parents, 5);
+    let cond = |b: usize, f: usize| Conditions {
+        tpos: Tensor::zeros((b, j, 13), anytop::candle_core::DType::F32, &dev).unwrap(),
+        names: Tensor::zeros((b, j, 384), anytop::candle_core::DType::F32, &dev).unwrap(),
+        graph_dist: Tensor::from_vec((0..b).flat_map(|_| topo.distances.iter().map(|&v| v as u32)).collect::<Vec<_>>(), (b, j, j), &dev).unwrap(),
+        relations: Tensor::from_vec((0..b).flat_map(|_| topo.relations.iter().map(|&v| v as u32)).collect::<Vec<_>>(), (b, j, j), &dev).unwrap(),
+        n_joints: vec![j; b],
+        lengths: vec![f; b],
+        crop_start: vec![0; b],
+    };
+    let c = cond(b, f);
+    let x0 = Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap();
+    let noise = Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap();
+    let batch = anytop::train::Batch { x0, cond: c, mean: Tensor::zeros((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap(), std: Tensor::ones((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap() };
+    let data = vm.data().lock().unwrap();
+    let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    drop(data);
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
+    let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
+    let drop = Dropper::new(1);
+    let step = time(3, || {
+        anytop::train::train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, 1.0, &drop).unwrap();
+    });
+    row("training step, paper sizes, B=16, 40 frames, 40 joints", step, Some(4.8));
+    let c1 = cond(1, 120);
+    let x = Tensor::randn(0f32, 1f32, (1, 120, j, 13), &dev).unwrap();
+    let fwd = time(3, || {
+        std::hint::black_box(model.forward(&x, &[50], &c1, None, false).unwrap());
+    });
+    row("one forward, 1 x 120 frames, 40 joints", fwd, Some(0.138));
+    row("  => a 100-step sample (100 forwards)", fwd * 100.0, Some(16.0));
 }

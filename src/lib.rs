@@ -13,10 +13,14 @@ pub mod io;
 pub mod math;
 pub mod model;
 pub mod motion;
+pub mod sample;
 pub mod skeleton;
 pub mod synth;
+pub mod text;
+pub mod train;
 
 pub use error::{Error, Result};
+pub use candle_core;
 
 /// Version of the feature layout written by `preprocess` (recorded in manifests and checkpoints).
 pub const FEATURE_LAYOUT_VERSION: u32 = 1;

@@ -64,7 +64,7 @@ fn case_a_x0_and_layers_match() {
     let dir = shared.join("reference/model/caseA");
     let (m, _vm) = model(&shared);
     let k = case(&dir, &dir, 40);
-    let out = m.forward(&k.x, &k.t, &k.c, false, true).unwrap();
+    let out = m.forward(&k.x, &k.t, &k.c, None, true).unwrap();
     let gold_in = tensor(&dir.join("input_process_out_sample0_validjoints.npy"));
     let e = rel_err(&out.input.unwrap().get(0).unwrap(), &gold_in);
     assert!(e < 1e-5, "input tokens rel err {e}");
@@ -88,13 +88,13 @@ fn case_b_lengths_and_crop_offsets() {
     assert_eq!(k.c.crop_start, vec![7, 23]);
     let gold = tensor(&dir.join("x0_pred.npy")).narrow(1, 0, 40).unwrap().permute((0, 3, 1, 2)).unwrap();
     // The reference encodes both samples with sample 0's crop offset (a bug). Sample 0 is unaffected:
-    let out = m.forward(&k.x, &k.t, &k.c, false, false).unwrap();
+    let out = m.forward(&k.x, &k.t, &k.c, None, false).unwrap();
     let e = rel_err(&out.x0.get(0).unwrap(), &gold.get(0).unwrap());
     assert!(e < 1e-4, "sample 0 rel err {e}");
     // Feeding sample 1 with offset 7 reproduces the reference's (buggy) output on its 33 valid frames ...
     let mut c = k.c.clone();
     c.crop_start = vec![7, 7];
-    let bug = m.forward(&k.x, &k.t, &c, false, false).unwrap();
+    let bug = m.forward(&k.x, &k.t, &c, None, false).unwrap();
     let valid = |t: &Tensor| t.get(1).unwrap().narrow(0, 0, 33).unwrap();
     let e = rel_err(&valid(&bug.x0), &valid(&gold));
     assert!(e < 1e-4, "sample 1 with the reference's offset: rel err {e}");

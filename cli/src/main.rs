@@ -1,5 +1,8 @@
 //! The `anytop` command line: parses arguments and calls the library.
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -17,6 +20,10 @@ enum Command {
     Preprocess(PreprocessArgs),
     /// Joint removal / insertion variants of a processed dataset.
     Augment(AugmentArgs),
+    /// Train the denoiser on a processed dataset.
+    Train(TrainArgs),
+    /// Generate motion for a skeleton (trained on, or any BVH rig) and write .npy + .bvh.
+    Sample(SampleArgs),
     /// Write a small generated BVH corpus (two rigs, four clips each) for demos and tests.
     Synth {
         /// Output folder.
@@ -57,6 +64,77 @@ struct PreprocessArgs {
 }
 
 #[derive(clap::Args)]
+struct TrainArgs {
+    /// Processed dataset (from `anytop preprocess`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Run directory (checkpoints, config, log).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Model and schedule sizes: paper, cpu-small or tiny.
+    #[arg(long, default_value = "cpu-small")]
+    preset: String,
+    /// Total optimisation steps (default: the preset's).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Batch size (default: the preset's).
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Random seed (default 10, as the reference).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Save a checkpoint every N steps (default: the preset's).
+    #[arg(long)]
+    save_every: Option<u64>,
+    /// Joint-name encoder: hash-ngram[:DIM].
+    #[arg(long, default_value = "hash-ngram")]
+    text_encoder: String,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Run on the first CUDA GPU (needs a build with `--features cuda`).
+    #[arg(long)]
+    cuda: bool,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct SampleArgs {
+    /// Run directory written by `anytop train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// A skeleton of the checkpoint (by name) or a BVH file of any rig.
+    #[arg(long)]
+    skeleton: String,
+    /// Frames per sample.
+    #[arg(long, default_value_t = 120)]
+    frames: usize,
+    /// Number of samples (generated in one batch).
+    #[arg(long, default_value_t = 3)]
+    num: usize,
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
+    /// Denoising steps: fewer than the checkpoint's 100 uses a respaced schedule (faster; not the paper's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Output folder.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Normalisation statistics of this checkpoint skeleton (for a rig given only as a rest pose).
+    #[arg(long)]
+    stats_from: Option<String>,
+    /// Face joints of a BVH rig: RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER (default: by name).
+    #[arg(long, num_args = 4)]
+    face_joints: Option<Vec<String>>,
+    #[arg(long)]
+    cuda: bool,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
 struct AugmentArgs {
     /// Processed dataset to augment.
     #[arg(long)]
@@ -76,11 +154,16 @@ struct AugmentArgs {
 }
 
 fn main() {
+    // keep freed memory instead of returning it to the OS: big tensors are reallocated every step,
+    // and fresh pages cost more than the arithmetic (rust-stack.md)
+    unsafe { libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1) };
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Preprocess(a) => preprocess(a),
         Command::Augment(a) => augment(a),
         Command::Synth { out } => synth(out),
+        Command::Train(a) => train(a),
+        Command::Sample(a) => sample(a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
@@ -134,5 +217,65 @@ fn augment(a: AugmentArgs) -> Result<()> {
 fn synth(out: PathBuf) -> Result<()> {
     let files = anytop::synth::write_corpus(&out)?;
     println!("{} generated BVH files in {}", files.len(), out.display());
+    Ok(())
+}
+
+fn device(cuda: bool) -> Result<anytop::candle_core::Device> {
+    if cuda {
+        anytop::candle_core::Device::new_cuda(0).context("no CUDA device (build with `--features cuda` on a machine with a GPU)")
+    } else {
+        Ok(anytop::candle_core::Device::Cpu)
+    }
+}
+
+fn train(a: TrainArgs) -> Result<()> {
+    let opts = anytop::train::TrainOptions {
+        data: a.data,
+        out: a.out.clone(),
+        preset: a.preset,
+        steps: a.steps,
+        batch_size: a.batch_size,
+        seed: a.seed,
+        save_every: a.save_every,
+        text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
+        resume: a.resume,
+        progress: !a.quiet,
+        device: device(a.cuda)?,
+    };
+    let r = anytop::train::train(&opts).context("train failed")?;
+    println!(
+        "{} at step {}: loss {:.4} -> {:.4}, {:.2} steps/s; run in {}",
+        if r.interrupted { "interrupted (checkpoint saved; continue with --resume)" } else { "done" },
+        r.step,
+        r.first_loss,
+        r.last_loss,
+        r.steps_per_second,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn sample(a: SampleArgs) -> Result<()> {
+    let opts = anytop::sample::SampleOptions {
+        model: a.model,
+        skeleton: a.skeleton,
+        frames: a.frames,
+        num: a.num,
+        seed: a.seed,
+        steps: a.steps,
+        out: a.out.clone(),
+        stats_from: a.stats_from,
+        face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
+        progress: !a.quiet,
+        device: device(a.cuda)?,
+    };
+    let r = anytop::sample::sample(&opts).context("sample failed")?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!("statistics: {}", r.stats_source);
+    for f in &r.files {
+        println!("{}", f.display());
+    }
     Ok(())
 }

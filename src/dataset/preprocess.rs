@@ -33,6 +33,9 @@ pub struct PreprocessOptions {
     pub name: Option<String>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Accept a skeleton with no motion besides its rest pose (used by `sample` on a rest-pose-only BVH);
+    /// its statistics are then those of the rest pose alone (zero variance).
+    pub allow_no_motion: bool,
 }
 
 impl PreprocessOptions {
@@ -235,11 +238,18 @@ fn choose_rest(files: &[PathBuf], explicit: Option<&Path>, recipe: &SkeletonReci
     (!files.is_empty()).then_some((0, "first-file", true))
 }
 
-struct Processed {
-    cond: SkeletonCond,
-    entry: SkeletonEntry,
-    clips: Vec<Array3<f32>>,
-    warnings: Vec<String>,
+/// One processed skeleton, in memory.
+pub struct Processed {
+    pub cond: SkeletonCond,
+    pub entry: SkeletonEntry,
+    pub clips: Vec<Array3<f32>>,
+    pub warnings: Vec<String>,
+}
+
+/// Process the BVH files of one skeleton named `name` without writing anything (`sample` on an unseen rig).
+pub fn process_files(name: &str, files: &[PathBuf], opts: &PreprocessOptions) -> Result<Processed> {
+    let bar = ProgressBar::hidden();
+    process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, &bar)
 }
 
 fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &ProgressBar) -> Result<Processed> {
@@ -368,7 +378,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
             }
         }
     }
-    if jobs.is_empty() {
+    if jobs.is_empty() && !opts.allow_no_motion {
         return Err(Error::file(&files[ri], format!("skeleton '{}': no motion clips besides the rest pose", input.name)));
     }
     let feats: Vec<Vec<f64>> = jobs.par_iter().map(|(_, _, _, a)| process::clip_features(a, &rest, &face, &foot)).collect();
@@ -377,7 +387,10 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
             return Err(Error::file(&loaded[*i].path, "features contain NaN/inf (degenerate pose: coincident face joints or zero-length bones?)"));
         }
     }
-    let refs: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
+    let mut refs: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
+    if refs.is_empty() {
+        refs.push(&tpos);
+    }
     let stats = compute_stats(&refs, nj);
     if stats.zero_variance {
         warnings.push(format!("{}: its motions have zero variance (static): a model would only generate a static pose for it", input.name));

@@ -33,15 +33,42 @@ impl LayerNorm {
         })
     }
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)
+        super::ops::layer_norm(x, &self.weight, &self.bias, 1e-5)
     }
 }
 
-fn dropout(x: &Tensor, p: f32, train: bool) -> Result<Tensor> {
-    if train && p > 0.0 {
-        candle_nn::ops::dropout(x, p)
-    } else {
-        Ok(x.clone())
+/// Seeded dropout masks (candle's CPU RNG cannot be seeded, and exact `--resume` needs reproducible masks).
+pub struct Dropper(std::sync::Mutex<rand_chacha::ChaCha8Rng>);
+
+impl Dropper {
+    pub fn new(seed: u64) -> Self {
+        use rand::SeedableRng;
+        Dropper(std::sync::Mutex::new(rand_chacha::ChaCha8Rng::seed_from_u64(seed)))
+    }
+
+    pub fn apply(&self, x: &Tensor, p: f32) -> Result<Tensor> {
+        use rand::Rng;
+        let n = x.elem_count();
+        let scale = 1.0 / (1.0 - p);
+        let thr = (p as f64 * 4294967296.0) as u64;
+        let mut rng = self.0.lock().expect("dropout rng");
+        let mut mask = Vec::with_capacity(n + 1);
+        while mask.len() < n {
+            let r: u64 = rng.random();
+            mask.push(if (r & 0xffff_ffff) >= thr { scale } else { 0.0 });
+            mask.push(if (r >> 32) >= thr { scale } else { 0.0 });
+        }
+        mask.truncate(n);
+        drop(rng);
+        let m = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+        x * m
+    }
+}
+
+pub(crate) fn dropout(x: &Tensor, p: f32, drop: Option<&Dropper>) -> Result<Tensor> {
+    match drop {
+        Some(d) if p > 0.0 => d.apply(x, p),
+        _ => Ok(x.clone()),
     }
 }
 
@@ -81,7 +108,7 @@ impl SpatialAttention {
     }
 
     /// `x: (B, T, J, D)`, `mask: (B, 1, 1, J, J)` additive.
-    fn forward(&self, x: &Tensor, emb: &TopologyEmbeddings, mask: &Tensor, train: bool) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, emb: &TopologyEmbeddings, mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
         let (b, t, j, d) = x.dims4()?;
         let h = self.heads;
         let dh = d / h;
@@ -104,8 +131,8 @@ impl SpatialAttention {
         let c = c.reshape((b, t, h, j, nc))?.permute((0, 3, 1, 2, 4))?.contiguous()?.reshape((b, j, t * h, nc))?;
         let bias = c.matmul(emb.onehot)?.reshape((b, j, t, h, j))?.permute((0, 2, 3, 1, 4))?;
         let scores = ((scores.reshape((b, t, h, j, j))? + bias)? * (dh as f64).powf(-0.5))?.broadcast_add(mask)?;
-        let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let attn = dropout(&attn, self.dropout, train)?.reshape((b * t, h, j, j))?;
+        let attn = super::ops::softmax_last(&scores)?;
+        let attn = dropout(&attn, self.dropout, drop)?.reshape((b * t, h, j, j))?;
         let o = merge_heads(&attn.matmul(&v)?)?; // (BT, J, D)
         self.out.forward(&o)?.reshape((b, t, j, d))
     }
@@ -134,7 +161,7 @@ impl TemporalAttention {
     }
 
     /// `x: (B, T, J, D)`, `mask: (B, 1, T, T)` additive.
-    fn forward(&self, x: &Tensor, mask: &Tensor, train: bool) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
         let (b, t, j, d) = x.dims4()?;
         let h = self.heads;
         let dh = d / h;
@@ -144,8 +171,8 @@ impl TemporalAttention {
         let k = heads(&qkv.narrow(2, d, d)?, h)?;
         let v = heads(&qkv.narrow(2, 2 * d, d)?, h)?;
         let scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
-        let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let attn = dropout(&attn, self.dropout, train)?.reshape((b * j, h, t, t))?;
+        let attn = super::ops::softmax_last(&scores)?;
+        let attn = dropout(&attn, self.dropout, drop)?.reshape((b * j, h, t, t))?;
         let o = merge_heads(&attn.matmul(&v)?)?; // (BJ, T, D)
         self.out.forward(&o)?.reshape((b, j, t, d))?.transpose(1, 2)
     }
@@ -180,16 +207,16 @@ impl SttLayer {
         })
     }
 
-    pub fn forward(&self, x: &Tensor, t_emb: &Tensor, emb: &TopologyEmbeddings, sp_mask: &Tensor, tm_mask: &Tensor, train: bool) -> Result<Tensor> {
+    pub fn forward(&self, x: &Tensor, t_emb: &Tensor, emb: &TopologyEmbeddings, sp_mask: &Tensor, tm_mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
         let (b, _, _, d) = x.dims4()?;
         let te = self.embed_timesteps.forward(t_emb)?.reshape((b, 1, 1, d))?;
         let x = x.broadcast_add(&te)?;
-        let s = dropout(&self.spatial.forward(&x, emb, sp_mask, train)?, self.dropout, train)?;
+        let s = dropout(&self.spatial.forward(&x, emb, sp_mask, drop)?, self.dropout, drop)?;
         let x = self.norm1.forward(&(x + s)?)?;
-        let tt = dropout(&self.temporal.forward(&x, tm_mask, train)?, self.dropout, train)?;
+        let tt = dropout(&self.temporal.forward(&x, tm_mask, drop)?, self.dropout, drop)?;
         let x = self.norm2.forward(&(x + tt)?)?;
-        let ff = self.linear2.forward(&dropout(&self.linear1.forward(&x)?.gelu_erf()?, self.dropout, train)?)?;
-        let ff = dropout(&ff, self.dropout, train)?;
+        let ff = self.linear2.forward(&dropout(&self.linear1.forward(&x)?.apply(&super::ops::gelu)?, self.dropout, drop)?)?;
+        let ff = dropout(&ff, self.dropout, drop)?;
         self.norm3.forward(&(x + ff)?)
     }
 }

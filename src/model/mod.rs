@@ -8,8 +8,9 @@
 //! official PyTorch state-dict keys, so `anytop_init.safetensors` loads as it is.
 
 mod layers;
+pub mod ops;
 
-pub use layers::{sinusoidal_embedding, SttLayer};
+pub use layers::{sinusoidal_embedding, Dropper, SttLayer};
 
 use crate::error::{Error, Result as AResult};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
@@ -141,13 +142,13 @@ impl AnyTop {
     }
 
     /// Enriched input tokens `(B, F+1, J, D)`.
-    pub fn input_tokens(&self, x: &Tensor, c: &Conditions, train: bool) -> Result<Tensor> {
+    pub fn input_tokens(&self, x: &Tensor, c: &Conditions, drop: Option<&Dropper>) -> Result<Tensor> {
         let (b, nf, nj, _) = x.dims4()?;
         let d = self.config.latent_dim;
         let motion = Self::split_linear(x, &self.root_embedding, &self.joint_embedding)?;
         let rest = Self::split_linear(&c.tpos.unsqueeze(1)?, &self.tpos_root_embedding, &self.tpos_joint_embedding)?;
         let tokens = Tensor::cat(&[rest, motion], 1)?; // (B, T, J, D)
-        let names = if train { candle_nn::ops::dropout(&c.names, self.config.dropout)? } else { c.names.clone() };
+        let names = layers::dropout(&c.names, self.config.dropout, drop)?;
         let text = self.text_embedding.forward(&names)?.unsqueeze(1)?; // (B, 1, J, D)
         // positional encoding: token 0 (rest pose) at 0, frame f at f + 1 + crop_start (per sample)
         let mut pe = Vec::with_capacity(b);
@@ -206,20 +207,20 @@ impl AnyTop {
     }
 
     /// Predict x0 from the noisy motion `x: (B, F, J, 13)` at `timesteps: (B,)`.
-    pub fn forward(&self, x: &Tensor, timesteps: &[u32], c: &Conditions, train: bool, keep_layers: bool) -> Result<Output> {
+    pub fn forward(&self, x: &Tensor, timesteps: &[u32], c: &Conditions, drop: Option<&Dropper>, keep_layers: bool) -> Result<Output> {
         let (_b, nf, nj, _) = x.dims4()?;
         let dev = x.device();
         let d = self.config.latent_dim;
         let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
         let t_emb = sinusoidal_embedding(&ts, d, dev)?; // (B, D)
-        let tokens = self.input_tokens(x, c, train)?;
+        let tokens = self.input_tokens(x, c, drop)?;
         let (spatial_mask, temporal_mask) = self.masks(c, nj, nf, dev)?;
         let onehot = self.topology_onehot(c)?;
         let emb = TopologyEmbeddings { dist_q: &self.topology_query, dist_k: &self.topology_key, rel_q: &self.edge_query, rel_k: &self.edge_key, onehot: &onehot };
         let mut h = tokens.clone();
         let mut outs = Vec::new();
         for layer in &self.layers {
-            h = layer.forward(&h, &t_emb, &emb, &spatial_mask, &temporal_mask, train)?;
+            h = layer.forward(&h, &t_emb, &emb, &spatial_mask, &temporal_mask, drop)?;
             if keep_layers {
                 outs.push(h.clone());
             }

@@ -1,0 +1,236 @@
+//! `sample`: generate motion for a skeleton — one the model was trained on (by name) or any rig given as a
+//! BVH. Ancestral DDPM over the checkpoint's 100 steps (or a respaced schedule with `--steps`), all samples
+//! in one batch; writes de-normalised features (`.npy`, the format `eval` reads) and a BVH per sample with
+//! the skeleton's joint names, hierarchy and rest offsets, at the dataset's frame rate.
+//!
+//! Statistics for an unseen rig: from its own motion when the BVH has some; otherwise (a rest pose only,
+//! or a motion with zero variance — which would only ever give a static pose, the reference's issue #12) a
+//! documented prior: mean = the rest pose's features, std = the checkpoint's per-group std averaged over the
+//! training skeletons; or `--stats-from SKELETON` (copied per joint when the joint counts match, else its
+//! per-group stds).
+
+use crate::dataset::{PreprocessOptions, SkeletonCond};
+use crate::diffusion::Diffusion;
+use crate::error::{Error, Result};
+use crate::model::{AnyTop, Conditions};
+use crate::train::{build_model, name_embeddings, RunConfig};
+use candle_core::{Device, Tensor};
+use ndarray::{Array2, Array3};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use std::path::{Path, PathBuf};
+
+/// Options of `anytop sample`.
+#[derive(Clone, Debug)]
+pub struct SampleOptions {
+    pub model: PathBuf,
+    /// A skeleton name known to the checkpoint, or a BVH file.
+    pub skeleton: String,
+    pub frames: usize,
+    pub num: usize,
+    pub seed: u64,
+    /// Respaced sampling with this many steps (default: the full schedule).
+    pub steps: Option<usize>,
+    pub out: PathBuf,
+    pub stats_from: Option<String>,
+    pub face_joints: Option<[String; 4]>,
+    pub progress: bool,
+    pub device: Device,
+}
+
+/// A loaded checkpoint.
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub config: RunConfig,
+    pub model: AnyTop,
+    _varmap: candle_nn::VarMap,
+}
+
+impl Checkpoint {
+    pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint> {
+        let config = RunConfig::read(dir)?;
+        let (model, mut vm) = build_model(&config.model, device)?;
+        AnyTop::load_weights(&mut vm, &dir.join("model.safetensors"))?;
+        Ok(Checkpoint { dir: dir.to_path_buf(), config, model, _varmap: vm })
+    }
+
+    /// Conditions and name embeddings of a skeleton the checkpoint knows.
+    pub fn skeleton(&self, name: &str) -> Result<(SkeletonCond, Array2<f32>)> {
+        let dir = self.dir.join("skeletons").join(name);
+        let cond = SkeletonCond::read(&dir)?;
+        let p = dir.join("name_embeddings.npy");
+        let e = crate::io::read_npy_f32(&p)?;
+        crate::io::check_shape(&p, e.shape(), &[Some(cond.num_joints()), Some(self.config.text_encoder.dim())], "name embeddings")?;
+        Ok((cond, e.into_dimensionality().expect("checked")))
+    }
+}
+
+/// A skeleton ready for generation.
+pub struct Target {
+    pub cond: SkeletonCond,
+    pub names: Array2<f32>,
+    /// How its statistics were obtained.
+    pub stats_source: String,
+    pub warnings: Vec<String>,
+}
+
+fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
+    let mut s = Array2::ones((nj, 13));
+    for j in 0..nj {
+        let off = if j == 0 { 0 } else { 3 };
+        for (g, (a, b)) in [(0usize, 3usize), (3, 9), (9, 12)].iter().enumerate() {
+            for c in *a..*b {
+                s[[j, c]] = p[off + g].max(1e-4);
+            }
+        }
+    }
+    s
+}
+
+/// Resolve `--skeleton`: a known name, or a BVH processed on the fly.
+pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
+    let path = Path::new(&opts.skeleton);
+    let (mut cond, names, mut source, warnings) = if ck.config.skeletons.iter().any(|s| s == &opts.skeleton) {
+        let (c, n) = ck.skeleton(&opts.skeleton)?;
+        (c, n, "training data".to_string(), vec![])
+    } else if path.exists() {
+        let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+        po.face_joints = opts.face_joints.clone();
+        po.allow_no_motion = true;
+        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
+        let name = name.split("__").next().unwrap_or(&name).to_string();
+        let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
+        let names = name_embeddings(&p.cond, &ck.config.text_encoder);
+        (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings)
+    } else {
+        return Err(Error::invalid(format!(
+            "--skeleton '{}' is neither a skeleton of this checkpoint ({}) nor an existing BVH file",
+            opts.skeleton,
+            ck.config.skeletons.join(", ")
+        )));
+    };
+    let nj = cond.num_joints();
+    let static_stats = cond.std.iter().take(nj * 13).enumerate().filter(|(i, _)| i % 13 != 12).all(|(_, &s)| s < 1e-6);
+    if let Some(other) = &opts.stats_from {
+        let (oc, _) = ck.skeleton(other)?;
+        if oc.num_joints() == nj {
+            cond.mean = oc.mean.clone();
+            cond.std = oc.std.clone();
+            source = format!("copied from {other}");
+        } else {
+            let p = [0usize, 3, 9].iter().map(|&c| oc.std[[0, c]]).chain([0usize, 3, 9].iter().map(|&c| oc.std[[1.min(oc.num_joints() - 1), c]])).collect::<Vec<_>>();
+            cond.std = prior_std(nj, &[p[0], p[1], p[2], p[3], p[4], p[5]]);
+            cond.mean = cond.tpos_first_frame.clone();
+            source = format!("per-group std of {other}, rest-pose mean");
+        }
+    } else if static_stats {
+        cond.std = prior_std(nj, &ck.config.prior_std);
+        cond.mean = cond.tpos_first_frame.clone();
+        for j in 0..nj {
+            for c in 9..13 {
+                cond.mean[[j, c]] = 0.0;
+            }
+        }
+        source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
+    }
+    Ok(Target { cond, names, stats_source: source, warnings })
+}
+
+/// Result of one `sample` call.
+pub struct SampleReport {
+    pub files: Vec<PathBuf>,
+    pub stats_source: String,
+    pub warnings: Vec<String>,
+}
+
+/// Generate `(num, frames, J, 13)` de-normalised features for a target.
+pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("sampling failed: {e}"));
+    let c = &target.cond;
+    let nj = c.num_joints();
+    let diff = match steps {
+        Some(s) => Diffusion::respaced(ck.config.train.diffusion_steps, s),
+        None => Diffusion::cosine(ck.config.train.diffusion_steps),
+    };
+    let std1 = c.std.mapv(|s| s + 1e-6);
+    let tpos = ((&c.tpos_first_frame - &c.mean) / &std1).mapv(|v| if v.is_finite() { v } else { 0.0 });
+    let rep = |a: &Array2<f32>| -> Result<Tensor> {
+        let v: Vec<f32> = (0..num).flat_map(|_| a.iter().copied()).collect();
+        Tensor::from_vec(v, (num, a.nrows(), a.ncols()), device).map_err(ce)
+    };
+    let topo = crate::augment::topology(&c.parents, ck.config.model.d_max);
+    let pairs = |v: Vec<u32>| -> Result<Tensor> {
+        let all: Vec<u32> = (0..num).flat_map(|_| v.iter().copied()).collect();
+        Tensor::from_vec(all, (num, nj, nj), device).map_err(ce)
+    };
+    let cond = Conditions {
+        tpos: rep(&tpos)?,
+        names: rep(&target.names)?,
+        graph_dist: pairs(topo.distances.iter().map(|&d| d as u32).collect())?,
+        relations: pairs(topo.relations.iter().map(|&d| d as u32).collect())?,
+        n_joints: vec![nj; num],
+        lengths: vec![frames; num],
+        crop_start: vec![0; num],
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut randn = |n: usize| -> Result<Tensor> {
+        let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
+        Tensor::from_vec(v, (num, frames, nj, 13), device).map_err(ce)
+    };
+    let n = num * frames * nj * 13;
+    let mut x = randn(n)?;
+    let bar = if progress { indicatif::ProgressBar::new(diff.num_steps() as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("sample [{bar:30}] {pos}/{len} steps {elapsed} eta {eta}").unwrap().progress_chars("=> "));
+    for i in (0..diff.num_steps()).rev() {
+        let t = vec![i; num];
+        let ts = vec![diff.timestep_map[i]; num];
+        let out = ck.model.forward(&x, &ts, &cond, None, false).map_err(ce)?;
+        let z = randn(n)?;
+        x = diff.p_sample(&out.x0, &x, &t, &z).map_err(ce)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let v: Vec<f32> = x.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    let mut outs = Vec::new();
+    for s in 0..num {
+        let mut a = Array3::from_shape_vec((frames, nj, 13), v[s * frames * nj * 13..(s + 1) * frames * nj * 13].to_vec()).expect("shape");
+        for f in 0..frames {
+            for j in 0..nj {
+                for k in 0..13 {
+                    a[[f, j, k]] = a[[f, j, k]] * std1[[j, k]] + c.mean[[j, k]];
+                }
+            }
+        }
+        outs.push(a);
+    }
+    Ok(outs)
+}
+
+/// `anytop sample`: generate and write `.npy` + `.bvh` per sample.
+pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
+    if opts.frames < 2 || opts.num == 0 {
+        return Err(Error::invalid("--frames must be at least 2 and --num at least 1"));
+    }
+    let ck = Checkpoint::load(&opts.model, &opts.device)?;
+    let target = resolve_target(&ck, opts)?;
+    let clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+    let c = &target.cond;
+    // f32 data written with f32 precision (shortest decimal of the f32), still read back exactly
+    let clean = |v: f32| -> f64 { v.to_string().parse().unwrap_or(v as f64) };
+    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [clean(r[0]), clean(r[1]), clean(r[2])]).collect();
+    let mut files = Vec::new();
+    for (k, clip) in clips.iter().enumerate() {
+        let stem = format!("{}_sample{:02}", c.name, k);
+        let npy = opts.out.join(format!("{stem}.npy"));
+        crate::io::write_npy(&npy, clip)?;
+        let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+        let mut bvh = crate::motion::recover::bvh_from_features(&feats, &c.joint_names, &c.parents, &offsets, 1.0 / ck.config.fps)?;
+        bvh.motion.iter_mut().for_each(|v| *v = clean(*v as f32));
+        let path = opts.out.join(format!("{stem}.bvh"));
+        crate::bvh::write_bvh(&bvh, &path)?;
+        files.push(npy);
+        files.push(path);
+    }
+    Ok(SampleReport { files, stats_source: target.stats_source, warnings: target.warnings })
+}

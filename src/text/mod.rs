@@ -1,0 +1,99 @@
+//! Joint-name encoders: cleaned joint names (`skeleton::clean_joint_name`) → fixed-size embeddings that
+//! condition the model. The encoder is chosen at training time and recorded in the checkpoint, so `sample`
+//! on an unseen skeleton embeds its names the same way.
+//!
+//! Built in: `hash-ngram` — a weight-free encoder (signed feature hashing of word unigrams and character
+//! trigrams, L2-normalised). It needs no download, so it works offline and in tests; names that share words
+//! or spelling ("Left Thigh" / "Right Thigh", "Toe" / "Toe Nub") get similar vectors.
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+/// Which encoder, as recorded in checkpoints.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum TextEncoder {
+    /// Feature hashing of word unigrams and character trigrams into `dim` signed buckets.
+    HashNgram { dim: usize },
+}
+
+impl TextEncoder {
+    pub fn dim(&self) -> usize {
+        match self {
+            TextEncoder::HashNgram { dim } => *dim,
+        }
+    }
+
+    /// Parse a CLI name: `hash-ngram` (384 dims) or `hash-ngram:DIM`.
+    pub fn parse(s: &str) -> Result<TextEncoder> {
+        let (name, arg) = s.split_once(':').unwrap_or((s, ""));
+        match name {
+            "hash-ngram" | "hash" => {
+                let dim = if arg.is_empty() { 384 } else { arg.parse().map_err(|_| Error::invalid(format!("bad encoder dimension '{arg}'")))? };
+                Ok(TextEncoder::HashNgram { dim })
+            }
+            other => Err(Error::invalid(format!(
+                "unknown text encoder '{other}' (available: hash-ngram[:DIM]; minilm and t5 need their weights, see docs)"
+            ))),
+        }
+    }
+
+    /// Embed each text; empty texts give a zero vector (as the reference's T5 conditioner does).
+    pub fn encode(&self, texts: &[String]) -> Vec<Vec<f32>> {
+        match self {
+            TextEncoder::HashNgram { dim } => texts.iter().map(|t| hash_ngram(t, *dim)).collect(),
+        }
+    }
+}
+
+fn fnv1a(bytes: &[u8], seed: u64) -> u64 {
+    let mut h = 0xcbf29ce484222325u64 ^ seed.wrapping_mul(0x100000001b3);
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}
+
+fn hash_ngram(text: &str, dim: usize) -> Vec<f32> {
+    let mut v = vec![0f32; dim];
+    let lower = text.to_lowercase();
+    for word in lower.split_whitespace() {
+        let mut add = |feat: &[u8], weight: f32| {
+            let h = fnv1a(feat, 17);
+            let sign = if fnv1a(feat, 91) & 1 == 0 { 1.0 } else { -1.0 };
+            v[(h % dim as u64) as usize] += sign * weight;
+        };
+        add(word.as_bytes(), 2.0);
+        let padded: Vec<u8> = format!("<{word}>").into_bytes();
+        for w in padded.windows(3) {
+            add(w, 1.0);
+        }
+    }
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if n > 0.0 {
+        v.iter_mut().for_each(|x| *x /= n);
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cos(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| x * y).sum()
+    }
+
+    #[test]
+    fn similar_names_are_close() {
+        let e = TextEncoder::parse("hash-ngram").unwrap();
+        let v = e.encode(&["Left Thigh".into(), "Right Thigh".into(), "Head".into(), "".into()]);
+        assert_eq!(v[0].len(), 384);
+        assert!(cos(&v[0], &v[1]) > 0.3, "{}", cos(&v[0], &v[1]));
+        assert!(cos(&v[0], &v[2]).abs() < cos(&v[0], &v[1]));
+        assert!(v[3].iter().all(|&x| x == 0.0));
+        assert!((cos(&v[2], &v[2]) - 1.0).abs() < 1e-5);
+        assert!(TextEncoder::parse("bert").is_err());
+    }
+}

@@ -1,0 +1,439 @@
+//! `train`: fit the denoiser on a processed dataset (`anytop-reference.md` §4.2–4.3): balanced sampler,
+//! 40-frame crops, online augmentation, x0 loss (masked MSE + geodesic), AdamW with step decay.
+//!
+//! A run directory holds everything `sample` needs (see `docs/formats.md`): `config.json`,
+//! `model.safetensors`, `optimizer.safetensors`, `state.json`, the skeletons' conditions and name embeddings,
+//! and `train.jsonl`. Every step draws its randomness from `(seed, step)`, so `--resume` continues the exact
+//! same run. Ctrl-C saves a checkpoint before exiting.
+
+mod batch;
+mod optim;
+
+pub use batch::{collate, draw, Batch, SkeletonData};
+pub use optim::AdamW;
+
+use crate::dataset::{Dataset, SkeletonCond};
+use crate::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
+use crate::error::{Error, Result};
+use crate::model::{AnyTop, Dropper, ModelConfig};
+use crate::text::TextEncoder;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use ndarray::Array2;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Training hyper-parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub preset: String,
+    pub batch_size: usize,
+    pub crop_frames: usize,
+    pub steps: u64,
+    pub lr: f64,
+    /// The learning rate is multiplied by `lr_decay` every `lr_decay_every` steps (the reference's StepLR).
+    pub lr_decay: f64,
+    pub lr_decay_every: u64,
+    pub weight_decay: f64,
+    pub lambda_geo: f64,
+    pub diffusion_steps: usize,
+    pub augment: bool,
+    pub seed: u64,
+    pub save_every: u64,
+    pub log_every: u64,
+}
+
+/// `paper`: the official sizes (latent 128, 4 layers, batch 16). `cpu-small`: latent 64, 2 layers, FFN 256,
+/// batch 8 — trains in minutes on two cores.
+pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)> {
+    let base = TrainConfig {
+        preset: name.to_string(),
+        batch_size: 16,
+        crop_frames: 40,
+        steps: 600_000,
+        lr: 1e-4,
+        lr_decay: 0.99,
+        lr_decay_every: 10_000,
+        weight_decay: 0.0,
+        lambda_geo: 1.0,
+        diffusion_steps: 100,
+        augment: true,
+        seed: 10,
+        save_every: 10_000,
+        log_every: 50,
+    };
+    match name {
+        "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
+        "cpu-small" => Ok((
+            ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, text_dim, ..ModelConfig::default() },
+            TrainConfig { batch_size: 8, steps: 3000, lr: 5e-4, save_every: 500, log_every: 10, ..base },
+        )),
+        "tiny" => Ok((
+            ModelConfig { latent_dim: 32, ff_size: 64, num_layers: 1, num_heads: 2, text_dim, ..ModelConfig::default() },
+            TrainConfig { batch_size: 4, crop_frames: 16, steps: 200, lr: 1e-3, save_every: 100, log_every: 10, ..base },
+        )),
+        other => Err(Error::invalid(format!("unknown preset '{other}' (paper, cpu-small, tiny)"))),
+    }
+}
+
+/// `config.json` of a run.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunConfig {
+    pub format: String,
+    pub feature_layout_version: u32,
+    pub code_version: String,
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+    pub text_encoder: TextEncoder,
+    pub dataset: String,
+    pub fps: f64,
+    pub skeletons: Vec<String>,
+    /// Per-channel-group std prior for skeletons without motion: `[root pos, root rot, root vel, joint pos,
+    /// joint rot, joint vel]`, the mean over the training skeletons.
+    pub prior_std: [f32; 6],
+}
+
+/// `state.json`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunState {
+    pub step: u64,
+    pub lr: f64,
+}
+
+impl RunConfig {
+    pub fn read(dir: &Path) -> Result<RunConfig> {
+        let p = dir.join("config.json");
+        let t = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
+        let c: RunConfig = serde_json::from_str(&t).map_err(|e| Error::file(&p, format!("invalid run config: {e}")))?;
+        if c.feature_layout_version != crate::FEATURE_LAYOUT_VERSION {
+            return Err(Error::file(&p, format!("feature layout {} (this build: {})", c.feature_layout_version, crate::FEATURE_LAYOUT_VERSION)));
+        }
+        Ok(c)
+    }
+}
+
+/// Options of `anytop train`.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub data: PathBuf,
+    pub out: PathBuf,
+    pub preset: String,
+    pub steps: Option<u64>,
+    pub batch_size: Option<usize>,
+    pub seed: Option<u64>,
+    pub save_every: Option<u64>,
+    pub text_encoder: TextEncoder,
+    pub resume: bool,
+    pub progress: bool,
+    pub device: Device,
+}
+
+/// What a finished (or interrupted) run reports.
+#[derive(Clone, Debug)]
+pub struct TrainReport {
+    pub step: u64,
+    pub first_loss: f64,
+    pub last_loss: f64,
+    pub interrupted: bool,
+    pub steps_per_second: f64,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+static HANDLER: std::sync::Once = std::sync::Once::new();
+
+/// Ask a running `train` to save and stop (what Ctrl-C does).
+pub fn request_stop() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn mix(seed: u64, step: u64) -> u64 {
+    let mut z = seed ^ step.wrapping_mul(0x9E3779B97F4A7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+    z ^ (z >> 31)
+}
+
+/// Name embeddings of a skeleton's cleaned joint names.
+pub fn name_embeddings(cond: &SkeletonCond, enc: &TextEncoder) -> Array2<f32> {
+    let texts: Vec<String> = cond.joint_names.iter().map(|n| crate::skeleton::clean_joint_name(n)).collect();
+    let v = enc.encode(&texts);
+    Array2::from_shape_vec((v.len(), enc.dim()), v.into_iter().flatten().collect()).expect("shape")
+}
+
+fn prior_std(skels: &[SkeletonCond]) -> [f32; 6] {
+    let mut acc = [0f32; 6];
+    for c in skels {
+        let nj = c.num_joints();
+        for (g, (a, _)) in [(0usize, 3usize), (3, 9), (9, 12)].iter().enumerate() {
+            acc[g] += c.std[[0, *a]];
+            acc[3 + g] += if nj > 1 { c.std[[1, *a]] } else { c.std[[0, *a]] };
+        }
+    }
+    acc.map(|v| v / skels.len().max(1) as f32)
+}
+
+/// Write the skeleton conditions and embeddings a run needs into `run/skeletons/`.
+fn write_run_skeletons(run: &Path, data: &[SkeletonData]) -> Result<()> {
+    for d in data {
+        let dir = run.join("skeletons").join(&d.cond.name);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        d.cond.write(&dir)?;
+        crate::io::write_npy(&dir.join("name_embeddings.npy"), &d.names)?;
+    }
+    Ok(())
+}
+
+fn save_checkpoint(run: &Path, varmap: &VarMap, opt: &AdamW, state: &RunState) -> Result<()> {
+    let tmp = run.join(".model.safetensors.tmp");
+    varmap.save(&tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
+    std::fs::rename(&tmp, run.join("model.safetensors")).map_err(|e| Error::io(run, e))?;
+    let mut t = opt.tensors();
+    t.insert("step".into(), Tensor::new(&[opt.t as u32], &Device::Cpu).map_err(|e| Error::invalid(e.to_string()))?);
+    let t: std::collections::HashMap<String, Tensor> = t.into_iter().map(|(k, v)| (k, v.to_device(&Device::Cpu).expect("cpu copy"))).collect();
+    let tmp = run.join(".optimizer.safetensors.tmp");
+    candle_core::safetensors::save(&t, &tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
+    std::fs::rename(&tmp, run.join("optimizer.safetensors")).map_err(|e| Error::io(run, e))?;
+    crate::io::write_atomic(&run.join("state.json"), serde_json::to_string_pretty(state).expect("json").as_bytes())
+}
+
+fn append_log(run: &Path, line: &serde_json::Value) {
+    use std::io::Write;
+    if let Ok(mut f) = std::fs::OpenOptions::new().create(true).append(true).open(run.join("train.jsonl")) {
+        let _ = writeln!(f, "{line}");
+    }
+}
+
+/// Load the training material of a dataset with the given encoder.
+pub fn load_training_data(data: &Path, enc: &TextEncoder) -> Result<(Dataset, Vec<SkeletonData>)> {
+    let ds = Dataset::load(data)?;
+    let mut out = Vec::new();
+    for (cond, clips) in ds.skeletons.iter().zip(&ds.motions) {
+        if clips.is_empty() {
+            continue;
+        }
+        out.push(SkeletonData { names: name_embeddings(cond, enc), cond: cond.clone(), clips: clips.clone() });
+    }
+    if out.is_empty() {
+        return Err(Error::file(data, "the dataset has no motion clips"));
+    }
+    Ok((ds, out))
+}
+
+/// One optimisation step on a batch; returns (loss, mse, geodesic) batch means.
+pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut AdamW, diff: &Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop: &Dropper) -> Result<(f64, f64, f64)> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("training step failed: {e}"));
+    let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
+    let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
+    let out = model.forward(&x_t, &ts, &batch.cond, Some(drop), false).map_err(ce)?;
+    let (b, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
+    let c = &batch.cond;
+    let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, batch.x0.device()).map_err(ce)?;
+    let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+    let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+    let loss = (&mse + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
+    let grads = loss.backward().map_err(ce)?;
+    opt.step(vars, &grads).map_err(ce)?;
+    let s = |t: &Tensor| -> Result<f64> { Ok(t.mean_all().and_then(|v| v.to_scalar::<f32>()).map_err(ce)? as f64) };
+    Ok((s(&loss)?, s(&mse)?, s(&geo)?))
+}
+
+/// Draw the batch, timesteps and noise of `step`.
+pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
+    let samples = (0..cfg.batch_size).map(|_| draw(data, cfg.crop_frames, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
+    let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::invalid(e.to_string()))?;
+    let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
+    let n = batch.x0.elem_count();
+    let noise: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let noise = Tensor::from_vec(noise, batch.x0.shape(), device).map_err(|e| Error::invalid(e.to_string()))?;
+    Ok((batch, t, noise, rng.random()))
+}
+
+/// Build a model on a fresh VarMap (weights initialised deterministically from `seed`).
+pub fn build_model(cfg: &ModelConfig, device: &Device) -> Result<(AnyTop, VarMap)> {
+    let vm = VarMap::new();
+    let vb = VarBuilder::from_varmap(&vm, DType::F32, device);
+    let m = AnyTop::new(cfg, vb).map_err(|e| Error::invalid(format!("cannot build the model: {e}")))?;
+    Ok((m, vm))
+}
+
+fn sorted_vars(vm: &VarMap) -> Vec<(String, candle_core::Var)> {
+    let data = vm.data().lock().expect("varmap");
+    let mut v: Vec<(String, candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Re-initialise every variable from a seeded RNG (candle's initialisers use an unseedable RNG), keeping
+/// each tensor's scale: uniform ±1/sqrt(fan_in) for matrices, zeros for biases, ones for norm weights,
+/// N(0,1) for embeddings.
+fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    for (name, var) in sorted_vars(vm) {
+        let shape = var.shape().clone();
+        let n = shape.elem_count();
+        let dims = shape.dims().to_vec();
+        let vals: Vec<f32> = if name.contains("norm") && name.ends_with("weight") {
+            vec![1.0; n]
+        } else if name.ends_with("bias") {
+            vec![0.0; n]
+        } else if name.ends_with("_emb.weight") {
+            (0..n).map(|_| StandardNormal.sample(&mut rng)).collect()
+        } else {
+            let fan_in = *dims.last().unwrap_or(&1) as f32;
+            let b = 1.0 / fan_in.sqrt();
+            (0..n).map(|_| rng.random_range(-b..b)).collect()
+        };
+        let t = Tensor::from_vec(vals, shape, var.device()).map_err(|e| Error::invalid(e.to_string()))?;
+        var.set(&t).map_err(|e| Error::invalid(e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Run (or resume) training.
+pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
+    let run = &opts.out;
+    let resuming = opts.resume && run.join("state.json").exists();
+    let (cfg, model_cfg, enc) = if resuming {
+        let rc = RunConfig::read(run)?;
+        let mut t = rc.train.clone();
+        if let Some(s) = opts.steps {
+            t.steps = s;
+        }
+        (t, rc.model, rc.text_encoder)
+    } else {
+        if run.join("state.json").exists() {
+            return Err(Error::file(run, "holds a training run already: pass --resume to continue it, or choose another --out"));
+        }
+        let (m, mut t) = preset(&opts.preset, opts.text_encoder.dim())?;
+        if let Some(s) = opts.steps {
+            t.steps = s;
+        }
+        if let Some(b) = opts.batch_size {
+            t.batch_size = b;
+        }
+        if let Some(s) = opts.seed {
+            t.seed = s;
+        }
+        if let Some(s) = opts.save_every {
+            t.save_every = s;
+        }
+        (t, m, opts.text_encoder.clone())
+    };
+    let (ds, data) = load_training_data(&opts.data, &enc)?;
+    for d in &data {
+        if d.cond.num_joints() > crate::skeleton::MAX_JOINTS * 2 {
+            return Err(Error::invalid(format!("skeleton {} has {} joints", d.cond.name, d.cond.num_joints())));
+        }
+    }
+    std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+    let diff = Diffusion::cosine(cfg.diffusion_steps);
+    let (model, mut vm) = build_model(&model_cfg, &opts.device)?;
+    let mut opt = AdamW::new(cfg.lr, cfg.weight_decay);
+    let mut state = RunState { step: 0, lr: cfg.lr };
+    if resuming {
+        AnyTop::load_weights(&mut vm, &run.join("model.safetensors"))?;
+        let p = run.join("optimizer.safetensors");
+        let t = candle_core::safetensors::load(&p, &opts.device).map_err(|e| Error::file(&p, format!("corrupted optimizer state: {e}")))?;
+        let sp = run.join("state.json");
+        state = serde_json::from_str(&std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?).map_err(|e| Error::file(&sp, e.to_string()))?;
+        let saved_t = t.get("step").and_then(|s| s.to_vec1::<u32>().ok()).and_then(|v| v.first().copied()).unwrap_or(0) as u64;
+        if saved_t != state.step {
+            return Err(Error::file(&p, format!("optimizer is at step {saved_t} but state.json says {}: inconsistent checkpoint", state.step)));
+        }
+        opt.restore(t, state.step);
+    } else {
+        seeded_init(&vm, cfg.seed)?;
+        let rc = RunConfig {
+            format: "anytop-run".into(),
+            feature_layout_version: crate::FEATURE_LAYOUT_VERSION,
+            code_version: env!("CARGO_PKG_VERSION").into(),
+            model: model_cfg.clone(),
+            train: cfg.clone(),
+            text_encoder: enc.clone(),
+            dataset: opts.data.display().to_string(),
+            fps: ds.manifest.skeletons.first().map(|s| s.fps).unwrap_or(30.0),
+            skeletons: data.iter().map(|d| d.cond.name.clone()).collect(),
+            prior_std: prior_std(&data.iter().map(|d| d.cond.clone()).collect::<Vec<_>>()),
+        };
+        crate::io::write_atomic(&run.join("config.json"), serde_json::to_string_pretty(&rc).expect("json").as_bytes())?;
+        write_run_skeletons(run, &data)?;
+        let _ = std::fs::remove_file(run.join("train.jsonl"));
+    }
+    let vars = sorted_vars(&vm);
+    STOP.store(false, Ordering::SeqCst);
+    HANDLER.call_once(|| {
+        let _ = ctrlc::set_handler(request_stop);
+    });
+    let bar = if opts.progress { indicatif::ProgressBar::new(cfg.steps) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} eta {eta}").unwrap().progress_chars("=> "));
+    bar.set_position(state.step);
+    let t0 = std::time::Instant::now();
+    let start_step = state.step;
+    let (mut first, mut last) = (f64::NAN, f64::NAN);
+    let mut interrupted = false;
+    let mut ema = f64::NAN;
+    while state.step < cfg.steps {
+        if STOP.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        let step = state.step;
+        opt.lr = cfg.lr * cfg.lr_decay.powi((step / cfg.lr_decay_every.max(1)) as i32);
+        let (batch, t, noise, drop_seed) = step_inputs(&data, &cfg, &model_cfg, &diff, step, &opts.device)?;
+        let drop = Dropper::new(drop_seed);
+        let (loss, mse, geo) = train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, cfg.lambda_geo, &drop)?;
+        if !loss.is_finite() {
+            return Err(Error::invalid(format!("loss became {loss} at step {step}; lower the learning rate")));
+        }
+        if first.is_nan() {
+            first = loss;
+        }
+        last = loss;
+        ema = if ema.is_nan() { loss } else { 0.98 * ema + 0.02 * loss };
+        state.step += 1;
+        state.lr = opt.lr;
+        let done = state.step - start_step;
+        let sps = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+        bar.set_position(state.step);
+        bar.set_message(format!("loss {ema:.4} {sps:.2} steps/s"));
+        if state.step % cfg.log_every == 0 || state.step == cfg.steps {
+            append_log(run, &serde_json::json!({"step": state.step, "loss": loss, "mse": mse, "geodesic": geo, "lr": opt.lr, "steps_per_s": sps}));
+        }
+        if state.step % cfg.save_every == 0 && state.step < cfg.steps {
+            save_checkpoint(run, &vm, &opt, &state)?;
+        }
+    }
+    save_checkpoint(run, &vm, &opt, &state)?;
+    bar.finish_and_clear();
+    let done = state.step - start_step;
+    Ok(TrainReport { step: state.step, first_loss: first, last_loss: last, interrupted, steps_per_second: done as f64 / t0.elapsed().as_secs_f64().max(1e-9) })
+}
+
+/// A deterministic validation loss: `n` batches drawn with `seed` (no augmentation, no dropout), timesteps
+/// spread evenly over the schedule. Used to check that training makes progress.
+pub fn validation_loss(model: &AnyTop, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
+    let diff = Diffusion::cosine(cfg.diffusion_steps);
+    let ce = |e: candle_core::Error| Error::invalid(e.to_string());
+    let mut total = 0.0;
+    for k in 0..n {
+        let vcfg = TrainConfig { augment: false, seed: seed ^ 0x5eed, ..cfg.clone() };
+        let (batch, _, noise, _) = step_inputs(data, &vcfg, model_cfg, &diff, k as u64, device)?;
+        let b = cfg.batch_size;
+        let t: Vec<usize> = (0..b).map(|i| (i * diff.num_steps() + k) / b % diff.num_steps()).collect();
+        let x_t = diff.q_sample(&batch.x0, &t, &noise).map_err(ce)?;
+        let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
+        let out = model.forward(&x_t, &ts, &batch.cond, None, false).map_err(ce)?;
+        let (bb, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
+        let c = &batch.cond;
+        let mask = valid_mask(bb, nf, nj, &c.lengths, &c.n_joints, device).map_err(ce)?;
+        let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+        let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+        let l = (mse + (geo * cfg.lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?.to_scalar::<f32>().map_err(ce)?;
+        total += l as f64;
+    }
+    Ok(total / n as f64)
+}

@@ -1,0 +1,199 @@
+//! Training and sampling on a generated dataset (no shared data needed): gradients reach every parameter,
+//! finite differences agree with backprop, the loss falls, `--resume` reproduces an uninterrupted run, and
+//! sampling writes BVHs that parse and move.
+
+mod common;
+use anytop::candle_core::{Device, Tensor};
+use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
+use anytop::text::TextEncoder;
+use anytop::train::{self, TrainOptions};
+use std::path::{Path, PathBuf};
+
+fn dataset(dir: &Path) -> PathBuf {
+    let bvh = dir.join("bvh");
+    anytop::synth::write_corpus(&bvh).unwrap();
+    let ds = dir.join("ds");
+    anytop::dataset::preprocess(&anytop::dataset::PreprocessOptions::new(vec![bvh], ds.clone())).unwrap();
+    ds
+}
+
+fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
+    TrainOptions {
+        data: data.to_path_buf(),
+        out: out.to_path_buf(),
+        preset: preset.into(),
+        steps: Some(steps),
+        batch_size: None,
+        seed: Some(3),
+        save_every: None,
+        text_encoder: TextEncoder::HashNgram { dim: 32 },
+        resume: false,
+        progress: false,
+        device: Device::Cpu,
+    }
+}
+
+/// Loss without dropout for a fixed batch (for gradient checks).
+fn fixed_loss(model: &anytop::model::AnyTop, batch: &train::Batch, t: &[usize], noise: &Tensor) -> Tensor {
+    let diff = Diffusion::cosine(100);
+    let x_t = diff.q_sample(&batch.x0, t, noise).unwrap();
+    let ts: Vec<u32> = t.iter().map(|&v| v as u32).collect();
+    let out = model.forward(&x_t, &ts, &batch.cond, None, false).unwrap();
+    let (b, f, j, _) = batch.x0.dims4().unwrap();
+    let c = &batch.cond;
+    let mask = valid_mask(b, f, j, &c.lengths, &c.n_joints, &Device::Cpu).unwrap();
+    let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).unwrap();
+    let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).unwrap();
+    (mse + geo).unwrap().mean_all().unwrap()
+}
+
+fn tiny_setup() -> (tempfile::TempDir, anytop::model::AnyTop, anytop::candle_core::Device, Vec<(String, anytop::candle_core::Var)>, train::Batch, Vec<usize>, Tensor) {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let enc = TextEncoder::HashNgram { dim: 16 };
+    let (_, data) = train::load_training_data(&ds, &enc).unwrap();
+    let (mcfg, tcfg) = train::preset("tiny", 16).unwrap();
+    let (model, vm) = train::build_model(&mcfg, &Device::Cpu).unwrap();
+    let diff = Diffusion::cosine(100);
+    let (batch, t, noise, _) = train::step_inputs(&data, &tcfg, &mcfg, &diff, 0, &Device::Cpu).unwrap();
+    let mut vars: Vec<(String, anytop::candle_core::Var)> = vm.data().lock().unwrap().iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    std::mem::forget(vm);
+    (tmp, model, Device::Cpu, vars, batch, t, noise)
+}
+
+#[test]
+fn every_parameter_gets_a_gradient() {
+    let (_t, model, _d, vars, batch, t, noise) = tiny_setup();
+    let loss = fixed_loss(&model, &batch, &t, &noise);
+    let grads = loss.backward().unwrap();
+    let mut missing = Vec::new();
+    for (name, v) in &vars {
+        match grads.get(v.as_tensor()) {
+            Some(g) if g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0 => {}
+            _ => missing.push(name.clone()),
+        }
+    }
+    assert!(missing.is_empty(), "no gradient for {missing:?}");
+    assert!(vars.len() > 30);
+}
+
+#[test]
+fn finite_differences_match_backprop() {
+    let (_t, model, _d, vars, batch, t, noise) = tiny_setup();
+    let loss = fixed_loss(&model, &batch, &t, &noise);
+    let grads = loss.backward().unwrap();
+    let mut checked = 0;
+    for (name, v) in vars.iter().filter(|(n, _)| n.contains("norm2.weight") || n.contains("linear_q.weight") || n.contains("in_proj_weight") || n.contains("topology_key") || n.contains("text_embedding.weight") || n.contains("root_dembedding.bias")) {
+        let g: Vec<f32> = grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let base: Vec<f32> = v.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        // the coordinate with the largest gradient
+        let i = g.iter().enumerate().max_by(|a, b| a.1.abs().partial_cmp(&b.1.abs()).unwrap()).unwrap().0;
+        let eps = 1e-2f32;
+        let eval = |delta: f32| -> f32 {
+            let mut p = base.clone();
+            p[i] += delta;
+            v.set(&Tensor::from_vec(p, v.shape(), &Device::Cpu).unwrap()).unwrap();
+            fixed_loss(&model, &batch, &t, &noise).to_scalar::<f32>().unwrap()
+        };
+        let fd = (eval(eps) - eval(-eps)) / (2.0 * eps);
+        v.set(&Tensor::from_vec(base.clone(), v.shape(), &Device::Cpu).unwrap()).unwrap();
+        let rel = (fd - g[i]).abs() / g[i].abs().max(1e-3);
+        assert!(rel < 0.05, "{name}[{i}]: finite difference {fd} vs backprop {}", g[i]);
+        checked += 1;
+    }
+    assert!(checked >= 6, "checked {checked}");
+}
+
+#[test]
+fn cpu_small_loss_falls_and_sampling_works() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let run = tmp.path().join("run");
+    let o = opts(&ds, &run, "cpu-small", 300);
+    // validation loss of the freshly initialised model
+    let (_, data) = train::load_training_data(&ds, &o.text_encoder).unwrap();
+    let (mcfg, tcfg) = train::preset("cpu-small", o.text_encoder.dim()).unwrap();
+    let tcfg = train::TrainConfig { seed: 3, ..tcfg };
+    let (m0, vm0) = train::build_model(&mcfg, &Device::Cpu).unwrap();
+    let _ = vm0;
+    let before = train::validation_loss(&m0, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
+    let r = train::train(&o).unwrap();
+    assert_eq!(r.step, 300);
+    let ck = anytop::sample::Checkpoint::load(&run, &Device::Cpu).unwrap();
+    let after = train::validation_loss(&ck.model, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
+    assert!(after < 0.6 * before, "validation loss {before} -> {after}");
+    assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
+
+    // sample a seen skeleton and an unseen rig given as a BVH
+    let unseen = tmp.path().join("unseen.bvh");
+    std::fs::write(&unseen, common::synthetic_bvh(40, 1.0 / 30.0)).unwrap();
+    for skeleton in ["biped".to_string(), unseen.display().to_string()] {
+        let out = tmp.path().join(format!("samples-{}", skeleton.len()));
+        let so = anytop::sample::SampleOptions {
+            model: run.clone(),
+            skeleton: skeleton.clone(),
+            frames: 60,
+            num: 2,
+            seed: 1,
+            steps: Some(20),
+            out: out.clone(),
+            stats_from: None,
+            face_joints: None,
+            progress: false,
+            device: Device::Cpu,
+        };
+        let rep = anytop::sample::sample(&so).unwrap();
+        let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();
+        assert_eq!(bvhs.len(), 2);
+        for b in bvhs {
+            let ours = anytop::bvh::read_bvh(b).unwrap();
+            assert!((ours.frame_time - 1.0 / 30.0).abs() < 1e-9);
+            assert_eq!(ours.num_frames, 60);
+            let theirs = bvh_anim::from_bytes(std::fs::read(b).unwrap()).unwrap();
+            assert_eq!(theirs.frames().len(), 60);
+            let pose = ours.to_local_pose();
+            let expected = if skeleton == "biped" { 19 } else { 16 };
+            assert_eq!(pose.names.len(), expected, "{skeleton}");
+            // non-static: joint rotations vary over time
+            let nj = pose.names.len();
+            let var: f64 = (1..nj).map(|j| {
+                let qs: Vec<_> = (0..60).map(|f| pose.rotations[f * nj + j]).collect();
+                qs.iter().map(|q| (*q - qs[0]).norm()).fold(0.0, f64::max)
+            }).sum::<f64>();
+            assert!(var > 0.1, "{skeleton}: static output");
+        }
+        let npy = anytop::io::read_npy_f32(&rep.files[0]).unwrap();
+        assert_eq!(npy.shape()[0], 60);
+        assert!(npy.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn resume_reproduces_an_uninterrupted_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    train::train(&opts(&ds, &a, "tiny", 12)).unwrap();
+    train::train(&opts(&ds, &b, "tiny", 5)).unwrap(); // "interrupted" at step 5
+    let mut o = opts(&ds, &b, "tiny", 12);
+    o.resume = true;
+    let r = train::train(&o).unwrap();
+    assert_eq!(r.step, 12);
+    let wa = anytop::candle_core::safetensors::load(a.join("model.safetensors"), &Device::Cpu).unwrap();
+    let wb = anytop::candle_core::safetensors::load(b.join("model.safetensors"), &Device::Cpu).unwrap();
+    assert_eq!(wa.len(), wb.len());
+    for (k, ta) in &wa {
+        let d = (ta - &wb[k]).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(d <= 1e-6, "{k} differs by {d} after resume");
+    }
+    // a second run into the same folder without --resume is refused
+    let e = train::train(&opts(&ds, &a, "tiny", 12)).unwrap_err().to_string();
+    assert!(e.contains("--resume"), "{e}");
+    // a corrupted checkpoint is a clear error
+    std::fs::write(b.join("model.safetensors"), b"garbage").unwrap();
+    let mut o = opts(&ds, &b, "tiny", 20);
+    o.resume = true;
+    let e = train::train(&o).err().unwrap().to_string();
+    assert!(e.contains("model.safetensors"), "{e}");
+}
