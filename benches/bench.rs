@@ -135,6 +135,38 @@ fn main() {
             }
         });
         row(&format!("preprocess the whole shared corpus ({} files)", files.len()), t, None);
+        let eo = anytop::eval::EvalOptions {
+            gt: shared.join("reference/chicken/motions"),
+            gen: shared.join("reference/eval/generated"),
+            skeletons: None,
+            mode: anytop::eval::metrics::Mode::Loc,
+            seed: 10,
+            repetitions: 10,
+            draws: None,
+        };
+        let t = time(5, || {
+            anytop::eval::evaluate(&eo).unwrap();
+        });
+        row("eval, 20 x 120 generated vs 489 GT frames (1 skeleton)", t, Some(4.7));
+        // the 30-skeleton protocol: the same material under 30 names
+        let (gt30, gen30) = (tmp.join("gt30"), tmp.join("gen30"));
+        std::fs::create_dir_all(&gt30).unwrap();
+        std::fs::create_dir_all(&gen30).unwrap();
+        for k in 0..30 {
+            for f in std::fs::read_dir(&eo.gt).unwrap().flatten() {
+                let n = f.file_name().to_string_lossy().replacen("Chicken", &format!("Skel{k}"), 1);
+                std::fs::copy(f.path(), gt30.join(n)).unwrap();
+            }
+            for f in std::fs::read_dir(&eo.gen).unwrap().flatten() {
+                let n = f.file_name().to_string_lossy().replacen("Chicken", &format!("Skel{k}"), 1);
+                std::fs::copy(f.path(), gen30.join(n)).unwrap();
+            }
+        }
+        let eo30 = anytop::eval::EvalOptions { gt: gt30, gen: gen30, ..eo };
+        let t = time(1, || {
+            anytop::eval::evaluate(&eo30).unwrap();
+        });
+        row("eval, 30 skeletons of that size (the full protocol)", t, Some(30.0 * 4.7));
     } else {
         println!("(../shared not found: corpus timings skipped)");
         let dir = tmp.join("synth");

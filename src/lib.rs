@@ -9,6 +9,7 @@ pub mod bvh;
 pub mod dataset;
 pub mod diffusion;
 pub mod error;
+pub mod eval;
 pub mod io;
 pub mod math;
 pub mod model;

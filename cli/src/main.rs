@@ -24,6 +24,8 @@ enum Command {
     Train(TrainArgs),
     /// Generate motion for a skeleton (trained on, or any BVH rig) and write .npy + .bvh.
     Sample(SampleArgs),
+    /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
+    Eval(EvalArgs),
     /// Write a small generated BVH corpus (two rigs, four clips each) for demos and tests.
     Synth {
         /// Output folder.
@@ -135,6 +137,36 @@ struct SampleArgs {
 }
 
 #[derive(clap::Args)]
+struct EvalArgs {
+    /// Ground truth: a processed dataset, or a folder of (F, J, 13) .npy clips named <skeleton>_*.npy.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Folder of generated (F, J, 13) .npy clips named <skeleton>_*.npy (as `anytop sample` writes).
+    #[arg(long)]
+    gen: PathBuf,
+    /// A benchmark file: one skeleton name per line.
+    #[arg(long, conflicts_with = "skeletons")]
+    benchmark: Option<PathBuf>,
+    /// Comma-separated skeleton names (default: every skeleton with generated files).
+    #[arg(long, value_delimiter = ',')]
+    skeletons: Option<Vec<String>>,
+    /// loc (root-relative positions) or rot (6D rotations, geodesic).
+    #[arg(long, default_value = "loc")]
+    mode: String,
+    /// Seed of the official draws (NumPy legacy + CPython random, as `fixseed`).
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
+    #[arg(long, default_value_t = 10)]
+    repetitions: usize,
+    /// Use recorded draws (the reference's rng_draws.json format) instead of --seed.
+    #[arg(long)]
+    rng_draws: Option<PathBuf>,
+    /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}}).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
 struct AugmentArgs {
     /// Processed dataset to augment.
     #[arg(long)]
@@ -164,6 +196,7 @@ fn main() {
         Command::Synth { out } => synth(out),
         Command::Train(a) => train(a),
         Command::Sample(a) => sample(a),
+        Command::Eval(a) => eval(a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
@@ -276,6 +309,36 @@ fn sample(a: SampleArgs) -> Result<()> {
     println!("statistics: {}", r.stats_source);
     for f in &r.files {
         println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    use anytop::eval::metrics::Mode;
+    let mode = match a.mode.as_str() {
+        "loc" => Mode::Loc,
+        "rot" => Mode::Rot,
+        m => anyhow::bail!("--mode must be loc or rot, not '{m}'"),
+    };
+    let skeletons = match (&a.benchmark, a.skeletons) {
+        (Some(b), _) => {
+            let text = std::fs::read_to_string(b).with_context(|| format!("{}", b.display()))?;
+            Some(text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(String::from).collect())
+        }
+        (None, s) => s,
+    };
+    let opts = anytop::eval::EvalOptions { gt: a.gt, gen: a.gen, skeletons, mode, seed: a.seed, repetitions: a.repetitions, draws: a.rng_draws };
+    let t = std::time::Instant::now();
+    let r = anytop::eval::evaluate(&opts).context("eval failed")?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    print!("{}", anytop::eval::format_table(&r));
+    println!("({} skeletons, {:.2} s)", r.order.len(), t.elapsed().as_secs_f64());
+    if let Some(j) = a.json {
+        let text = serde_json::to_string_pretty(&anytop::eval::to_json(&r))?;
+        anytop::io::write_atomic(&j, text.as_bytes())?;
+        println!("metrics written to {}", j.display());
     }
     Ok(())
 }

@@ -1,0 +1,449 @@
+//! `eval`: the paper's benchmark metrics exactly as the official `eval/eval_truebones.py` computes them
+//! (`../shared/notes/metrics.md`, `anytop-reference.md` §5): coverage, global / local / inter / intra
+//! diversity and the intra-diversity difference to the ground truth, per skeleton and overall (FINAL = mean
+//! over skeletons of the per-skeleton means).
+//!
+//! The random draws (coverage subsets, intra-diversity windows) follow the official order, produced by exact
+//! ports of NumPy's legacy `randint` and CPython's `random.sample` seeded with `--seed` (default 10), or
+//! injected from a file of recorded draws. Costs use diagonal prefix sums (O(L·Lt) memory), never the
+//! reference's `L x (L+1) x Lt` tensor; skeletons and samples run in parallel.
+
+pub mod metrics;
+pub mod rng;
+
+use crate::error::{Error, Result};
+use metrics::{avg_per_frame_dist, Clip, DiagonalCost, Mode};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub const TMIN: usize = 15;
+pub const GLOBAL_TMIN: usize = 30;
+/// `math.radians(20)`, used as the coverage threshold in both modes.
+pub const COVERAGE_THRESHOLD: f64 = 0.3490658503988659;
+/// Clips of at most this many frames are skipped, as the reference does.
+pub const MIN_FRAMES: usize = 20;
+
+/// Options of `anytop eval`.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    pub gt: PathBuf,
+    pub gen: PathBuf,
+    pub skeletons: Option<Vec<String>>,
+    pub mode: Mode,
+    pub seed: u64,
+    pub repetitions: usize,
+    /// Recorded draws (`rng_draws.json` format) instead of the seeded generators.
+    pub draws: Option<PathBuf>,
+}
+
+/// `{mean, std}` of a metric.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    pub std: f64,
+}
+
+fn stat(v: &[f64]) -> Stat {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    Stat { mean, std: var.sqrt() }
+}
+
+/// Per-sample values of one skeleton.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct PerSample {
+    pub gt_intra_div_dist: Vec<f64>,
+    pub local_diversity: Vec<f64>,
+    pub inter_diversity_dist: Vec<f64>,
+    pub intra_diversity_dist: Vec<f64>,
+    pub intra_div_gt_diff: Vec<f64>,
+    pub global_diversity: Vec<f64>,
+    pub global_diversity_per_gt_clip: Vec<Vec<f64>>,
+    pub coverage_per_repetition: Vec<f64>,
+}
+
+/// The metric table of one skeleton (or FINAL), keys as the official output.
+pub type Summary = BTreeMap<String, Stat>;
+
+pub struct EvalReport {
+    /// Skeleton → metrics, plus `FINAL`.
+    pub metrics: BTreeMap<String, Summary>,
+    pub per_sample: BTreeMap<String, PerSample>,
+    pub order: Vec<String>,
+    pub warnings: Vec<String>,
+}
+
+/// Random draws, official order: per GT clip 10 window pairs, per generated clip one pair, then the coverage
+/// subsets.
+pub trait Draws {
+    fn gt_pairs(&mut self, n_frames: usize) -> Result<Vec<(usize, usize)>>;
+    fn gen_pair(&mut self, n_frames: usize) -> Result<(usize, usize)>;
+    fn subset(&mut self, n: usize, k: usize) -> Result<Vec<usize>>;
+}
+
+/// The official generators (`fixseed(seed)`): NumPy legacy MT19937 and CPython's `random`.
+pub struct SeededDraws {
+    np: rng::NumpyLegacy,
+    py: rng::PyRandom,
+}
+
+impl SeededDraws {
+    pub fn new(seed: u64) -> Self {
+        SeededDraws { np: rng::NumpyLegacy::seed(seed as u32), py: rng::PyRandom::seed(seed) }
+    }
+}
+
+impl Draws for SeededDraws {
+    fn gt_pairs(&mut self, n: usize) -> Result<Vec<(usize, usize)>> {
+        Ok((0..10).map(|_| (self.np.randint((n - TMIN) as u64) as usize, self.np.randint((n - TMIN) as u64) as usize)).collect())
+    }
+    fn gen_pair(&mut self, n: usize) -> Result<(usize, usize)> {
+        Ok((self.np.randint((n - TMIN) as u64) as usize, self.np.randint((n - TMIN) as u64) as usize))
+    }
+    fn subset(&mut self, n: usize, k: usize) -> Result<Vec<usize>> {
+        Ok(self.py.sample(n, k))
+    }
+}
+
+/// Draws read from a file (the reference's `rng_draws.json`), consumed in order.
+pub struct RecordedDraws {
+    path: PathBuf,
+    numpy: std::collections::VecDeque<Vec<usize>>,
+    python: std::collections::VecDeque<Vec<usize>>,
+}
+
+impl RecordedDraws {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::file(path, format!("invalid JSON: {e}")))?;
+        let arr = v.as_array().ok_or_else(|| Error::file(path, "expected a list of draws"))?;
+        let (mut numpy, mut python) = (Default::default(), Default::default());
+        let flat = |x: &serde_json::Value| -> Vec<usize> {
+            let mut out = Vec::new();
+            let mut stack = vec![x];
+            while let Some(y) = stack.pop() {
+                match y {
+                    serde_json::Value::Array(a) => a.iter().rev().for_each(|z| stack.push(z)),
+                    serde_json::Value::Number(n) => out.push(n.as_u64().unwrap_or(0) as usize),
+                    _ => {}
+                }
+            }
+            out
+        };
+        for d in arr {
+            match d["fn"].as_str() {
+                Some("np.random.randint") => std::collections::VecDeque::push_back(&mut numpy, flat(&d["result"])),
+                Some("random.sample") => std::collections::VecDeque::push_back(&mut python, flat(&d["result_indices"])),
+                _ => return Err(Error::file(path, format!("unknown draw {d}"))),
+            }
+        }
+        Ok(RecordedDraws { path: path.to_path_buf(), numpy, python })
+    }
+    fn next_np(&mut self, n: usize) -> Result<Vec<usize>> {
+        let v = self.numpy.pop_front().ok_or_else(|| Error::file(&self.path, "ran out of recorded numpy draws"))?;
+        if v.len() != n {
+            return Err(Error::file(&self.path, format!("recorded draw has {} values, expected {n}", v.len())));
+        }
+        Ok(v)
+    }
+}
+
+impl Draws for RecordedDraws {
+    fn gt_pairs(&mut self, _n: usize) -> Result<Vec<(usize, usize)>> {
+        let v = self.next_np(20)?;
+        Ok(v.chunks(2).map(|p| (p[0], p[1])).collect())
+    }
+    fn gen_pair(&mut self, _n: usize) -> Result<(usize, usize)> {
+        let v = self.next_np(2)?;
+        Ok((v[0], v[1]))
+    }
+    fn subset(&mut self, _n: usize, _k: usize) -> Result<Vec<usize>> {
+        self.python.pop_front().ok_or_else(|| Error::file(&self.path, "ran out of recorded random.sample draws"))
+    }
+}
+
+/// Clips of one skeleton, with their file names (for errors).
+pub struct Group {
+    pub name: String,
+    pub gt: Vec<(PathBuf, Clip)>,
+    pub gen: Vec<(PathBuf, Clip)>,
+}
+
+fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip)>> {
+    let a = crate::io::read_npy_f32(path)?;
+    if a.ndim() != 3 || a.shape()[2] != 13 {
+        return Err(Error::file(path, format!("expected a (frames, joints, 13) feature array, found shape {:?}", a.shape())));
+    }
+    let (f, j) = (a.shape()[0], a.shape()[1]);
+    let data: Vec<f32> = a.iter().copied().collect();
+    crate::io::check_finite(path, &data)?;
+    if j < 2 {
+        return Err(Error::file(path, "fewer than 2 joints"));
+    }
+    if f <= MIN_FRAMES {
+        return Ok(None);
+    }
+    Ok(Some((j, Clip::from_features(&data, f, j, mode))))
+}
+
+fn npy_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "npy"))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Ground truth by skeleton: a processed dataset (manifest) or a folder grouped by file-name prefix.
+fn gt_files(gt: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
+    let mut out: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    if gt.join(crate::dataset::MANIFEST).exists() {
+        let m = crate::dataset::Manifest::read(gt)?;
+        for s in m.skeletons.iter().filter(|s| s.augmentation.is_none()) {
+            out.insert(s.name.clone(), s.clips.iter().map(|c| gt.join(&c.file)).collect());
+        }
+    } else {
+        for f in npy_files(gt)? {
+            let name = file_name(&f);
+            let prefix = name.split('_').next().unwrap_or(&name).trim_end_matches(".npy").to_string();
+            out.entry(prefix).or_default().push(f);
+        }
+    }
+    if out.is_empty() {
+        return Err(Error::file(gt, "no ground-truth .npy clips"));
+    }
+    Ok(out)
+}
+
+/// Load and group everything, in evaluation order.
+pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
+    let gt = gt_files(&opts.gt)?;
+    let gen_all = npy_files(&opts.gen)?;
+    if gen_all.is_empty() {
+        return Err(Error::file(&opts.gen, "no generated .npy files"));
+    }
+    let mut names: Vec<&String> = gt.keys().collect();
+    names.sort_by_key(|n| std::cmp::Reverse(n.len())); // longest prefix wins
+    let mut gen: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    for f in gen_all {
+        let fname = file_name(&f);
+        let owner = names.iter().find(|n| fname.starts_with(&format!("{n}_"))).map(|n| n.to_string()).unwrap_or_else(|| fname.split('_').next().unwrap_or("").to_string());
+        gen.entry(owner).or_default().push(f);
+    }
+    let wanted: Vec<String> = match &opts.skeletons {
+        Some(s) => s.clone(),
+        None => gt.keys().filter(|k| gen.contains_key(*k)).cloned().collect(),
+    };
+    if wanted.is_empty() {
+        return Err(Error::invalid(format!("no skeleton has both ground truth in {} and generated files in {}", opts.gt.display(), opts.gen.display())));
+    }
+    let mut warnings = Vec::new();
+    let mut groups = Vec::new();
+    for name in wanted {
+        let Some(g) = gen.get(&name) else {
+            warnings.push(format!("{name}: no generated files, skipped"));
+            continue;
+        };
+        let gtf = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
+        let load = |files: &[PathBuf]| -> Result<Vec<(PathBuf, usize, Clip)>> {
+            let v: Vec<Option<(PathBuf, usize, Clip)>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode)?.map(|(j, c)| (f.clone(), j, c)))).collect::<Result<Vec<_>>>()?;
+            Ok(v.into_iter().flatten().collect())
+        };
+        let (gtc, genc) = (load(gtf)?, load(g)?);
+        if gtc.is_empty() || genc.is_empty() {
+            warnings.push(format!("{name}: no clip longer than {MIN_FRAMES} frames, skipped"));
+            continue;
+        }
+        let nj = gtc[0].1;
+        for (p, j, _) in gtc.iter().chain(&genc) {
+            if *j != nj {
+                return Err(Error::file(p, format!("{j} joints, but {} has {nj} (skeleton '{name}')", gtc[0].0.display())));
+            }
+        }
+        for (p, _, c) in &genc {
+            if c.frames < GLOBAL_TMIN {
+                return Err(Error::file(p, format!("{} frames: generated clips need at least {GLOBAL_TMIN}", c.frames)));
+            }
+        }
+        let gen_frames: usize = genc.iter().map(|x| x.2.frames).sum();
+        let gt_frames: usize = gtc.iter().map(|x| x.2.frames).sum();
+        if genc.iter().any(|x| x.2.frames != 120) || gt_frames * 2 > gen_frames {
+            warnings.push(format!("{name}: not the official protocol (20 x 120-frame samples, 2 x GT frames <= generated frames)"));
+        }
+        groups.push(Group { name, gt: gtc.into_iter().map(|(p, _, c)| (p, c)).collect(), gen: genc.into_iter().map(|(p, _, c)| (p, c)).collect() });
+    }
+    if groups.is_empty() {
+        return Err(Error::invalid("nothing to evaluate"));
+    }
+    Ok((groups, warnings))
+}
+
+/// The random choices of one skeleton's evaluation.
+pub struct GroupDraws {
+    pub gt_pairs: Vec<Vec<(usize, usize)>>,
+    pub gen_pairs: Vec<(usize, usize)>,
+    pub subsets: Vec<Vec<usize>>,
+}
+
+/// Take one skeleton's draws, in the official order.
+pub fn draw_group(g: &Group, repetitions: usize, draws: &mut dyn Draws) -> Result<GroupDraws> {
+    let gt_pairs = g.gt.iter().map(|c| draws.gt_pairs(c.1.frames)).collect::<Result<Vec<_>>>()?;
+    let gen_pairs = g.gen.iter().map(|c| draws.gen_pair(c.1.frames)).collect::<Result<Vec<_>>>()?;
+    let n_gt_frames: usize = g.gt.iter().map(|c| c.1.frames).sum();
+    let sample_size = (n_gt_frames / 120 + 1).min(g.gen.len());
+    let subsets = (0..repetitions).map(|_| draws.subset(g.gen.len(), sample_size)).collect::<Result<Vec<_>>>()?;
+    Ok(GroupDraws { gt_pairs, gen_pairs, subsets })
+}
+
+/// Evaluate one skeleton with its draws.
+pub fn evaluate_group(g: &Group, d: &GroupDraws) -> Result<PerSample> {
+    let gt: Vec<&Clip> = g.gt.iter().map(|x| &x.1).collect();
+    let gen: Vec<&Clip> = g.gen.iter().map(|x| &x.1).collect();
+    let mut gt_intra = Vec::new();
+    for (c, pairs) in gt.iter().zip(&d.gt_pairs) {
+        for &(a, b) in pairs {
+            gt_intra.push(avg_per_frame_dist(&c.slice(a, a + TMIN), &c.slice(b, b + TMIN)));
+        }
+    }
+    let (gen_pairs, subsets) = (&d.gen_pairs, &d.subsets);
+    let gt_cat = Clip::concat(&gt);
+    let lt = gt_cat.frames;
+    let offsets: Vec<usize> = gt.iter().scan(0, |o, c| {
+        let v = *o;
+        *o += c.frames;
+        Some(v)
+    }).collect();
+    // Every frame cost the metrics need is in the matrices generated clip x concatenated GT: local diversity
+    // uses them whole, global diversity their column blocks, coverage their transposed blocks.
+    let costs: Vec<Vec<f64>> = gen.par_iter().map(|c| metrics::cost_matrix(c, &gt_cat)).collect();
+    let gt_mean = gt_intra.iter().sum::<f64>() / gt_intra.len().max(1) as f64;
+    let per: Vec<(f64, f64, Vec<f64>)> = gen
+        .par_iter()
+        .zip(gen_pairs)
+        .zip(&costs)
+        .map(|((c, &(a, b)), cm)| {
+            let intra = avg_per_frame_dist(&c.slice(a, a + TMIN), &c.slice(b, b + TMIN));
+            let local = DiagonalCost::from_costs(cm.clone(), c.frames, lt).perwindow(TMIN);
+            let globals: Vec<f64> = gt
+                .iter()
+                .zip(&offsets)
+                .map(|(t, &o)| {
+                    let block: Vec<f64> = (0..c.frames).flat_map(|r| cm[r * lt + o..r * lt + o + t.frames].iter().copied()).collect();
+                    DiagonalCost::from_costs(block, c.frames, t.frames).patched(GLOBAL_TMIN)
+                })
+                .collect();
+            (intra, local, globals)
+        })
+        .collect();
+    let n = gen.len();
+    let inter: Vec<f64> = (0..n).map(|i| avg_per_frame_dist(gen[i], gen[(i + n - 1) % n])).collect();
+    let coverage: Vec<f64> = subsets
+        .par_iter()
+        .map(|idx| {
+            let cat_len: usize = idx.iter().map(|&i| gen[i].frames).sum();
+            let (mut hits, mut total) = (0, 0);
+            for (t, &o) in gt.iter().zip(&offsets) {
+                // rows: this GT clip's frames; columns: the subset's frames, in subset order
+                let mut block = Vec::with_capacity(t.frames * cat_len);
+                for r in 0..t.frames {
+                    for &i in idx {
+                        let cm = &costs[i];
+                        block.extend((0..gen[i].frames).map(|f| cm[f * lt + o + r]));
+                    }
+                }
+                let dc = DiagonalCost::from_costs(block, t.frames, cat_len);
+                let n = t.frames.saturating_sub(TMIN);
+                hits += (0..n).filter(|&w| dc.best_window(w, TMIN) < COVERAGE_THRESHOLD).count();
+                total += n;
+            }
+            hits as f64 / total.max(1) as f64
+        })
+        .collect();
+    Ok(PerSample {
+        gt_intra_div_dist: gt_intra,
+        local_diversity: per.iter().map(|p| p.1).collect(),
+        inter_diversity_dist: inter,
+        intra_diversity_dist: per.iter().map(|p| p.0).collect(),
+        intra_div_gt_diff: per.iter().map(|p| (p.0 - gt_mean).abs()).collect(),
+        global_diversity: per.iter().map(|p| p.2.iter().copied().fold(f64::INFINITY, f64::min)).collect(),
+        global_diversity_per_gt_clip: per.iter().map(|p| p.2.clone()).collect(),
+        coverage_per_repetition: coverage,
+    })
+}
+
+/// The official summary of per-sample values.
+pub fn summarise(p: &PerSample) -> Summary {
+    let mut s = Summary::new();
+    let cov: Vec<f64> = p.coverage_per_repetition.iter().map(|v| v * 100.0).collect();
+    s.insert("coverage".into(), stat(&cov));
+    s.insert("global_diversity".into(), stat(&p.global_diversity));
+    s.insert("local_diversity".into(), stat(&p.local_diversity));
+    s.insert("inter_diversity_dist".into(), stat(&p.inter_diversity_dist));
+    s.insert("intra_diversity_dist".into(), stat(&p.intra_diversity_dist));
+    s.insert("gt_intra_diversity_dist".into(), stat(&p.gt_intra_div_dist));
+    s.insert("intra_div_gt_diff".into(), stat(&p.intra_div_gt_diff));
+    s
+}
+
+/// Run the whole evaluation.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    let (groups, warnings) = load_groups(opts)?;
+    let mut draws: Box<dyn Draws> = match &opts.draws {
+        Some(p) => Box::new(RecordedDraws::load(p)?),
+        None => Box::new(SeededDraws::new(opts.seed)),
+    };
+    // The official code draws per character, in order, from one RNG pair: take all draws first (cheap),
+    // then evaluate the skeletons in parallel.
+    let all_draws = groups.iter().map(|g| draw_group(g, opts.repetitions, draws.as_mut())).collect::<Result<Vec<_>>>()?;
+    let results = groups.par_iter().zip(&all_draws).map(|(g, d)| evaluate_group(g, d)).collect::<Result<Vec<_>>>()?;
+    let mut per_sample = BTreeMap::new();
+    let mut metrics = BTreeMap::new();
+    let mut order = Vec::new();
+    for (g, p) in groups.iter().zip(results) {
+        metrics.insert(g.name.clone(), summarise(&p));
+        per_sample.insert(g.name.clone(), p);
+        order.push(g.name.clone());
+    }
+    let mut fin = Summary::new();
+    let keys: Vec<String> = metrics.values().next().map(|m| m.keys().cloned().collect()).unwrap_or_default();
+    for k in keys {
+        let means: Vec<f64> = order.iter().map(|n| metrics[n][&k].mean).collect();
+        fin.insert(k, stat(&means));
+    }
+    metrics.insert("FINAL".into(), fin);
+    Ok(EvalReport { metrics, per_sample, order, warnings })
+}
+
+/// The readable table `anytop eval` prints.
+pub fn format_table(r: &EvalReport) -> String {
+    let cols = ["coverage", "global_diversity", "local_diversity", "inter_diversity_dist", "intra_diversity_dist", "intra_div_gt_diff"];
+    let heads = ["coverage %", "global div", "local div", "inter div", "intra div", "intra-GT diff"];
+    let mut s = format!("{:<20}", "skeleton");
+    for h in heads {
+        s += &format!(" {h:>20}");
+    }
+    s.push('\n');
+    for name in r.order.iter().chain(std::iter::once(&"FINAL".to_string())) {
+        s += &format!("{name:<20}");
+        for c in cols {
+            let v = r.metrics[name][c];
+            s += &format!(" {:>11.4} ±{:<7.4}", v.mean, v.std);
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// JSON as the official `metrics_*.json`: `{skeleton or FINAL: {metric: {mean, std}}}`.
+pub fn to_json(r: &EvalReport) -> serde_json::Value {
+    serde_json::to_value(&r.metrics).expect("json")
+}
