@@ -30,6 +30,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         resume: false,
         progress: false,
         device: Device::Cpu,
+        hold_out: vec![],
     }
 }
 

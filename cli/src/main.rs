@@ -94,6 +94,9 @@ struct TrainArgs {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Skeletons to leave out of training (comma-separated), e.g. to sample them as unseen rigs later.
+    #[arg(long, value_delimiter = ',')]
+    hold_out: Vec<String>,
     /// Run on the first CUDA GPU (needs a build with `--features cuda`).
     #[arg(long)]
     cuda: bool,
@@ -274,6 +277,7 @@ fn train(a: TrainArgs) -> Result<()> {
         resume: a.resume,
         progress: !a.quiet,
         device: device(a.cuda)?,
+        hold_out: a.hold_out,
     };
     let r = anytop::train::train(&opts).context("train failed")?;
     println!(

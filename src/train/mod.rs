@@ -129,6 +129,8 @@ pub struct TrainOptions {
     pub resume: bool,
     pub progress: bool,
     pub device: Device,
+    /// Skeletons of the dataset to leave out of training (e.g. to test generalisation to an unseen rig).
+    pub hold_out: Vec<String>,
 }
 
 /// What a finished (or interrupted) run reports.
@@ -208,10 +210,20 @@ fn append_log(run: &Path, line: &serde_json::Value) {
 
 /// Load the training material of a dataset with the given encoder.
 pub fn load_training_data(data: &Path, enc: &TextEncoder) -> Result<(Dataset, Vec<SkeletonData>)> {
+    load_training_data_except(data, enc, &[])
+}
+
+/// As [`load_training_data`], leaving out the named skeletons.
+pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[String]) -> Result<(Dataset, Vec<SkeletonData>)> {
     let ds = Dataset::load(data)?;
+    for h in hold_out {
+        if !ds.skeletons.iter().any(|c| &c.name == h) {
+            return Err(Error::file(data, format!("--hold-out {h}: no such skeleton in the dataset")));
+        }
+    }
     let mut out = Vec::new();
     for (cond, clips) in ds.skeletons.iter().zip(&ds.motions) {
-        if clips.is_empty() {
+        if clips.is_empty() || hold_out.contains(&cond.name) {
             continue;
         }
         out.push(SkeletonData { names: name_embeddings(cond, enc), cond: cond.clone(), clips: clips.clone() });
@@ -323,7 +335,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         (t, m, opts.text_encoder.clone())
     };
-    let (ds, data) = load_training_data(&opts.data, &enc)?;
+    let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
     for d in &data {
         if d.cond.num_joints() > crate::skeleton::MAX_JOINTS * 2 {
             return Err(Error::invalid(format!("skeleton {} has {} joints", d.cond.name, d.cond.num_joints())));
