@@ -56,7 +56,9 @@ fn bvh_files(dir: &Path) -> Vec<PathBuf> {
 }
 
 fn main() {
-    unsafe { libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1) };
+    unsafe {
+        libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1);
+    }
     if std::env::args().nth(1).as_deref() == Some("model") {
         return model_bench();
     }

@@ -88,8 +88,9 @@ struct TrainArgs {
     /// Save a checkpoint every N steps (default: the preset's).
     #[arg(long)]
     save_every: Option<u64>,
-    /// Joint-name encoder: hash-ngram[:DIM].
-    #[arg(long, default_value = "hash-ngram")]
+    /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
+    /// weight-free hash-ngram[:DIM].
+    #[arg(long, default_value = "minilm")]
     text_encoder: String,
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]

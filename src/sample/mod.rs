@@ -100,7 +100,7 @@ pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
         let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
         let name = name.split("__").next().unwrap_or(&name).to_string();
         let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
-        let names = name_embeddings(&p.cond, &ck.config.text_encoder);
+        let names = name_embeddings(&p.cond, &ck.config.text_encoder)?;
         (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings)
     } else {
         return Err(Error::invalid(format!(

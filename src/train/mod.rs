@@ -159,10 +159,10 @@ fn mix(seed: u64, step: u64) -> u64 {
 }
 
 /// Name embeddings of a skeleton's cleaned joint names.
-pub fn name_embeddings(cond: &SkeletonCond, enc: &TextEncoder) -> Array2<f32> {
+pub fn name_embeddings(cond: &SkeletonCond, enc: &TextEncoder) -> Result<Array2<f32>> {
     let texts: Vec<String> = cond.joint_names.iter().map(|n| crate::skeleton::clean_joint_name(n)).collect();
-    let v = enc.encode(&texts);
-    Array2::from_shape_vec((v.len(), enc.dim()), v.into_iter().flatten().collect()).expect("shape")
+    let v = enc.encode(&texts)?;
+    Ok(Array2::from_shape_vec((v.len(), enc.dim()), v.into_iter().flatten().collect()).expect("shape"))
 }
 
 fn prior_std(skels: &[SkeletonCond]) -> [f32; 6] {
@@ -226,7 +226,7 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
         if clips.is_empty() || hold_out.contains(&cond.name) {
             continue;
         }
-        out.push(SkeletonData { names: name_embeddings(cond, enc), cond: cond.clone(), clips: clips.clone() });
+        out.push(SkeletonData { names: name_embeddings(cond, enc)?, cond: cond.clone(), clips: clips.clone() });
     }
     if out.is_empty() {
         return Err(Error::file(data, "the dataset has no motion clips"));
