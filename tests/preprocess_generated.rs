@@ -59,6 +59,27 @@ fn preprocess_writes_a_complete_deterministic_dataset() {
 }
 
 #[test]
+fn name_embeddings_are_cached_at_preprocess_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let input = tmp.path().join("bvh");
+    write_corpus(&input);
+    let mut o = PreprocessOptions::new(vec![input], tmp.path().join("ds"));
+    let enc = anytop::text::TextEncoder::HashNgram { dim: 24 };
+    o.text_encoder = Some(enc.clone());
+    preprocess(&o).unwrap();
+    let cache = tmp.path().join("ds/skeletons/biped/name_embeddings.npy");
+    let a = anytop::io::read_npy_f32(&cache).unwrap();
+    assert_eq!(a.shape(), &[16, 24]);
+    // train's loader uses the cache for the same encoder (a doctored cache proves it is read)
+    anytop::io::write_npy(&cache, &ndarray::Array2::<f32>::from_elem((16, 24), 0.5)).unwrap();
+    let (_, data) = anytop::train::load_training_data(&tmp.path().join("ds"), &enc).unwrap();
+    assert!(data[0].names.iter().all(|&v| v == 0.5));
+    // and recomputes for another encoder
+    let (_, data) = anytop::train::load_training_data(&tmp.path().join("ds"), &anytop::text::TextEncoder::HashNgram { dim: 8 }).unwrap();
+    assert_eq!(data[0].names.ncols(), 8);
+}
+
+#[test]
 fn resampling_changes_frame_counts_and_records_fps() {
     let tmp = tempfile::tempdir().unwrap();
     let input = tmp.path().join("bvh");

@@ -60,6 +60,10 @@ struct PreprocessArgs {
     /// Skeleton name when the inputs form one skeleton (default: the folder name or the `<rig>__` prefix).
     #[arg(long)]
     name: Option<String>,
+    /// Compute and cache joint-name embeddings with this encoder (minilm[:DIR], t5:DIR, hash-ngram[:DIM]);
+    /// `train` with the same encoder reuses them.
+    #[arg(long)]
+    text_encoder: Option<String>,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -220,6 +224,7 @@ fn preprocess(a: PreprocessArgs) -> Result<()> {
     opts.d_max = a.d_max;
     opts.progress = !a.quiet;
     opts.name = a.name;
+    opts.text_encoder = a.text_encoder.as_deref().map(anytop::text::TextEncoder::parse).transpose()?;
     let t = std::time::Instant::now();
     let s = anytop::dataset::preprocess(&opts).context("preprocess failed")?;
     println!("{:<24} {:>6} {:>6} {:>8} {:>7}", "skeleton", "joints", "clips", "frames", "fps");

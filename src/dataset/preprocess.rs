@@ -33,6 +33,9 @@ pub struct PreprocessOptions {
     pub name: Option<String>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Joint-name encoder whose embeddings are computed once per skeleton and cached with it
+    /// (`skeletons/<name>/name_embeddings.npy`); `train` uses them when its encoder is the same.
+    pub text_encoder: Option<crate::text::TextEncoder>,
     /// Accept a skeleton with no motion besides its rest pose (used by `sample` on a rest-pose-only BVH);
     /// its statistics are then those of the rest pose alone (zero variance).
     pub allow_no_motion: bool,
@@ -504,11 +507,21 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
             "ik_threshold": process::IK_THRESHOLD,
             "std_pooling": "2025-09 (per group, root and non-root joints separately; contact std: mean of non-zero, zeros -> 1)",
             "kinematic_chain_policy": "h_first",
+            "text_encoder": opts.text_encoder,
         }),
         skeletons: processed.iter().map(|p| p.entry.clone()).collect(),
         warnings: warnings.clone(),
     };
+    let embeddings = match &opts.text_encoder {
+        Some(enc) => Some(processed.iter().map(|p| crate::train::name_embeddings(&p.cond, enc)).collect::<Result<Vec<_>>>()?),
+        None => None,
+    };
     write_dataset(&opts.out, &manifest, processed.iter().map(|p| (&p.cond, &p.clips)))?;
+    if let Some(embs) = embeddings {
+        for (p, e) in processed.iter().zip(embs) {
+            crate::io::write_npy(&opts.out.join(&p.entry.dir).join("name_embeddings.npy"), &e)?;
+        }
+    }
     let skeletons = processed
         .iter()
         .map(|p| SkeletonSummary {

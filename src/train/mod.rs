@@ -221,12 +221,22 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
             return Err(Error::file(data, format!("--hold-out {h}: no such skeleton in the dataset")));
         }
     }
+    // embeddings cached by `preprocess --text-encoder` are used when they come from the same encoder
+    let cached = ds.manifest.parameters.get("text_encoder").and_then(|v| serde_json::from_value::<TextEncoder>(v.clone()).ok()).is_some_and(|e| &e == enc);
     let mut out = Vec::new();
-    for (cond, clips) in ds.skeletons.iter().zip(&ds.motions) {
+    for ((cond, clips), entry) in ds.skeletons.iter().zip(&ds.motions).zip(&ds.manifest.skeletons) {
         if clips.is_empty() || hold_out.contains(&cond.name) {
             continue;
         }
-        out.push(SkeletonData { names: name_embeddings(cond, enc)?, cond: cond.clone(), clips: clips.clone() });
+        let cache = data.join(&entry.dir).join("name_embeddings.npy");
+        let names = if cached && cache.exists() {
+            let a = crate::io::read_npy_f32(&cache)?;
+            crate::io::check_shape(&cache, a.shape(), &[Some(cond.num_joints()), Some(enc.dim())], "name embeddings")?;
+            a.into_dimensionality().expect("checked")
+        } else {
+            name_embeddings(cond, enc)?
+        };
+        out.push(SkeletonData { names, cond: cond.clone(), clips: clips.clone() });
     }
     if out.is_empty() {
         return Err(Error::file(data, "the dataset has no motion clips"));
