@@ -71,6 +71,8 @@ pub struct Target {
     pub names: Array2<f32>,
     /// How its statistics were obtained.
     pub stats_source: String,
+    /// Frame rate of the output (the skeleton's training data, or the given BVH's).
+    pub fps: f64,
     pub warnings: Vec<String>,
 }
 
@@ -90,9 +92,10 @@ fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
 /// Resolve `--skeleton`: a known name, or a BVH processed on the fly.
 pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
     let path = Path::new(&opts.skeleton);
-    let (mut cond, names, mut source, warnings) = if ck.config.skeletons.iter().any(|s| s == &opts.skeleton) {
+    let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &opts.skeleton) {
         let (c, n) = ck.skeleton(&opts.skeleton)?;
-        (c, n, "training data".to_string(), vec![])
+        let fps = ck.config.skeleton_fps.get(&opts.skeleton).copied().unwrap_or(ck.config.fps);
+        (c, n, "training data".to_string(), vec![], fps)
     } else if path.exists() {
         let mut po = PreprocessOptions::new(vec![], PathBuf::new());
         po.face_joints = opts.face_joints.clone();
@@ -101,7 +104,8 @@ pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
         let name = name.split("__").next().unwrap_or(&name).to_string();
         let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
         let names = name_embeddings(&p.cond, &ck.config.text_encoder)?;
-        (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings)
+        let fps = p.entry.fps;
+        (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
             "--skeleton '{}' is neither a skeleton of this checkpoint ({}) nor an existing BVH file",
@@ -133,7 +137,7 @@ pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
-    Ok(Target { cond, names, stats_source: source, warnings })
+    Ok(Target { cond, names, stats_source: source, warnings, fps })
 }
 
 /// Result of one `sample` call.
@@ -186,7 +190,8 @@ pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, see
         let ts = vec![diff.timestep_map[i]; num];
         let out = ck.model.forward(&x, &ts, &cond, None, false).map_err(ce)?;
         let z = randn(n)?;
-        x = diff.p_sample(&out.x0, &x, &t, &z).map_err(ce)?;
+        // detach: the weights are variables, so without it every step's graph stays alive through x
+        x = diff.p_sample(&out.x0.detach(), &x, &t, &z).map_err(ce)?.detach();
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -225,7 +230,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
         let npy = opts.out.join(format!("{stem}.npy"));
         crate::io::write_npy(&npy, clip)?;
         let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
-        let mut bvh = crate::motion::recover::bvh_from_features(&feats, &c.joint_names, &c.parents, &offsets, 1.0 / ck.config.fps)?;
+        let mut bvh = crate::motion::recover::bvh_from_features(&feats, &c.joint_names, &c.parents, &offsets, 1.0 / target.fps)?;
         bvh.motion.iter_mut().for_each(|v| *v = clean(*v as f32));
         let path = opts.out.join(format!("{stem}.bvh"));
         crate::bvh::write_bvh(&bvh, &path)?;

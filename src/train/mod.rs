@@ -23,6 +23,7 @@ use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -89,8 +90,12 @@ pub struct RunConfig {
     pub train: TrainConfig,
     pub text_encoder: TextEncoder,
     pub dataset: String,
+    /// Frame rate of the first training skeleton (kept for older readers; see `skeleton_fps`).
     pub fps: f64,
     pub skeletons: Vec<String>,
+    /// Frame rate of each training skeleton (datasets may mix rates, e.g. Quaternius' alpaca is 24 fps).
+    #[serde(default)]
+    pub skeleton_fps: BTreeMap<String, f64>,
     /// Per-channel-group std prior for skeletons without motion: `[root pos, root rot, root vel, joint pos,
     /// joint rot, joint vel]`, the mean over the training skeletons.
     pub prior_std: [f32; 6],
@@ -379,6 +384,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             dataset: opts.data.display().to_string(),
             fps: ds.manifest.skeletons.first().map(|s| s.fps).unwrap_or(30.0),
             skeletons: data.iter().map(|d| d.cond.name.clone()).collect(),
+            skeleton_fps: ds.manifest.skeletons.iter().filter(|s| data.iter().any(|d| d.cond.name == s.name)).map(|s| (s.name.clone(), s.fps)).collect(),
             prior_std: prior_std(&data.iter().map(|d| d.cond.clone()).collect::<Vec<_>>()),
         };
         crate::io::write_atomic(&run.join("config.json"), serde_json::to_string_pretty(&rc).expect("json").as_bytes())?;

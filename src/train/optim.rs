@@ -32,14 +32,14 @@ impl AdamW {
                 Some(s) => s.clone(),
                 None => (var.zeros_like()?, var.zeros_like()?),
             };
-            let m = ((m * b1)? + (g * (1.0 - b1))?)?;
-            let v = ((v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let m = ((m * b1)? + (g * (1.0 - b1))?)?.detach();
+            let v = ((v * b2)? + (g.sqr()? * (1.0 - b2))?)?.detach();
             let update = ((&m / c1)? / ((&v / c2)?.sqrt()? + self.eps)?)?;
             let mut theta = var.as_tensor().clone();
             if self.weight_decay != 0.0 {
                 theta = (theta * (1.0 - self.lr * self.weight_decay))?;
             }
-            var.set(&(theta - (update * self.lr)?)?)?;
+            var.set(&(theta - (update * self.lr)?)?.detach())?;
             self.state.insert(name.clone(), (m, v));
         }
         Ok(())
