@@ -11,18 +11,25 @@ build:
 test:
 	$(CARGO) test --release --workspace
 
-# The main job on an embedded default: generate a small BVH corpus, preprocess it into the AnyTop
-# representation, add topology-augmented variants, and say where everything is.
+# The main job on an embedded default, in about a minute on a laptop: generate a small BVH corpus (a biped
+# and a hexapod), preprocess it into the AnyTop representation, add topology-augmented rigs, train a tiny
+# model on it, generate motion for a rig it has never seen (a BVH written here) and score the samples.
 demo: build
 	@rm -rf $(OUT)/demo
-	@$(BIN) synth --out $(OUT)/demo/bvh
+	@$(BIN) synth --out $(OUT)/demo/bvh --unseen $(OUT)/demo/quadruped.bvh
 	@$(BIN) preprocess --input $(OUT)/demo/bvh --out $(OUT)/demo/dataset --quiet
 	@$(BIN) augment --data $(OUT)/demo/dataset --out $(OUT)/demo/dataset-augmented --variants 3
+	@$(BIN) train --data $(OUT)/demo/dataset-augmented --out $(OUT)/demo/run --preset tiny --steps 300 --text-encoder hash-ngram --quiet
+	@$(BIN) sample --model $(OUT)/demo/run --skeleton hexapod --frames 60 --num 3 --steps 25 --out $(OUT)/demo/samples --quiet
+	@$(BIN) sample --model $(OUT)/demo/run --skeleton $(OUT)/demo/quadruped.bvh --frames 60 --num 2 --steps 25 --out $(OUT)/demo/samples-unseen --quiet
+	@$(BIN) eval --gt $(OUT)/demo/dataset --gen $(OUT)/demo/samples 2>/dev/null
 	@echo
 	@echo "demo outputs:"
-	@echo "  generated BVH clips     $(OUT)/demo/bvh/"
-	@echo "  processed dataset       $(OUT)/demo/dataset/ (dataset.json, skeletons/*, motions/*.npy)"
-	@echo "  with augmented rigs     $(OUT)/demo/dataset-augmented/"
+	@echo "  generated BVH clips      $(OUT)/demo/bvh/"
+	@echo "  processed dataset        $(OUT)/demo/dataset/ (dataset.json, skeletons/*, motions/*.npy)"
+	@echo "  with augmented rigs      $(OUT)/demo/dataset-augmented/"
+	@echo "  tiny trained model       $(OUT)/demo/run/"
+	@echo "  generated motion (BVH)   $(OUT)/demo/samples/ and $(OUT)/demo/samples-unseen/"
 
 # Timings of the hot paths against the official implementation's numbers (see docs/benchmarks.md).
 bench:

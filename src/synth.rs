@@ -101,6 +101,32 @@ fn clip(rig: &[J], frames: usize, fps: f64, speed: f64, turn: f64, gait: f64, sw
     Bvh { joints, frame_time: 1.0 / fps, num_frames: frames, motion, warnings: vec![] }
 }
 
+fn rig_quadruped() -> Vec<J> {
+    let mut v = vec![J { name: "Pelvis".into(), parent: None, offset: [0.0, 0.5, 0.0] }];
+    let mut add = |name: &str, parent: usize, offset: Vec3| {
+        v.push(J { name: name.into(), parent: Some(parent), offset });
+        v.len() - 1
+    };
+    let spine = add("Spine", 0, [0.0, 0.02, 0.3]);
+    let neck = add("Neck", spine, [0.0, 0.12, 0.2]);
+    add("Head", neck, [0.0, 0.08, 0.12]);
+    add("Tail", 0, [0.0, 0.0, -0.25]);
+    for (side, x) in [("Right", -0.1), ("Left", 0.1)] {
+        let t = add(&format!("{side}Thigh"), 0, [x, -0.05, 0.0]);
+        let k = add(&format!("{side}Shin"), t, [0.0, -0.22, 0.02]);
+        add(&format!("{side}HindFoot"), k, [0.0, -0.22, -0.02]);
+        let s = add(&format!("{side}Shoulder"), spine, [x, -0.05, 0.0]);
+        let e = add(&format!("{side}Forearm"), s, [0.0, -0.22, 0.0]);
+        add(&format!("{side}FrontFoot"), e, [0.0, -0.2, 0.02]);
+    }
+    v
+}
+
+/// A quadruped walk whose rig is not in [`corpus`]: for trying `sample` on an unseen topology.
+pub fn unseen_rig_clip() -> Bvh {
+    clip(&rig_quadruped(), 90, 30.0, 0.8, 10.0, 1.2, 0.5)
+}
+
 /// The generated corpus: `(file name, bvh)` pairs named `<rig>__<clip>.bvh`.
 pub fn corpus() -> Vec<(String, Bvh)> {
     let mut out = Vec::new();

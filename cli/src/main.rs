@@ -31,6 +31,9 @@ enum Command {
         /// Output folder.
         #[arg(long, short)]
         out: PathBuf,
+        /// Also write a quadruped walk, a rig not in the corpus, to this BVH file.
+        #[arg(long)]
+        unseen: Option<PathBuf>,
     },
 }
 
@@ -201,7 +204,7 @@ fn main() {
     let res = match cli.command {
         Command::Preprocess(a) => preprocess(a),
         Command::Augment(a) => augment(a),
-        Command::Synth { out } => synth(out),
+        Command::Synth { out, unseen } => synth(out, unseen),
         Command::Train(a) => train(a),
         Command::Sample(a) => sample(a),
         Command::Eval(a) => eval(a),
@@ -256,9 +259,13 @@ fn augment(a: AugmentArgs) -> Result<()> {
     Ok(())
 }
 
-fn synth(out: PathBuf) -> Result<()> {
+fn synth(out: PathBuf, unseen: Option<PathBuf>) -> Result<()> {
     let files = anytop::synth::write_corpus(&out)?;
     println!("{} generated BVH files in {}", files.len(), out.display());
+    if let Some(u) = unseen {
+        anytop::bvh::write_bvh(&anytop::synth::unseen_rig_clip(), &u)?;
+        println!("unseen rig: {}", u.display());
+    }
     Ok(())
 }
 
