@@ -47,8 +47,9 @@ pub struct TrainConfig {
     pub log_every: u64,
 }
 
-/// `paper`: the official sizes (latent 128, 4 layers, batch 16). `cpu-small`: latent 64, 2 layers, FFN 256,
-/// batch 8 — trains in minutes on two cores.
+/// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4). `cpu-small`: latent 64,
+/// 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps — about 0.5–1.3 steps/s on two cores (a usable model of a few
+/// rigs in 15–30 minutes). `tiny`: for demos and tests (seconds).
 pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)> {
     let base = TrainConfig {
         preset: name.to_string(),
@@ -70,7 +71,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
         "cpu-small" => Ok((
             ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, text_dim, ..ModelConfig::default() },
-            TrainConfig { batch_size: 8, steps: 3000, lr: 5e-4, save_every: 500, log_every: 10, ..base },
+            TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
         "tiny" => Ok((
             ModelConfig { latent_dim: 32, ff_size: 64, num_layers: 1, num_heads: 2, text_dim, ..ModelConfig::default() },
