@@ -2,7 +2,7 @@
 //! shape checks that name the file.
 
 use crate::error::{Error, Result};
-use ndarray::{ArrayD, IxDyn};
+use ndarray::ArrayD;
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -97,8 +97,4 @@ pub fn check_finite(path: &Path, data: &[f32]) -> Result<()> {
         return Err(Error::file(path, format!("non-finite value {} at flat index {i}", data[i])));
     }
     Ok(())
-}
-
-pub fn dyn_shape(a: &ArrayD<f32>) -> IxDyn {
-    a.raw_dim()
 }

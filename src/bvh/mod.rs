@@ -12,7 +12,7 @@ mod write;
 pub use parse::{parse_bvh, read_bvh};
 pub use write::{format_bvh, write_bvh};
 
-use crate::math::{euler_to_quat, Axis, Quat, Vec3};
+use crate::math::{Axis, Quat, Vec3};
 
 /// One channel of a BVH joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -225,10 +225,6 @@ impl Bvh {
     }
 }
 
-/// Rotation of joint channels `(order, degrees)` as a quaternion (re-exported for callers writing channels).
-pub fn channel_rotation(order: &[Axis; 3], degrees: [f64; 3]) -> Quat {
-    euler_to_quat(order, degrees)
-}
 
 #[cfg(test)]
 mod tests;

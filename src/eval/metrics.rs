@@ -213,11 +213,3 @@ pub fn cost_matrix(src: &Clip, tgt: &Clip) -> Vec<f64> {
     });
     c
 }
-
-/// Fraction of `gt`'s `w`-frame windows (starts `0..len-w`) whose nearest window in `gen` costs `< threshold`.
-pub fn coverage_hits(gt: &Clip, gen: &Clip, w: usize, threshold: f64) -> (usize, usize) {
-    let dc = DiagonalCost::new(gt, gen);
-    let n = gt.frames.saturating_sub(w);
-    let hits = (0..n).filter(|&i| dc.best_window(i, w) < threshold).count();
-    (hits, n)
-}

@@ -13,7 +13,7 @@ use crate::dataset::{PreprocessOptions, SkeletonCond};
 use crate::diffusion::Diffusion;
 use crate::error::{Error, Result};
 use crate::model::{AnyTop, Conditions};
-use crate::train::{build_model, name_embeddings, RunConfig};
+use crate::train::{name_embeddings, RunConfig};
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3};
 use rand::SeedableRng;
@@ -43,15 +43,23 @@ pub struct Checkpoint {
     pub dir: PathBuf,
     pub config: RunConfig,
     pub model: AnyTop,
-    _varmap: candle_nn::VarMap,
 }
 
 impl Checkpoint {
+    /// Load for inference: the weights are plain tensors (not variables), so no autograd graph is built and
+    /// every intermediate is freed as soon as it is used.
     pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint> {
         let config = RunConfig::read(dir)?;
-        let (model, mut vm) = build_model(&config.model, device)?;
-        AnyTop::load_weights(&mut vm, &dir.join("model.safetensors"))?;
-        Ok(Checkpoint { dir: dir.to_path_buf(), config, model, _varmap: vm })
+        let weights = dir.join("model.safetensors");
+        if !weights.exists() {
+            return Err(Error::file(&weights, "missing: not a training run directory (anytop train --out ...)"));
+        }
+        // validate the file first: a truncated or foreign file gets a clear error, not a panic
+        candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::file(&weights, format!("corrupted checkpoint: {e}")))?;
+        let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], candle_core::DType::F32, device) }
+            .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
+        let model = AnyTop::new(&config.model, vb).map_err(|e| Error::file(&weights, format!("weights do not fit the model in config.json: {e}")))?;
+        Ok(Checkpoint { dir: dir.to_path_buf(), config, model })
     }
 
     /// Conditions and name embeddings of a skeleton the checkpoint knows.
