@@ -206,6 +206,7 @@ pub fn model_bench() {
     let noise = Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap();
     let batch = anytop::train::Batch { x0, cond: c, mean: Tensor::zeros((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap(), std: Tensor::ones((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap() };
     let data = vm.data().lock().unwrap();
+    #[allow(clippy::let_and_return)]
     let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     drop(data);
     vars.sort_by(|a, b| a.0.cmp(&b.0));
@@ -218,9 +219,15 @@ pub fn model_bench() {
     row("training step, paper sizes, B=16, 40 frames, 40 joints", step, Some(4.8));
     let c1 = cond(1, 120);
     let x = Tensor::randn(0f32, 1f32, (1, 120, j, 13), &dev).unwrap();
+    // inference as `sample` runs it: weights as plain tensors, no autograd graph
+    let wpath = std::env::temp_dir().join(format!("anytop-bench-{}.safetensors", std::process::id()));
+    vm.save(&wpath).unwrap();
+    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[wpath.clone()], anytop::candle_core::DType::F32, &dev).unwrap() };
+    let infer = anytop::model::AnyTop::new(&mcfg, vb).unwrap();
     let fwd = time(3, || {
-        std::hint::black_box(model.forward(&x, &[50], &c1, None, false).unwrap());
+        std::hint::black_box(infer.forward(&x, &[50], &c1, None, false).unwrap());
     });
+    let _ = std::fs::remove_file(&wpath);
     row("one forward, 1 x 120 frames, 40 joints", fwd, Some(0.138));
     row("  => a 100-step sample (100 forwards)", fwd * 100.0, Some(16.0));
 }
