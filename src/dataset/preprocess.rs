@@ -252,10 +252,11 @@ pub struct Processed {
 /// Process the BVH files of one skeleton named `name` without writing anything (`sample` on an unseen rig).
 pub fn process_files(name: &str, files: &[PathBuf], opts: &PreprocessOptions) -> Result<Processed> {
     let bar = ProgressBar::hidden();
-    process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, &bar)
+    process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, true, &bar)
 }
 
-fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &ProgressBar) -> Result<Processed> {
+/// `single`: this is the only skeleton of the run (an explicit rest pose outside its files then joins it).
+fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: bool, bar: &ProgressBar) -> Result<Processed> {
     let recipe = opts.recipe.as_ref().map(|r| r.for_skeleton(&input.name)).unwrap_or_default();
     let mut files: Vec<PathBuf> = input
         .files
@@ -265,7 +266,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
         .collect();
     // An explicit rest-pose file outside the input folders joins this skeleton if it is the only one.
     if let Some(rp) = &opts.rest_pose {
-        if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && opts_single_skeleton(opts) {
+        if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && single {
             files.push(rp.clone());
         }
     }
@@ -445,9 +446,6 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, bar: &Progr
     Ok(Processed { cond, entry, clips, warnings })
 }
 
-fn opts_single_skeleton(opts: &PreprocessOptions) -> bool {
-    group_inputs(&opts.inputs).map(|g| g.len() == 1).unwrap_or(false)
-}
 
 /// Run the whole preprocessing and write the dataset directory.
 pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
@@ -482,7 +480,8 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
     let total: usize = groups.iter().map(|g| g.files.len()).sum();
     let bar = if opts.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{spinner} preprocess [{bar:30}] {pos}/{len} files {elapsed}").unwrap().progress_chars("=> "));
-    let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, &bar)).collect::<Result<Vec<_>>>()?;
+    let single = groups.len() == 1;
+    let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, single, &bar)).collect::<Result<Vec<_>>>()?;
     bar.finish_and_clear();
     let mut warnings: Vec<String> = skipped;
     warnings.extend(processed.iter().flat_map(|p| p.warnings.clone()));

@@ -19,10 +19,7 @@ pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
     let (weights, config, tok) = (file("model.safetensors")?, file("config.json")?, file("tokenizer.json")?);
     let cfg: Config = serde_json::from_str(&std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?)
         .map_err(|e| Error::file(&config, format!("invalid BERT config: {e}")))?;
-    let mut tokenizer = tokenizers::Tokenizer::from_file(&tok).map_err(|e| Error::file(&tok, format!("invalid tokenizer: {e}")))?;
-    // the file presets truncation/padding at 128: joint names are short, encode them one by one unpadded
-    tokenizer.with_padding(None);
-    let _ = tokenizer.with_truncation(None);
+    let tokenizer = super::load_tokenizer(&tok)?;
     let dev = Device::Cpu;
     let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], DType::F32, &dev) }
         .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;

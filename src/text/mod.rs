@@ -80,6 +80,16 @@ impl TextEncoder {
     }
 }
 
+/// Load `tokenizer.json` for one-name-at-a-time encoding: the files preset truncation/padding (128 for
+/// MiniLM); joint names are short and encoded unpadded.
+#[cfg(feature = "minilm")]
+pub(crate) fn load_tokenizer(path: &std::path::Path) -> Result<tokenizers::Tokenizer> {
+    let mut t = tokenizers::Tokenizer::from_file(path).map_err(|e| Error::file(path, format!("invalid tokenizer: {e}")))?;
+    t.with_padding(None);
+    let _ = t.with_truncation(None);
+    Ok(t)
+}
+
 fn fnv1a(bytes: &[u8], seed: u64) -> u64 {
     let mut h = 0xcbf29ce484222325u64 ^ seed.wrapping_mul(0x100000001b3);
     for &b in bytes {

@@ -22,9 +22,7 @@ fn config(dir: &Path) -> Result<Config> {
 pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
     let cfg = config(dir)?;
     let tok_path = dir.join("tokenizer.json");
-    let mut tokenizer = tokenizers::Tokenizer::from_file(&tok_path).map_err(|e| Error::file(&tok_path, format!("invalid tokenizer: {e}")))?;
-    tokenizer.with_padding(None);
-    let _ = tokenizer.with_truncation(None);
+    let tokenizer = super::load_tokenizer(&tok_path)?;
     let weights = dir.join("model.safetensors");
     if !weights.exists() {
         return Err(Error::file(&weights, "missing: a T5 folder needs model.safetensors, config.json and tokenizer.json"));

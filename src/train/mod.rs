@@ -352,11 +352,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         (t, m, opts.text_encoder.clone())
     };
     let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
-    for d in &data {
-        if d.cond.num_joints() > crate::skeleton::MAX_JOINTS * 2 {
-            return Err(Error::invalid(format!("skeleton {} has {} joints", d.cond.name, d.cond.num_joints())));
-        }
-    }
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let (model, mut vm) = build_model(&model_cfg, &opts.device)?;
