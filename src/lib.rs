@@ -2,19 +2,24 @@
 //!
 //! Rooms: [`bvh`] (read/write), [`skeleton`] (hierarchy, topology, names), [`motion`] (the 13-feature
 //! representation and its inverse), [`dataset`] (processed datasets, `preprocess`), [`augment`] (joint
-//! removal / insertion). Shared helpers: [`math`], [`io`], [`error`].
+//! removal / insertion), [`model`] and [`diffusion`] (the denoiser), [`train`], [`sample`], [`dift`]
+//! (diffusion features, correspondence), [`segment`], [`inpaint`] (editing), [`eval`]. Shared helpers: [`math`], [`io`], [`error`].
 
 pub mod augment;
 pub mod bvh;
 pub mod dataset;
 pub mod diffusion;
+pub mod dift;
 pub mod error;
 pub mod eval;
+pub mod inpaint;
 pub mod io;
 pub mod math;
 pub mod model;
 pub mod motion;
+pub mod render;
 pub mod sample;
+pub mod segment;
 pub mod skeleton;
 pub mod synth;
 pub mod text;

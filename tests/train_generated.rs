@@ -141,6 +141,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             out: out.clone(),
             stats_from: None,
             face_joints: None,
+            preview: skeleton == "biped",
             progress: false,
             device: Device::Cpu,
         };

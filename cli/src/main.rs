@@ -24,6 +24,14 @@ enum Command {
     Train(TrainArgs),
     /// Generate motion for a skeleton (trained on, or any BVH rig) and write .npy + .bvh.
     Sample(SampleArgs),
+    /// Diffusion features of a clip; joint or frame correspondence between two clips.
+    Dift(DiftArgs),
+    /// Temporal segmentation of a clip (diffusion features, PCA, k-means).
+    Segment(SegmentArgs),
+    /// Edit a clip: in-betweening or regenerating a body part, keeping the rest exactly.
+    Inpaint(InpaintArgs),
+    /// Draw a BVH or a feature clip as an animated stick-figure GIF.
+    Render(RenderArgs),
     /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
     Eval(EvalArgs),
     /// Write a small generated BVH corpus (two rigs, four clips each) for demos and tests.
@@ -141,10 +149,171 @@ struct SampleArgs {
     /// Face joints of a BVH rig: RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER (default: by name).
     #[arg(long, num_args = 4)]
     face_joints: Option<Vec<String>>,
+    /// Also write a stick-figure GIF preview per sample.
+    #[arg(long)]
+    preview: bool,
     #[arg(long)]
     cuda: bool,
     #[arg(long)]
     quiet: bool,
+}
+
+/// How a clip's skeleton is found (shared by dift, segment, inpaint).
+#[derive(clap::Args, Clone)]
+struct ClipSkeletonArgs {
+    /// Skeleton of the .npy input(s): a name known to the model or to --data, or a BVH of the rig
+    /// (default: from the file name; a BVH input is its own rig).
+    #[arg(long)]
+    skeleton: Option<String>,
+    /// A processed dataset where skeleton names are also looked up (e.g. a rig held out of training).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Normalisation statistics of this model skeleton.
+    #[arg(long)]
+    stats_from: Option<String>,
+    /// Rest-pose BVH for BVH inputs (default: the preprocess rules on the input itself).
+    #[arg(long)]
+    rest_pose: Option<PathBuf>,
+    /// Face joints of a BVH rig: RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER (default: by name).
+    #[arg(long, num_args = 4)]
+    face_joints: Option<Vec<String>>,
+}
+
+impl ClipSkeletonArgs {
+    fn spec(&self, skeleton: Option<String>) -> anytop::sample::SkeletonSpec {
+        anytop::sample::SkeletonSpec {
+            skeleton: skeleton.or_else(|| self.skeleton.clone()).unwrap_or_default(),
+            data: self.data.clone(),
+            stats_from: self.stats_from.clone(),
+            face_joints: self.face_joints.as_ref().map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
+            rest_pose: self.rest_pose.clone(),
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct DiftArgs {
+    /// Run directory written by `anytop train`.
+    #[arg(long)]
+    model: PathBuf,
+    /// The clip (.npy features or .bvh) whose features are written; the target of a correspondence.
+    #[arg(long, alias = "input", required = true, num_args = 1..)]
+    tgt: Vec<PathBuf>,
+    /// Reference clip of a correspondence.
+    #[arg(long = "ref")]
+    reference: Vec<PathBuf>,
+    /// Skeleton of the reference .npy (default: from its file name).
+    #[arg(long)]
+    ref_skeleton: Option<String>,
+    /// joints (cosine of temporal means) or frames (cosine of joint means).
+    #[arg(long)]
+    correspond: Option<String>,
+    /// Diffusion step (default: 2 for joints, 3 for frames, as the paper).
+    #[arg(long)]
+    t: Option<usize>,
+    /// Layer (default: 0 for joints, 1 for frames, as the paper).
+    #[arg(long)]
+    layer: Option<usize>,
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
+    #[command(flatten)]
+    skel: ClipSkeletonArgs,
+    /// Output folder.
+    #[arg(long, short)]
+    out: PathBuf,
+    #[arg(long)]
+    cuda: bool,
+}
+
+#[derive(clap::Args)]
+struct SegmentArgs {
+    #[arg(long)]
+    model: PathBuf,
+    /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
+    #[arg(long, required = true, num_args = 1..)]
+    input: Vec<PathBuf>,
+    /// Number of clusters.
+    #[arg(long, default_value_t = 3)]
+    k: usize,
+    /// PCA dimensions before k-means.
+    #[arg(long, default_value_t = 8)]
+    pca: usize,
+    /// k-means++ restarts (the lowest inertia wins).
+    #[arg(long, default_value_t = 10)]
+    restarts: usize,
+    #[arg(long, default_value_t = 3)]
+    t: usize,
+    #[arg(long, default_value_t = 1)]
+    layer: usize,
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
+    #[command(flatten)]
+    skel: ClipSkeletonArgs,
+    #[arg(long, short)]
+    out: PathBuf,
+    #[arg(long)]
+    cuda: bool,
+}
+
+#[derive(clap::Args)]
+struct InpaintArgs {
+    #[arg(long)]
+    model: PathBuf,
+    /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
+    #[arg(long, required = true, num_args = 1..)]
+    input: Vec<PathBuf>,
+    /// inbetween (keep the start and the end) or body-part (regenerate the subtrees of --joints).
+    #[arg(long)]
+    mode: String,
+    /// In-betweening: frames before this fraction of the clip are kept.
+    #[arg(long, default_value_t = 0.25)]
+    keep_prefix: f64,
+    /// In-betweening: frames from this fraction on are kept.
+    #[arg(long, default_value_t = 0.75)]
+    keep_suffix: f64,
+    /// Body-part editing: root joint(s) of the regenerated part, by name.
+    #[arg(long, num_args = 1..)]
+    joints: Vec<String>,
+    /// Number of edits (one batch).
+    #[arg(long, default_value_t = 1)]
+    num: usize,
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
+    /// Denoising steps (respaced schedule; default: the full 100).
+    #[arg(long)]
+    steps: Option<usize>,
+    #[command(flatten)]
+    skel: ClipSkeletonArgs,
+    #[arg(long, short)]
+    out: PathBuf,
+    #[arg(long)]
+    cuda: bool,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct RenderArgs {
+    /// A .bvh, or an (F, J, 13) .npy feature clip (then --skeleton is needed).
+    input: PathBuf,
+    /// Output GIF.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Skeleton of a .npy clip: a BVH of the rig, or a dataset's / run's skeletons/<name> folder.
+    #[arg(long)]
+    skeleton: Option<PathBuf>,
+    /// Playback frame rate (default: the BVH's; 30 for .npy with a skeleton folder).
+    #[arg(long)]
+    fps: Option<f64>,
+    #[arg(long, default_value_t = 360)]
+    width: u16,
+    #[arg(long, default_value_t = 270)]
+    height: u16,
+    /// Camera azimuth and elevation in degrees.
+    #[arg(long, default_value_t = 35.0)]
+    azimuth: f64,
+    #[arg(long, default_value_t = 20.0)]
+    elevation: f64,
 }
 
 #[derive(clap::Args)]
@@ -208,6 +377,10 @@ fn main() {
         Command::Train(a) => train(a),
         Command::Sample(a) => sample(a),
         Command::Eval(a) => eval(a),
+        Command::Dift(a) => dift(a),
+        Command::Render(a) => render(a),
+        Command::Segment(a) => segment(a),
+        Command::Inpaint(a) => inpaint(a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
@@ -316,6 +489,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         out: a.out.clone(),
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
+        preview: a.preview,
         progress: !a.quiet,
         device: device(a.cuda)?,
     };
@@ -357,5 +531,92 @@ fn eval(a: EvalArgs) -> Result<()> {
         anytop::io::write_atomic(&j, text.as_bytes())?;
         println!("metrics written to {}", j.display());
     }
+    Ok(())
+}
+
+fn dift(a: DiftArgs) -> Result<()> {
+    use anytop::dift::{Correspond, DiftOptions};
+    let correspond = match a.correspond.as_deref() {
+        None => None,
+        Some("joints") => Some(Correspond::Joints),
+        Some("frames") => Some(Correspond::Frames),
+        Some(m) => anyhow::bail!("--correspond must be joints or frames, not '{m}'"),
+    };
+    let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
+    let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
+    let req = anytop::dift::DiftRequest {
+        model: a.model,
+        target: (a.tgt, a.skel.spec(None)),
+        reference: (!a.reference.is_empty()).then(|| (a.reference, a.skel.spec(Some(a.ref_skeleton.unwrap_or_default())))),
+        correspond,
+        opts,
+        out: a.out,
+        device: device(a.cuda)?,
+    };
+    let r = anytop::dift::run(&req).context("dift failed")?;
+    if let Some(rn) = &r.reference_name {
+        println!("{} -> {} (t={}, layer={})", r.target_name, rn, opts.t, opts.layer);
+        for m in &r.matches {
+            match (&m.target_name, &m.reference_name) {
+                (Some(t), Some(rf)) => println!("{:>4} {:<28} -> {:>4} {:<28} {:.3}", m.target, t, m.reference, rf, m.cosine),
+                _ => println!("frame {:>5} -> {:>5}  {:.3}", m.target, m.reference, m.cosine),
+            }
+        }
+    }
+    for f in &r.files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn segment(a: SegmentArgs) -> Result<()> {
+    let req = anytop::segment::SegmentRequest {
+        model: a.model,
+        inputs: a.input,
+        skeleton: a.skel.spec(None),
+        dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
+        opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.seed },
+        out: a.out,
+        device: device(a.cuda)?,
+    };
+    let r = anytop::segment::run(&req).context("segment failed")?;
+    println!("{} segments (PCA keeps {:.1} % of the variance):", r.segmentation.segments.len(), 100.0 * r.segmentation.explained_variance);
+    for s in &r.segmentation.segments {
+        println!("  frames {:>5}..{:<5} label {}", s.start, s.end, s.label);
+    }
+    for f in &r.files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn inpaint(a: InpaintArgs) -> Result<()> {
+    let mode = match a.mode.as_str() {
+        "inbetween" | "in-between" => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix },
+        "body-part" | "body_part" => anytop::inpaint::Mode::BodyPart { joints: a.joints },
+        m => anyhow::bail!("--mode must be inbetween or body-part, not '{m}'"),
+    };
+    let req = anytop::inpaint::InpaintRequest {
+        model: a.model,
+        inputs: a.input,
+        skeleton: a.skel.spec(None),
+        mode,
+        num: a.num,
+        seed: a.seed,
+        steps: a.steps,
+        out: a.out,
+        progress: !a.quiet,
+        device: device(a.cuda)?,
+    };
+    for f in anytop::inpaint::run(&req).context("inpaint failed")? {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn render(a: RenderArgs) -> Result<()> {
+    let opts = anytop::render::RenderOptions { width: a.width, height: a.height, azimuth: a.azimuth, elevation: a.elevation, ..Default::default() };
+    anytop::render::render_file(&a.input, a.skeleton.as_deref(), a.fps, &opts, &a.out).context("render failed")?;
+    println!("{}", a.out.display());
     Ok(())
 }

@@ -34,6 +34,8 @@ pub struct SampleOptions {
     pub out: PathBuf,
     pub stats_from: Option<String>,
     pub face_joints: Option<[String; 4]>,
+    /// Also write `<stem>.gif` stick-figure previews.
+    pub preview: bool,
     pub progress: bool,
     pub device: Device,
 }
@@ -99,31 +101,61 @@ fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
 
 /// Resolve `--skeleton`: a known name, or a BVH processed on the fly.
 pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
-    let path = Path::new(&opts.skeleton);
-    let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &opts.skeleton) {
-        let (c, n) = ck.skeleton(&opts.skeleton)?;
-        let fps = ck.config.skeleton_fps.get(&opts.skeleton).copied().unwrap_or(ck.config.fps);
+    let spec = SkeletonSpec { skeleton: opts.skeleton.clone(), stats_from: opts.stats_from.clone(), face_joints: opts.face_joints.clone(), ..Default::default() };
+    Ok(resolve_skeleton(ck, &spec)?.0)
+}
+
+/// How a skeleton is named on the command line of `sample`, `dift`, `segment` and `inpaint`.
+#[derive(Clone, Debug, Default)]
+pub struct SkeletonSpec {
+    /// A skeleton name (known to the checkpoint, or to `data`), or a BVH file of the rig.
+    pub skeleton: String,
+    /// A processed dataset to look skeleton names up in (e.g. a rig held out of training).
+    pub data: Option<PathBuf>,
+    pub stats_from: Option<String>,
+    pub face_joints: Option<[String; 4]>,
+    /// Rest-pose BVH when `skeleton` is a BVH (default: the BVH's own first frame / the preprocess rules).
+    pub rest_pose: Option<PathBuf>,
+}
+
+/// Resolve a skeleton; for a BVH also return its motion's features (de-normalised, `(F, J, 13)` per clip).
+pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target, Vec<Array3<f32>>)> {
+    let path = Path::new(&spec.skeleton);
+    let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
+    let mut clips = Vec::new();
+    let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
+        let (c, n) = ck.skeleton(&spec.skeleton)?;
+        let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
         (c, n, "training data".to_string(), vec![], fps)
-    } else if path.exists() {
+    } else if let Some(data) = in_data {
+        let c = SkeletonCond::read(&data.join("skeletons").join(&spec.skeleton))?;
+        let manifest = crate::dataset::Manifest::read(data)?;
+        let fps = manifest.skeletons.iter().find(|s| s.name == spec.skeleton).map(|s| s.fps).unwrap_or(ck.config.fps);
+        let n = name_embeddings(&c, &ck.config.text_encoder)?;
+        (c, n, format!("dataset {}", data.display()), vec![], fps)
+    } else if path.exists() && !path.is_dir() {
         let mut po = PreprocessOptions::new(vec![], PathBuf::new());
-        po.face_joints = opts.face_joints.clone();
+        po.face_joints = spec.face_joints.clone();
+        po.rest_pose = spec.rest_pose.clone();
         po.allow_no_motion = true;
         let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
         let name = name.split("__").next().unwrap_or(&name).to_string();
         let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
         let names = name_embeddings(&p.cond, &ck.config.text_encoder)?;
         let fps = p.entry.fps;
+        clips = p.clips;
         (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
-            "--skeleton '{}' is neither a skeleton of this checkpoint ({}) nor an existing BVH file",
-            opts.skeleton,
-            ck.config.skeletons.join(", ")
+            "--skeleton '{}' is neither a skeleton of this checkpoint ({}){} nor an existing BVH file",
+            spec.skeleton,
+            ck.config.skeletons.join(", "),
+            spec.data.as_ref().map(|d| format!(", nor of the dataset {}", d.display())).unwrap_or_default()
         )));
     };
     let nj = cond.num_joints();
     let static_stats = cond.std.iter().take(nj * 13).enumerate().filter(|(i, _)| i % 13 != 12).all(|(_, &s)| s < 1e-6);
-    if let Some(other) = &opts.stats_from {
+    if let Some(other) = &spec.stats_from {
         let (oc, _) = ck.skeleton(other)?;
         if oc.num_joints() == nj {
             cond.mean = oc.mean.clone();
@@ -145,25 +177,122 @@ pub fn resolve_target(ck: &Checkpoint, opts: &SampleOptions) -> Result<Target> {
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
-    Ok(Target { cond, names, stats_source: source, warnings, fps })
+    Ok((Target { cond, names, stats_source: source, warnings, fps }, clips))
 }
 
-/// Result of one `sample` call.
-pub struct SampleReport {
-    pub files: Vec<PathBuf>,
-    pub stats_source: String,
-    pub warnings: Vec<String>,
+/// A motion given to `dift`, `segment` or `inpaint`: de-normalised features and the skeleton they belong to.
+pub struct ClipInput {
+    pub target: Target,
+    /// `(F, J, 13)` de-normalised features (the `.npy` layout of datasets and `sample`).
+    pub motion: Array3<f32>,
+    /// Where each input file starts in `motion` (several inputs are concatenated in time).
+    pub starts: Vec<usize>,
 }
 
-/// Generate `(num, frames, J, 13)` de-normalised features for a target.
-pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("sampling failed: {e}"));
+/// The skeleton an `.npy` clip belongs to when none is given: the dataset manifest that lists it, else the
+/// longest checkpoint skeleton name that prefixes its file name followed by `_`.
+fn infer_skeleton(ck: &Checkpoint, file: &Path, data: Option<&Path>) -> Option<String> {
+    let fname = file.file_name()?.to_string_lossy().into_owned();
+    if let Some(d) = data {
+        if let Ok(m) = crate::dataset::Manifest::read(d) {
+            if let Some(s) = m.skeletons.iter().find(|s| s.clips.iter().any(|c| c.file.ends_with(&fname))) {
+                return Some(s.name.clone());
+            }
+            if let Some(s) = m.skeletons.iter().filter(|s| fname.starts_with(&format!("{}_", s.name))).max_by_key(|s| s.name.len()) {
+                return Some(s.name.clone());
+            }
+        }
+    }
+    ck.config.skeletons.iter().filter(|s| fname.starts_with(&format!("{s}_"))).max_by_key(|s| s.len()).cloned()
+}
+
+/// Load one or more clips of one skeleton (`.npy` features or BVH files), concatenated in time.
+/// `spec.skeleton` may be empty: BVH inputs are then their own rig, `.npy` inputs are looked up by name.
+pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Result<ClipInput> {
+    let first = inputs.first().ok_or_else(|| Error::invalid("no input clip given"))?;
+    let is_bvh = |p: &Path| p.extension().map(|e| e.eq_ignore_ascii_case("bvh")).unwrap_or(false);
+    let mut spec = spec.clone();
+    if spec.skeleton.is_empty() {
+        spec.skeleton = if is_bvh(first) {
+            first.to_string_lossy().into_owned()
+        } else {
+            infer_skeleton(ck, first, spec.data.as_deref()).ok_or_else(|| {
+                Error::file(first, "cannot tell which skeleton this .npy belongs to: pass --skeleton NAME|rig.bvh (and --data DATASET for a rig the model was not trained on)")
+            })?
+        };
+    }
+    let (target, own) = resolve_skeleton(ck, &spec)?;
+    let nj = target.cond.num_joints();
+    let mut parts = Vec::new();
+    for (k, p) in inputs.iter().enumerate() {
+        if !p.exists() {
+            return Err(Error::file(p, "no such file"));
+        }
+        let clip = if is_bvh(p) {
+            if k == 0 && Path::new(&spec.skeleton) == p.as_path() && !own.is_empty() {
+                own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
+            } else {
+                let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+                po.face_joints = spec.face_joints.clone();
+                po.rest_pose = spec.rest_pose.clone().or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
+                let pr = crate::dataset::preprocess::process_files(&target.cond.name, &[p.clone()], &po)?;
+                pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
+            }
+        } else {
+            let a = crate::io::read_npy_f32(p)?;
+            crate::io::check_shape(p, a.shape(), &[None, Some(nj), Some(13)], &format!("motion of '{}' ({} joints)", target.cond.name, nj))?;
+            crate::io::check_finite(p, a.as_slice().unwrap_or(&[]))?;
+            a.into_dimensionality().expect("checked")
+        };
+        if clip.shape()[1] != nj {
+            return Err(Error::file(p, format!("has {} joints, the skeleton '{}' has {}", clip.shape()[1], target.cond.name, nj)));
+        }
+        if clip.shape()[0] == 0 {
+            return Err(Error::file(p, "zero frames"));
+        }
+        parts.push(clip);
+    }
+    let mut starts = Vec::new();
+    let mut n = 0;
+    for p in &parts {
+        starts.push(n);
+        n += p.shape()[0];
+    }
+    let views: Vec<_> = parts.iter().map(|p| p.view()).collect();
+    let motion = ndarray::concatenate(ndarray::Axis(0), &views).expect("same joints");
+    Ok(ClipInput { target, motion, starts })
+}
+
+/// `(x - mean) / (std + 1e-6)`, non-finite → 0 (the reference's dataset normalisation).
+pub fn normalise(cond: &SkeletonCond, motion: &Array3<f32>) -> Array3<f32> {
+    let mut out = motion.clone();
+    for mut frame in out.outer_iter_mut() {
+        frame.zip_mut_with(&cond.mean, |v, &m| *v -= m);
+        frame.zip_mut_with(&cond.std, |v, &s| {
+            *v /= s + 1e-6;
+            if !v.is_finite() {
+                *v = 0.0;
+            }
+        });
+    }
+    out
+}
+
+/// Inverse of [`normalise`].
+pub fn denormalise(cond: &SkeletonCond, motion: &Array3<f32>) -> Array3<f32> {
+    let mut out = motion.clone();
+    for mut frame in out.outer_iter_mut() {
+        frame.zip_mut_with(&cond.std, |v, &s| *v *= s + 1e-6);
+        frame.zip_mut_with(&cond.mean, |v, &m| *v += m);
+    }
+    out
+}
+
+/// The model conditions of `num` copies of one skeleton, `frames` frames each.
+pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, device: &Device) -> Result<Conditions> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("building the model conditions failed: {e}"));
     let c = &target.cond;
     let nj = c.num_joints();
-    let diff = match steps {
-        Some(s) => Diffusion::respaced(ck.config.train.diffusion_steps, s),
-        None => Diffusion::cosine(ck.config.train.diffusion_steps),
-    };
     let std1 = c.std.mapv(|s| s + 1e-6);
     let tpos = ((&c.tpos_first_frame - &c.mean) / &std1).mapv(|v| if v.is_finite() { v } else { 0.0 });
     let rep = |a: &Array2<f32>| -> Result<Tensor> {
@@ -175,7 +304,7 @@ pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, see
         let all: Vec<u32> = (0..num).flat_map(|_| v.iter().copied()).collect();
         Tensor::from_vec(all, (num, nj, nj), device).map_err(ce)
     };
-    let cond = Conditions {
+    Ok(Conditions {
         tpos: rep(&tpos)?,
         names: rep(&target.names)?,
         graph_dist: pairs(topo.distances.iter().map(|&d| d as u32).collect())?,
@@ -183,11 +312,69 @@ pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, see
         n_joints: vec![nj; num],
         lengths: vec![frames; num],
         crop_start: vec![0; num],
+    })
+}
+
+/// Inpainting constraints (§4.1 of the paper): at every step the predicted x0 is replaced by the known
+/// motion where `keep` is true.
+pub struct Inpainting {
+    /// `(F, J, 13)` normalised known motion.
+    pub known: Array3<f32>,
+    /// `(F, J)`: true where the motion is kept.
+    pub keep: Array2<bool>,
+}
+
+/// Generate `(num, frames, J, 13)` de-normalised features for a target; with `inpaint`, `frames` must be
+/// its length and the kept entries come out equal to the known motion.
+#[allow(clippy::too_many_arguments)]
+pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+    generate_with(ck, target, frames, num, seed, steps, None, progress, device)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn generate_with(
+    ck: &Checkpoint,
+    target: &Target,
+    frames: usize,
+    num: usize,
+    seed: u64,
+    steps: Option<usize>,
+    inpaint: Option<&Inpainting>,
+    progress: bool,
+    device: &Device,
+) -> Result<Vec<Array3<f32>>> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("sampling failed: {e}"));
+    let c = &target.cond;
+    let nj = c.num_joints();
+    let diff = match steps {
+        Some(s) => Diffusion::respaced(ck.config.train.diffusion_steps, s),
+        None => Diffusion::cosine(ck.config.train.diffusion_steps),
+    };
+    let cond = conditions(ck, target, num, frames, device)?;
+    let shape = (num, frames, nj, 13);
+    let (known, keep) = match inpaint {
+        Some(ip) => {
+            if ip.known.shape() != [frames, nj, 13] || ip.keep.shape() != [frames, nj] {
+                return Err(Error::invalid(format!("inpainting constraints have shape {:?}, expected ({frames}, {nj}, 13)", ip.known.shape())));
+            }
+            let k: Vec<f32> = (0..num).flat_map(|_| ip.known.iter().copied()).collect();
+            let m: Vec<u8> = (0..num).flat_map(|_| ip.keep.iter().flat_map(|&b| std::iter::repeat_n(b as u8, 13))).collect();
+            let known = Tensor::from_vec(k, shape, device).map_err(ce)?;
+            let keep = Tensor::from_vec(m, shape, device).map_err(ce)?;
+            (Some(known), Some(keep))
+        }
+        None => (None, None),
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut randn = |n: usize| -> Result<Tensor> {
         let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
-        Tensor::from_vec(v, (num, frames, nj, 13), device).map_err(ce)
+        Tensor::from_vec(v, shape, device).map_err(ce)
+    };
+    let replace = |x0: &Tensor| -> Result<Tensor> {
+        match (&known, &keep) {
+            (Some(k), Some(m)) => m.where_cond(k, x0).map_err(ce),
+            _ => Ok(x0.clone()),
+        }
     };
     let n = num * frames * nj * 13;
     let mut x = randn(n)?;
@@ -197,26 +384,44 @@ pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, see
         let t = vec![i; num];
         let ts = vec![diff.timestep_map[i]; num];
         let out = ck.model.forward(&x, &ts, &cond, None, false).map_err(ce)?;
+        let x0 = replace(&out.x0.detach())?;
         let z = randn(n)?;
-        // detach: the weights are variables, so without it every step's graph stays alive through x
-        x = diff.p_sample(&out.x0.detach(), &x, &t, &z).map_err(ce)?.detach();
+        // detach: keep no graph alive through x
+        x = diff.p_sample(&x0, &x, &t, &z).map_err(ce)?.detach();
         bar.inc(1);
     }
     bar.finish_and_clear();
     let v: Vec<f32> = x.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
     let mut outs = Vec::new();
     for s in 0..num {
-        let mut a = Array3::from_shape_vec((frames, nj, 13), v[s * frames * nj * 13..(s + 1) * frames * nj * 13].to_vec()).expect("shape");
-        for f in 0..frames {
-            for j in 0..nj {
-                for k in 0..13 {
-                    a[[f, j, k]] = a[[f, j, k]] * std1[[j, k]] + c.mean[[j, k]];
-                }
-            }
-        }
-        outs.push(a);
+        let a = Array3::from_shape_vec((frames, nj, 13), v[s * frames * nj * 13..(s + 1) * frames * nj * 13].to_vec()).expect("shape");
+        outs.push(denormalise(c, &a));
     }
     Ok(outs)
+}
+
+/// Write de-normalised features as `<dir>/<stem>.npy` and a BVH (IK from the joint positions, as the
+/// reference exports) at the target's frame rate; returns both paths.
+pub fn write_clip(target: &Target, clip: &Array3<f32>, dir: &Path, stem: &str) -> Result<[PathBuf; 2]> {
+    let c = &target.cond;
+    // f32 data written with f32 precision (shortest decimal of the f32), still read back exactly
+    let clean = |v: f32| -> f64 { v.to_string().parse().unwrap_or(v as f64) };
+    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [clean(r[0]), clean(r[1]), clean(r[2])]).collect();
+    let npy = dir.join(format!("{stem}.npy"));
+    crate::io::write_npy(&npy, clip)?;
+    let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+    let mut bvh = crate::motion::recover::bvh_from_features(&feats, &c.joint_names, &c.parents, &offsets, 1.0 / target.fps)?;
+    bvh.motion.iter_mut().for_each(|v| *v = clean(*v as f32));
+    let path = dir.join(format!("{stem}.bvh"));
+    crate::bvh::write_bvh(&bvh, &path)?;
+    Ok([npy, path])
+}
+
+/// Result of one `sample` call.
+pub struct SampleReport {
+    pub files: Vec<PathBuf>,
+    pub stats_source: String,
+    pub warnings: Vec<String>,
 }
 
 /// `anytop sample`: generate and write `.npy` + `.bvh` per sample.
@@ -228,22 +433,16 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let target = resolve_target(&ck, opts)?;
     let clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
-    let c = &target.cond;
-    // f32 data written with f32 precision (shortest decimal of the f32), still read back exactly
-    let clean = |v: f32| -> f64 { v.to_string().parse().unwrap_or(v as f64) };
-    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [clean(r[0]), clean(r[1]), clean(r[2])]).collect();
     let mut files = Vec::new();
     for (k, clip) in clips.iter().enumerate() {
-        let stem = format!("{}_sample{:02}", c.name, k);
-        let npy = opts.out.join(format!("{stem}.npy"));
-        crate::io::write_npy(&npy, clip)?;
-        let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
-        let mut bvh = crate::motion::recover::bvh_from_features(&feats, &c.joint_names, &c.parents, &offsets, 1.0 / target.fps)?;
-        bvh.motion.iter_mut().for_each(|v| *v = clean(*v as f32));
-        let path = opts.out.join(format!("{stem}.bvh"));
-        crate::bvh::write_bvh(&bvh, &path)?;
-        files.push(npy);
-        files.push(path);
+        let stem = format!("{}_sample{:02}", target.cond.name, k);
+        files.extend(write_clip(&target, clip, &opts.out, &stem)?);
+        if opts.preview {
+            let gif = opts.out.join(format!("{stem}.gif"));
+            let bvh = crate::bvh::read_bvh(opts.out.join(format!("{stem}.bvh")))?;
+            crate::render::write_gif(&crate::render::StickClip::from_bvh(&bvh), &crate::render::RenderOptions::default(), &gif)?;
+            files.push(gif);
+        }
     }
     Ok(SampleReport { files, stats_source: target.stats_source, warnings: target.warnings })
 }

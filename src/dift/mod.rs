@@ -1,0 +1,236 @@
+//! `dift`: diffusion features (DIFT, §6.1 of the paper) — a clean motion is noised to step `t`, passed once
+//! through the denoiser, and one layer's output is read as per-frame, per-joint features `(F, J, D)`.
+//! Correspondence: joints by the cosine of their temporal means (paper: t = 2, layer 0), frames by the
+//! cosine of their joint means (paper: t = 3, layer 1).
+//!
+//! Deviation from the reference code (`sample/dift_correspondence.py`): its temporal mean includes the
+//! rest-pose token (index 0) and drops the last frame; here the rest-pose token is excluded and all frames
+//! are used, as the paper describes.
+
+use crate::diffusion::Diffusion;
+use crate::error::{Error, Result};
+use crate::model::{AnyTop, Conditions};
+use crate::sample::{conditions, normalise, Checkpoint, Target};
+use candle_core::{Device, Tensor};
+use ndarray::{Array2, Array3, Axis};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+
+/// Where the features are read.
+#[derive(Clone, Copy, Debug)]
+pub struct DiftOptions {
+    /// Diffusion step the clean motion is noised to (0 = least noise).
+    pub t: usize,
+    /// Decoder layer whose output is read (0-based).
+    pub layer: usize,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl DiftOptions {
+    /// The paper's setting for joint correspondence.
+    pub fn joints() -> Self {
+        DiftOptions { t: 2, layer: 0, seed: 10 }
+    }
+    /// The paper's setting for frame correspondence and temporal segmentation.
+    pub fn frames() -> Self {
+        DiftOptions { t: 3, layer: 1, seed: 10 }
+    }
+}
+
+fn check(model: &AnyTop, steps: usize, opts: &DiftOptions) -> Result<()> {
+    if opts.layer >= model.config.num_layers {
+        return Err(Error::invalid(format!("--layer {} is out of range: this model has layers 0..{}", opts.layer, model.config.num_layers - 1)));
+    }
+    if opts.t >= steps {
+        return Err(Error::invalid(format!("--t {} is out of range: the diffusion has steps 0..{}", opts.t, steps - 1)));
+    }
+    Ok(())
+}
+
+/// Layer `layer`'s output for the noised motion `x_t: (B, F, J, 13)`, without the rest-pose token:
+/// `(B, F, J, D)`.
+pub fn layer_features(model: &AnyTop, x_t: &Tensor, timesteps: &[u32], cond: &Conditions, layer: usize) -> candle_core::Result<Tensor> {
+    let out = model.forward(x_t, timesteps, cond, None, true)?;
+    let h = &out.layers[layer];
+    let t = h.dim(1)?;
+    h.narrow(1, 1, t - 1)
+}
+
+/// DIFT features `(F, J, D)` of a de-normalised clip `(F, J, 13)` of `target`.
+pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &DiftOptions, device: &Device) -> Result<Array3<f32>> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("DIFT forward pass failed: {e}"));
+    let steps = ck.config.train.diffusion_steps;
+    check(&ck.model, steps, opts)?;
+    let (nf, nj, _) = motion.dim();
+    if nf == 0 {
+        return Err(Error::invalid("the clip has zero frames"));
+    }
+    let x0 = normalise(&target.cond, motion);
+    let x0 = Tensor::from_vec(x0.iter().copied().collect::<Vec<f32>>(), (1, nf, nj, 13), device).map_err(ce)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
+    let noise: Vec<f32> = (0..nf * nj * 13).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let noise = Tensor::from_vec(noise, (1, nf, nj, 13), device).map_err(ce)?;
+    let x_t = Diffusion::cosine(steps).q_sample(&x0, &[opts.t], &noise).map_err(ce)?;
+    let cond = conditions(ck, target, 1, nf, device)?;
+    let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer).map_err(ce)?;
+    let d = h.dim(3).map_err(ce)?;
+    let v: Vec<f32> = h.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    Ok(Array3::from_shape_vec((nf, nj, d), v).expect("shape"))
+}
+
+/// Per joint, the mean over frames: `(J, D)`.
+pub fn joint_descriptors(f: &Array3<f32>) -> Array2<f32> {
+    f.mean_axis(Axis(0)).expect("frames > 0")
+}
+
+/// Per frame, the mean over joints: `(F, D)`.
+pub fn frame_descriptors(f: &Array3<f32>) -> Array2<f32> {
+    f.mean_axis(Axis(1)).expect("joints > 0")
+}
+
+/// Cosine similarities `(rows of b) x (rows of a)`.
+pub fn cosine_matrix(a: &Array2<f32>, b: &Array2<f32>) -> Array2<f32> {
+    let norm = |m: &Array2<f32>| {
+        let mut m = m.clone();
+        for mut r in m.rows_mut() {
+            let n = r.dot(&r).sqrt().max(1e-12);
+            r.mapv_inplace(|v| v / n);
+        }
+        m
+    };
+    norm(b).dot(&norm(a).t())
+}
+
+/// For each row of `tgt`, the most similar row of `reference` and the cosine.
+pub fn best_matches(reference: &Array2<f32>, tgt: &Array2<f32>) -> Vec<(usize, f32)> {
+    let c = cosine_matrix(reference, tgt);
+    c.rows()
+        .into_iter()
+        .map(|r| r.iter().enumerate().fold((0, f32::NEG_INFINITY), |best, (i, &v)| if v > best.1 { (i, v) } else { best }))
+        .collect()
+}
+
+/// One matched joint or frame of the target.
+#[derive(Clone, Debug, Serialize)]
+pub struct Match {
+    pub target: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_name: Option<String>,
+    pub reference: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_name: Option<String>,
+    pub cosine: f32,
+}
+
+/// Joint correspondence: for each target joint the reference joint with the most similar temporal mean.
+pub fn joint_correspondence(reference: (&Target, &Array3<f32>), tgt: (&Target, &Array3<f32>)) -> Vec<Match> {
+    best_matches(&joint_descriptors(reference.1), &joint_descriptors(tgt.1))
+        .into_iter()
+        .enumerate()
+        .map(|(j, (r, c))| Match {
+            target: j,
+            target_name: Some(tgt.0.cond.joint_names[j].clone()),
+            reference: r,
+            reference_name: Some(reference.0.cond.joint_names[r].clone()),
+            cosine: c,
+        })
+        .collect()
+}
+
+/// Frame correspondence: for each target frame the reference frame with the most similar joint mean.
+pub fn frame_correspondence(reference: &Array3<f32>, tgt: &Array3<f32>) -> Vec<Match> {
+    best_matches(&frame_descriptors(reference), &frame_descriptors(tgt))
+        .into_iter()
+        .enumerate()
+        .map(|(f, (r, c))| Match { target: f, target_name: None, reference: r, reference_name: None, cosine: c })
+        .collect()
+}
+
+/// The kinematic chain (index into `chains`) each joint belongs to (the chain that lists it last wins for
+/// the joints where chains meet), for colouring matched joints.
+pub fn chain_of_joint(chains: &[Vec<usize>], nj: usize) -> Vec<usize> {
+    let mut out = vec![0; nj];
+    for (c, chain) in chains.iter().enumerate() {
+        for (k, &j) in chain.iter().enumerate() {
+            // a chain's first joint is its branching point, which belongs to the parent chain
+            if (k > 0 || c == 0) && j < nj {
+                out[j] = c;
+            }
+        }
+    }
+    out
+}
+
+/// What `anytop dift` compares.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Correspond {
+    Joints,
+    Frames,
+}
+
+/// One `anytop dift` call.
+pub struct DiftRequest {
+    pub model: std::path::PathBuf,
+    /// The clip whose features are written (the target of a correspondence).
+    pub target: (Vec<std::path::PathBuf>, crate::sample::SkeletonSpec),
+    /// The reference clip of a correspondence.
+    pub reference: Option<(Vec<std::path::PathBuf>, crate::sample::SkeletonSpec)>,
+    pub correspond: Option<Correspond>,
+    pub opts: DiftOptions,
+    pub out: std::path::PathBuf,
+    pub device: Device,
+}
+
+/// What `anytop dift` wrote and found.
+pub struct DiftReport {
+    pub files: Vec<std::path::PathBuf>,
+    pub matches: Vec<Match>,
+    pub target_name: String,
+    pub reference_name: Option<String>,
+}
+
+fn stem(p: &std::path::Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into())
+}
+
+/// `anytop dift`: features (`<stem>_dift.npy`, `(F, J, D)`), and with a reference, the correspondence
+/// (`joint_correspondence.json` / `frame_correspondence.json`).
+pub fn run(req: &DiftRequest) -> Result<DiftReport> {
+    let ck = Checkpoint::load(&req.model, &req.device)?;
+    let tgt = crate::sample::load_clip(&ck, &req.target.0, &req.target.1)?;
+    let tf = features(&ck, &tgt.target, &tgt.motion, &req.opts, &req.device)?;
+    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    let mut files = Vec::new();
+    let p = req.out.join(format!("{}_dift.npy", stem(&req.target.0[0])));
+    crate::io::write_npy(&p, &tf)?;
+    files.push(p);
+    let mut matches = Vec::new();
+    let mut reference_name = None;
+    if let Some((rin, rspec)) = &req.reference {
+        let rc = crate::sample::load_clip(&ck, rin, rspec)?;
+        let rf = features(&ck, &rc.target, &rc.motion, &req.opts, &req.device)?;
+        let p = req.out.join(format!("{}_dift.npy", stem(&rin[0])));
+        crate::io::write_npy(&p, &rf)?;
+        files.push(p);
+        let (m, name) = match req.correspond.unwrap_or(Correspond::Joints) {
+            Correspond::Joints => (joint_correspondence((&rc.target, &rf), (&tgt.target, &tf)), "joint_correspondence.json"),
+            Correspond::Frames => (frame_correspondence(&rf, &tf), "frame_correspondence.json"),
+        };
+        let json = serde_json::json!({
+            "reference": {"file": rin[0].display().to_string(), "skeleton": rc.target.cond.name},
+            "target": {"file": req.target.0[0].display().to_string(), "skeleton": tgt.target.cond.name},
+            "t": req.opts.t, "layer": req.opts.layer, "seed": req.opts.seed,
+            "matches": m,
+        });
+        let p = req.out.join(name);
+        crate::io::write_atomic(&p, serde_json::to_string_pretty(&json).expect("json").as_bytes())?;
+        files.push(p);
+        matches = m;
+        reference_name = Some(rc.target.cond.name.clone());
+    } else if req.correspond.is_some() {
+        return Err(Error::invalid("--correspond needs --ref (the reference clip)"));
+    }
+    Ok(DiftReport { files, matches, target_name: tgt.target.cond.name.clone(), reference_name })
+}

@@ -1,0 +1,116 @@
+//! `inpaint`: motion editing by inpainting (§4.1, §6.2 of the paper) — in-betweening (the first and last
+//! part of a clip are kept, the middle generated) and body-part editing (one joint's subtree generated, the
+//! rest of the body kept). At every denoising step the predicted x0 is replaced by the known motion where
+//! it is kept; the output's kept frames / joints are copied from the input, so they equal it exactly.
+//!
+//! Deviation from the reference (`sample/edit.py`): it feeds an all-zero "known" motion (the per-joint
+//! mean pose after de-normalisation) instead of the input clip; here the real, normalised input is used.
+
+use crate::error::{Error, Result};
+use crate::sample::{generate_with, normalise, Checkpoint, ClipInput, Inpainting};
+use candle_core::Device;
+use ndarray::{Array2, Array3};
+
+/// What is generated.
+#[derive(Clone, Debug)]
+pub enum Mode {
+    /// Keep frames `[0, floor(prefix·F))` and `[floor(suffix·F), F)`; generate the rest.
+    Inbetween { keep_prefix: f64, keep_suffix: f64 },
+    /// Generate the subtrees of these joints (by name), keep every other joint.
+    BodyPart { joints: Vec<String> },
+}
+
+/// `(F, J)`: true where the input is kept.
+pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &Mode) -> Result<Array2<bool>> {
+    let nj = joint_names.len();
+    let mask = match mode {
+        Mode::Inbetween { keep_prefix, keep_suffix } => {
+            if !(0.0..=1.0).contains(keep_prefix) || !(0.0..=1.0).contains(keep_suffix) || keep_prefix >= keep_suffix {
+                return Err(Error::invalid(format!(
+                    "--keep-prefix {keep_prefix} and --keep-suffix {keep_suffix} must satisfy 0 <= prefix < suffix <= 1"
+                )));
+            }
+            let a = (keep_prefix * frames as f64).floor() as usize;
+            let b = (keep_suffix * frames as f64).floor() as usize;
+            Array2::from_shape_fn((frames, nj), |(f, _)| f < a || f >= b)
+        }
+        Mode::BodyPart { joints } => {
+            if joints.is_empty() {
+                return Err(Error::invalid("--joints needs at least one joint name"));
+            }
+            let mut generated = vec![false; nj];
+            for name in joints {
+                let j = joint_names.iter().position(|n| n == name).ok_or_else(|| {
+                    Error::invalid(format!("joint '{name}' is not in the skeleton; its joints are: {}", joint_names.join(", ")))
+                })?;
+                for k in crate::skeleton::subtree(parents, j) {
+                    generated[k] = true;
+                }
+            }
+            Array2::from_shape_fn((frames, nj), |(_, j)| !generated[j])
+        }
+    };
+    let kept = mask.iter().filter(|&&k| k).count();
+    if kept == 0 {
+        return Err(Error::invalid("the edit keeps nothing of the input (use `anytop sample` to generate freely)"));
+    }
+    if kept == mask.len() {
+        return Err(Error::invalid("the edit generates nothing: the kept part covers the whole clip"));
+    }
+    Ok(mask)
+}
+
+/// Generate `num` edits of `clip`; de-normalised `(F, J, 13)` each, kept entries copied from the input.
+pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let c = &clip.target.cond;
+    let (nf, nj, _) = clip.motion.dim();
+    if nf < 2 {
+        return Err(Error::invalid("the input clip needs at least 2 frames"));
+    }
+    let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
+    let ip = Inpainting { known: normalise(c, &clip.motion), keep };
+    let mut outs = generate_with(ck, &clip.target, nf, num, seed, steps, Some(&ip), progress, device)?;
+    for out in outs.iter_mut() {
+        for f in 0..nf {
+            for j in 0..nj {
+                if ip.keep[[f, j]] {
+                    for k in 0..13 {
+                        out[[f, j, k]] = clip.motion[[f, j, k]];
+                    }
+                }
+            }
+        }
+    }
+    Ok(outs)
+}
+
+/// One `anytop inpaint` call.
+pub struct InpaintRequest {
+    pub model: std::path::PathBuf,
+    pub inputs: Vec<std::path::PathBuf>,
+    pub skeleton: crate::sample::SkeletonSpec,
+    pub mode: Mode,
+    pub num: usize,
+    pub seed: u64,
+    pub steps: Option<usize>,
+    pub out: std::path::PathBuf,
+    pub progress: bool,
+    pub device: Device,
+}
+
+/// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit; returns the written files.
+pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
+    if req.num == 0 {
+        return Err(Error::invalid("--num must be at least 1"));
+    }
+    let ck = Checkpoint::load(&req.model, &req.device)?;
+    let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
+    let outs = inpaint(&ck, &clip, &req.mode, req.num, req.seed, req.steps, req.progress, &req.device)?;
+    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
+    let mut files = Vec::new();
+    for (k, o) in outs.iter().enumerate() {
+        files.extend(crate::sample::write_clip(&clip.target, o, &req.out, &format!("{stem}_inpaint{k:02}"))?);
+    }
+    Ok(files)
+}
