@@ -12,6 +12,7 @@ pub mod diffusion;
 pub mod dift;
 pub mod error;
 pub mod eval;
+pub mod import;
 pub mod inpaint;
 pub mod io;
 pub mod math;

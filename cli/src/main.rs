@@ -30,6 +30,8 @@ enum Command {
     Segment(SegmentArgs),
     /// Edit a clip: in-betweening or regenerating a body part, keeping the rest exactly.
     Inpaint(InpaintArgs),
+    /// Skinned glTF/GLB files -> one BVH per animation clip (<rig>__<clip>.bvh).
+    Import(ImportArgs),
     /// Draw a BVH or a feature clip as an animated stick-figure GIF.
     Render(RenderArgs),
     /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
@@ -123,9 +125,9 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct SampleArgs {
-    /// Run directory written by `anytop train`.
+    /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// A skeleton of the checkpoint (by name) or a BVH file of any rig.
     #[arg(long)]
     skeleton: String,
@@ -193,9 +195,9 @@ impl ClipSkeletonArgs {
 
 #[derive(clap::Args)]
 struct DiftArgs {
-    /// Run directory written by `anytop train`.
+    /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// The clip (.npy features or .bvh) whose features are written; the target of a correspondence.
     #[arg(long, alias = "input", required = true, num_args = 1..)]
     tgt: Vec<PathBuf>,
@@ -227,8 +229,9 @@ struct DiftArgs {
 
 #[derive(clap::Args)]
 struct SegmentArgs {
+    /// Run directory (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
@@ -257,8 +260,9 @@ struct SegmentArgs {
 
 #[derive(clap::Args)]
 struct InpaintArgs {
+    /// Run directory (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
-    model: PathBuf,
+    model: Option<PathBuf>,
     /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
@@ -290,6 +294,25 @@ struct InpaintArgs {
     cuda: bool,
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct ImportArgs {
+    /// .glb / .gltf files (skinned, with animation clips).
+    #[arg(required = true, num_args = 1..)]
+    input: Vec<PathBuf>,
+    /// Output folder for the BVH files.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Sampling rate of the clips (default: each clip's own keyframe rate).
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Position scale (glTF metres x 100 = centimetres, as the converted Quaternius corpus).
+    #[arg(long, default_value_t = 100.0)]
+    scale: f64,
+    /// Keep skin joints that deform nothing (IK / pole targets).
+    #[arg(long)]
+    keep_helpers: bool,
 }
 
 #[derive(clap::Args)]
@@ -379,6 +402,7 @@ fn main() {
         Command::Eval(a) => eval(a),
         Command::Dift(a) => dift(a),
         Command::Render(a) => render(a),
+        Command::Import(a) => import(a),
         Command::Segment(a) => segment(a),
         Command::Inpaint(a) => inpaint(a),
     };
@@ -480,7 +504,7 @@ fn train(a: TrainArgs) -> Result<()> {
 
 fn sample(a: SampleArgs) -> Result<()> {
     let opts = anytop::sample::SampleOptions {
-        model: a.model,
+        model: anytop::sample::model_dir(a.model)?,
         skeleton: a.skeleton,
         frames: a.frames,
         num: a.num,
@@ -545,7 +569,7 @@ fn dift(a: DiftArgs) -> Result<()> {
     let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
     let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
     let req = anytop::dift::DiftRequest {
-        model: a.model,
+        model: anytop::sample::model_dir(a.model)?,
         target: (a.tgt, a.skel.spec(None)),
         reference: (!a.reference.is_empty()).then(|| (a.reference, a.skel.spec(Some(a.ref_skeleton.unwrap_or_default())))),
         correspond,
@@ -571,7 +595,7 @@ fn dift(a: DiftArgs) -> Result<()> {
 
 fn segment(a: SegmentArgs) -> Result<()> {
     let req = anytop::segment::SegmentRequest {
-        model: a.model,
+        model: anytop::sample::model_dir(a.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
@@ -597,7 +621,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         m => anyhow::bail!("--mode must be inbetween or body-part, not '{m}'"),
     };
     let req = anytop::inpaint::InpaintRequest {
-        model: a.model,
+        model: anytop::sample::model_dir(a.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         mode,
@@ -618,5 +642,17 @@ fn render(a: RenderArgs) -> Result<()> {
     let opts = anytop::render::RenderOptions { width: a.width, height: a.height, azimuth: a.azimuth, elevation: a.elevation, ..Default::default() };
     anytop::render::render_file(&a.input, a.skeleton.as_deref(), a.fps, &opts, &a.out).context("render failed")?;
     println!("{}", a.out.display());
+    Ok(())
+}
+
+fn import(a: ImportArgs) -> Result<()> {
+    let opts = anytop::import::ImportOptions { fps: a.fps, scale: a.scale, keep_helpers: a.keep_helpers, name: None };
+    let (files, notes) = anytop::import::import_files(&a.input, &a.out, &opts).context("import failed")?;
+    for n in &notes {
+        eprintln!("note: {n}");
+    }
+    for f in &files {
+        println!("{}", f.display());
+    }
     Ok(())
 }

@@ -124,9 +124,17 @@ pub struct Match {
     pub cosine: f32,
 }
 
-/// Joint correspondence: for each target joint the reference joint with the most similar temporal mean.
+/// Rows minus their mean row: the component every joint shares (time step, rest-pose token, global
+/// motion) dominates raw DIFT features and makes every cosine close to 1.
+pub fn centred(m: &Array2<f32>) -> Array2<f32> {
+    let mean = m.mean_axis(Axis(0)).expect("rows > 0");
+    m - &mean
+}
+
+/// Joint correspondence: for each target joint the reference joint with the most similar temporal mean
+/// (each skeleton's descriptors centred over its joints, see [`centred`]).
 pub fn joint_correspondence(reference: (&Target, &Array3<f32>), tgt: (&Target, &Array3<f32>)) -> Vec<Match> {
-    best_matches(&joint_descriptors(reference.1), &joint_descriptors(tgt.1))
+    best_matches(&centred(&joint_descriptors(reference.1)), &centred(&joint_descriptors(tgt.1)))
         .into_iter()
         .enumerate()
         .map(|(j, (r, c))| Match {

@@ -7,6 +7,6 @@ pub mod process;
 pub mod recover;
 pub mod stats;
 
-pub use animation::Animation;
+pub use animation::{slerp, Animation};
 pub use process::{FaceJoints, Placement, RestPose, FEATURE_LEN};
 pub use stats::{compute_stats, Stats};

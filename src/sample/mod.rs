@@ -40,6 +40,23 @@ pub struct SampleOptions {
     pub device: Device,
 }
 
+/// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
+/// directory, else the shipped `models/default` of the source tree this binary was built from.
+pub fn model_dir(given: Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = given {
+        return Ok(p);
+    }
+    if let Some(p) = std::env::var_os("ANYTOP_MODEL") {
+        return Ok(PathBuf::from(p));
+    }
+    let candidates = [PathBuf::from("models/default"), Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")];
+    candidates
+        .iter()
+        .find(|p| p.join("config.json").exists())
+        .cloned()
+        .ok_or_else(|| Error::invalid("no --model given and no default model found (models/default, or set ANYTOP_MODEL)"))
+}
+
 /// A loaded checkpoint.
 pub struct Checkpoint {
     pub dir: PathBuf,

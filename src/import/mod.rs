@@ -1,0 +1,555 @@
+//! `import`: skinned glTF / GLB files → our skeleton + motion types, written as BVH (one file per animation
+//! clip, `<rig>__<clip>.bvh`, the layout `preprocess` groups by rig).
+//!
+//! The skeleton is the skin's joints. Helper joints that deform nothing (IK targets, pole targets: no vertex
+//! weight on them or on any joint below them) are dropped unless `keep_helpers`; a deforming joint whose
+//! glTF parent was such a helper (e.g. a hoof driven by an IK control) is re-attached to the nearest
+//! deforming joint of the bind pose. The BVH uses the conventions of the converted corpora: Y up, world-
+//! aligned rest offsets from the bind pose (zero rotations = the bind pose), rotations as world-space
+//! deltas from the bind pose re-expressed per parent, positions in the file's units times `scale`.
+
+use crate::bvh::{Bvh, LocalPose};
+use crate::error::{Error, Result};
+use crate::math::{Quat, Vec3};
+use std::path::{Path, PathBuf};
+
+/// Options of `anytop import`.
+#[derive(Clone, Debug)]
+pub struct ImportOptions {
+    /// Sampling rate of the clips (default: each clip's own keyframe rate).
+    pub fps: Option<f64>,
+    /// Multiply positions by this (glTF is in metres; 100 gives centimetres).
+    pub scale: f64,
+    /// Keep skin joints that deform nothing (IK / pole targets).
+    pub keep_helpers: bool,
+    /// Rig name (default: the file stem).
+    pub name: Option<String>,
+}
+
+impl Default for ImportOptions {
+    fn default() -> Self {
+        ImportOptions { fps: None, scale: 100.0, keep_helpers: false, name: None }
+    }
+}
+
+/// A 4x4 affine transform, row-major `m[row][col]`.
+type Mat = [[f64; 4]; 4];
+
+fn mat_mul(a: &Mat, b: &Mat) -> Mat {
+    let mut m = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            m[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+fn trs(t: [f64; 3], r: Quat, s: [f64; 3]) -> Mat {
+    let rm = r.normalized().to_matrix();
+    let mut m = [[0.0; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            m[i][j] = rm[i][j] * s[j];
+        }
+        m[i][3] = t[i];
+    }
+    m[3][3] = 1.0;
+    m
+}
+
+fn position(m: &Mat) -> Vec3 {
+    [m[0][3], m[1][3], m[2][3]]
+}
+
+/// The rotation of an affine transform with (possibly non-unit) scale.
+fn rotation(m: &Mat) -> Quat {
+    let mut r = [[0.0; 3]; 3];
+    for j in 0..3 {
+        let n = (0..3).map(|i| m[i][j] * m[i][j]).sum::<f64>().sqrt().max(1e-12);
+        for i in 0..3 {
+            r[i][j] = m[i][j] / n;
+        }
+    }
+    Quat::from_matrix(r).normalized()
+}
+
+fn gltf_quat(r: [f32; 4]) -> Quat {
+    Quat::new(r[3] as f64, r[0] as f64, r[1] as f64, r[2] as f64)
+}
+
+/// One animated TRS property of one node.
+struct Track {
+    node: usize,
+    times: Vec<f32>,
+    values: Vec<[f32; 4]>,
+    kind: u8, // 0 translation, 1 rotation, 2 scale
+    step: bool,
+}
+
+impl Track {
+    fn sample(&self, t: f32) -> [f32; 4] {
+        let n = self.times.len();
+        if n == 0 {
+            return [0.0; 4];
+        }
+        if t <= self.times[0] {
+            return self.values[0];
+        }
+        if t >= self.times[n - 1] {
+            return self.values[n - 1];
+        }
+        let k = self.times.partition_point(|&x| x <= t).max(1) - 1;
+        let (a, b) = (self.values[k], self.values[k + 1]);
+        if self.step {
+            return a;
+        }
+        let u = ((t - self.times[k]) / (self.times[k + 1] - self.times[k]).max(1e-12)) as f64;
+        if self.kind == 1 {
+            let q = crate::motion::slerp(gltf_quat(a), gltf_quat(b), u);
+            [q.x as f32, q.y as f32, q.z as f32, q.w as f32]
+        } else {
+            let mut o = [0.0; 4];
+            for i in 0..4 {
+                o[i] = (a[i] as f64 * (1.0 - u) + b[i] as f64 * u) as f32;
+            }
+            o
+        }
+    }
+}
+
+/// A rig and its clips read from a glTF file.
+pub struct Imported {
+    pub name: String,
+    /// One BVH per animation clip (with the clip's name); a file without animations gives its bind pose.
+    pub clips: Vec<(String, Bvh)>,
+    pub dropped_helpers: Vec<String>,
+    pub warnings: Vec<String>,
+}
+
+fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let g = gltf::Gltf::from_slice(&bytes).map_err(|e| Error::file(path, format!("not a valid glTF/GLB file: {e}")))?;
+    let mut buffers = Vec::new();
+    for b in g.document.buffers() {
+        let data = match b.source() {
+            gltf::buffer::Source::Bin => g.blob.clone().ok_or_else(|| Error::file(path, "the GLB has no binary chunk"))?,
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                return Err(Error::file(path, "embedded base64 buffers are not supported: export as .glb or with a separate .bin"))
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                let p = path.parent().unwrap_or(Path::new(".")).join(uri);
+                std::fs::read(&p).map_err(|e| Error::io(&p, e))?
+            }
+        };
+        if data.len() < b.length() {
+            return Err(Error::file(path, format!("buffer {} is truncated ({} of {} bytes)", b.index(), data.len(), b.length())));
+        }
+        buffers.push(data);
+    }
+    Ok((g.document, buffers))
+}
+
+/// Read a skinned glTF/GLB.
+pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
+    let (doc, buffers) = load_document(path)?;
+    let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
+    let skin = doc.skins().next().ok_or_else(|| Error::file(path, "no skin (skeleton) in this glTF file"))?;
+    let mut warnings = Vec::new();
+    if doc.skins().count() > 1 {
+        warnings.push(format!("{} skins; using the first ('{}')", doc.skins().count(), skin.name().unwrap_or("")));
+    }
+    let nodes: Vec<gltf::Node> = doc.nodes().collect();
+    let nn = nodes.len();
+    let mut node_parent = vec![usize::MAX; nn];
+    for n in &nodes {
+        for c in n.children() {
+            node_parent[c.index()] = n.index();
+        }
+    }
+    let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
+    if joints.is_empty() {
+        return Err(Error::file(path, "the skin has no joints"));
+    }
+    // deforming joints: any vertex weight on them
+    let mut weighted = vec![false; joints.len()];
+    let mut any_mesh = false;
+    for n in &nodes {
+        if n.skin().map(|s| s.index()) != Some(skin.index()) {
+            continue;
+        }
+        if let Some(mesh) = n.mesh() {
+            for prim in mesh.primitives() {
+                let r = prim.reader(get);
+                if let (Some(js), Some(ws)) = (r.read_joints(0), r.read_weights(0)) {
+                    any_mesh = true;
+                    for (j, w) in js.into_u16().zip(ws.into_f32()) {
+                        for k in 0..4 {
+                            if w[k] > 0.0 && (j[k] as usize) < weighted.len() {
+                                weighted[j[k] as usize] = true;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let is_joint: Vec<Option<usize>> = {
+        let mut v = vec![None; nn];
+        for (k, &j) in joints.iter().enumerate() {
+            v[j] = Some(k);
+        }
+        v
+    };
+    // a joint is kept if it or a skin joint below it deforms, and it is not named like a rig control (IK
+    // controls get stray weights in some exports)
+    let control = |n: &str| {
+        let l = n.to_lowercase();
+        l.starts_with("ik") || l.contains("_ik") || l.contains(".ik") || ["pole", "target", "ctrl", "control", "handle"].iter().any(|k| l.contains(k))
+    };
+    let mut keep = vec![opts.keep_helpers || !any_mesh; joints.len()];
+    for (k, &j) in joints.iter().enumerate() {
+        if weighted[k] {
+            let mut n = j;
+            while n != usize::MAX {
+                if let Some(kk) = is_joint[n] {
+                    keep[kk] = true;
+                }
+                n = node_parent[n];
+            }
+        }
+    }
+    if !opts.keep_helpers {
+        for (k, &j) in joints.iter().enumerate() {
+            if control(nodes[j].name().unwrap_or("")) {
+                keep[k] = false;
+            }
+        }
+    }
+    let dropped_helpers: Vec<String> = joints.iter().enumerate().filter(|(k, _)| !keep[*k]).map(|(_, &j)| nodes[j].name().unwrap_or("").to_string()).collect();
+
+    let rest_local: Vec<Mat> = nodes
+        .iter()
+        .map(|n| {
+            let (t, r, s) = n.transform().decomposed();
+            trs(t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
+        })
+        .collect();
+    let order = node_order(&node_parent);
+    let world_of = |local: &[Mat]| -> Vec<Mat> {
+        let mut w = vec![[[0.0; 4]; 4]; nn];
+        for &n in &order {
+            w[n] = if node_parent[n] == usize::MAX { local[n] } else { mat_mul(&w[node_parent[n]], &local[n]) };
+        }
+        w
+    };
+    let rest_world = world_of(&rest_local);
+    // bind pose: the skin's inverse bind matrices (in the space of the skinned mesh node), else the nodes'
+    // default transforms (they are not always the rest pose: the Quaternius alpaca's are not)
+    let mut bind: Vec<Mat> = joints.iter().map(|&j| rest_world[j]).collect();
+    if let Some(ibms) = skin.reader(get).read_inverse_bind_matrices() {
+        let mesh_world = nodes.iter().find(|n| n.skin().map(|s| s.index()) == Some(skin.index())).map(|n| rest_world[n.index()]);
+        let mesh_world = mesh_world.unwrap_or([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+        for (k, m) in ibms.enumerate().take(joints.len()) {
+            let ibm: Mat = [0, 1, 2, 3].map(|r| [0, 1, 2, 3].map(|c| m[c][r] as f64));
+            if let Some(inv) = invert(&ibm) {
+                bind[k] = mat_mul(&mesh_world, &inv);
+            }
+        }
+    }
+
+    // the output skeleton: kept joints, parent = nearest kept ancestor, orphans re-attached by proximity
+    let kept: Vec<usize> = (0..joints.len()).filter(|&k| keep[k]).collect();
+    let mut parent_k: Vec<Option<usize>> = kept
+        .iter()
+        .map(|&k| {
+            let mut n = node_parent[joints[k]];
+            while n != usize::MAX {
+                if let Some(kk) = is_joint[n] {
+                    if keep[kk] {
+                        return Some(kk);
+                    }
+                }
+                n = node_parent[n];
+            }
+            None
+        })
+        .collect();
+    let roots: Vec<usize> = (0..kept.len()).filter(|&i| parent_k[i].is_none()).collect();
+    let size_of = |i: usize| -> usize {
+        let mut c = 0;
+        for k in 0..kept.len() {
+            let mut p = Some(kept[k]);
+            while let Some(q) = p {
+                if q == kept[i] {
+                    c += 1;
+                    break;
+                }
+                p = parent_k[kept.iter().position(|&x| x == q).expect("kept")];
+            }
+        }
+        c
+    };
+    let main = *roots.iter().max_by_key(|&&i| size_of(i)).ok_or_else(|| Error::file(path, "the skeleton has no root"))?;
+    // orphans (deforming joints under a dropped control) hang on the nearest leaf of the main tree
+    let in_main = |i: usize, parent_k: &[Option<usize>]| {
+        let mut p = Some(kept[i]);
+        while let Some(q) = p {
+            if q == kept[main] {
+                return true;
+            }
+            p = parent_k[kept.iter().position(|&x| x == q).expect("kept")];
+        }
+        false
+    };
+    let main_tree: Vec<usize> = (0..kept.len()).filter(|&i| in_main(i, &parent_k)).collect();
+    let leaves: Vec<usize> = main_tree.iter().copied().filter(|&i| !parent_k.iter().any(|p| *p == Some(kept[i]))).collect();
+    for &r in &roots {
+        if r == main {
+            continue;
+        }
+        let pr = position(&bind[kept[r]]);
+        let pool = if leaves.is_empty() { &main_tree } else { &leaves };
+        let d = |i: usize| crate::math::norm(crate::math::sub(position(&bind[kept[i]]), pr));
+        let best = *pool.iter().min_by(|&&a, &&b| d(a).partial_cmp(&d(b)).unwrap_or(std::cmp::Ordering::Equal)).expect("the main root is there");
+        parent_k[r] = Some(kept[best]);
+        warnings.push(format!(
+            "joint '{}' hangs under a dropped helper; attached to the nearest end joint '{}'",
+            nodes[joints[kept[r]]].name().unwrap_or(""),
+            nodes[joints[kept[best]]].name().unwrap_or("")
+        ));
+    }
+    // depth-first order from the main root, children in skin order
+    let kidx = |k: usize| kept.iter().position(|&x| x == k).expect("kept");
+    let mut children: Vec<Vec<usize>> = vec![vec![]; kept.len()];
+    for i in 0..kept.len() {
+        if let Some(p) = parent_k[i] {
+            children[kidx(p)].push(i);
+        }
+    }
+    let mut out_order = Vec::new();
+    let mut stack = vec![main];
+    while let Some(i) = stack.pop() {
+        out_order.push(i);
+        for &c in children[i].iter().rev() {
+            stack.push(c);
+        }
+    }
+    let nj = out_order.len();
+    let pos_in_out: Vec<usize> = {
+        let mut v = vec![usize::MAX; kept.len()];
+        for (o, &i) in out_order.iter().enumerate() {
+            v[i] = o;
+        }
+        v
+    };
+    let names: Vec<String> = out_order.iter().map(|&i| nodes[joints[kept[i]]].name().map(String::from).unwrap_or_else(|| format!("joint{}", joints[kept[i]]))).collect();
+    let parents: Vec<i64> = out_order.iter().map(|&i| parent_k[i].map(|p| pos_in_out[kidx(p)] as i64).unwrap_or(-1)).collect();
+    let bind_out: Vec<Mat> = out_order.iter().map(|&i| bind[kept[i]]).collect();
+    let node_out: Vec<usize> = out_order.iter().map(|&i| joints[kept[i]]).collect();
+    let s = opts.scale;
+    let offsets: Vec<Vec3> = (0..nj)
+        .map(|j| {
+            let p = position(&bind_out[j]);
+            let q = if parents[j] < 0 { [0.0; 3] } else { position(&bind_out[parents[j] as usize]) };
+            [(p[0] - q[0]) * s, (p[1] - q[1]) * s, (p[2] - q[2]) * s]
+        })
+        .collect();
+    let bind_rot: Vec<Quat> = bind_out.iter().map(rotation).collect();
+    // glTF has no bone lengths: an end joint's End Site points along its bone axis (local +Y, Blender's
+    // convention) at half its own offset length, as the converted corpus does
+    let end_site: Vec<Vec3> = (0..nj)
+        .map(|j| {
+            let len = crate::math::norm(offsets[j]) * 0.5;
+            bind_rot[j].rotate([0.0, len, 0.0])
+        })
+        .collect();
+
+    // the clips
+    let name = opts.name.clone().unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("rig".into()));
+    let mut clips = Vec::new();
+    let anims: Vec<gltf::Animation> = doc.animations().collect();
+    let sampled: Vec<(String, f64, Vec<Vec<Mat>>)> = if anims.is_empty() {
+        warnings.push("no animations: writing the bind pose as a one-frame clip".into());
+        vec![("bind_pose".into(), opts.fps.unwrap_or(30.0), vec![rest_world.clone()])]
+    } else {
+        anims
+            .iter()
+            .enumerate()
+            .map(|(ai, a)| {
+                let tracks = read_tracks(a, &get);
+                let dur = tracks.iter().filter_map(|t| t.times.last().copied()).fold(0f32, f32::max) as f64;
+                let fps = opts.fps.unwrap_or_else(|| keyframe_rate(&tracks));
+                let nf = (dur * fps).round() as usize + 1;
+                let frames = (0..nf)
+                    .map(|f| {
+                        let t = (f as f64 / fps) as f32;
+                        let mut local = rest_local.clone();
+                        let mut tr: Vec<([f64; 3], Quat, [f64; 3])> = nodes
+                            .iter()
+                            .map(|n| {
+                                let (t, r, s) = n.transform().decomposed();
+                                (t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
+                            })
+                            .collect();
+                        let mut touched = vec![false; nn];
+                        for tk in &tracks {
+                            let v = tk.sample(t);
+                            touched[tk.node] = true;
+                            match tk.kind {
+                                0 => tr[tk.node].0 = [v[0] as f64, v[1] as f64, v[2] as f64],
+                                1 => tr[tk.node].1 = gltf_quat(v),
+                                _ => tr[tk.node].2 = [v[0] as f64, v[1] as f64, v[2] as f64],
+                            }
+                        }
+                        for n in 0..nn {
+                            if touched[n] {
+                                local[n] = trs(tr[n].0, tr[n].1, tr[n].2);
+                            }
+                        }
+                        world_of(&local)
+                    })
+                    .collect();
+                (a.name().map(String::from).unwrap_or_else(|| format!("clip{ai}")), fps, frames)
+            })
+            .collect()
+    };
+    for (clip_name, fps, frames) in sampled {
+        let nf = frames.len();
+        let mut rotations = Vec::with_capacity(nf * nj);
+        let mut translations = Vec::with_capacity(nf * nj);
+        for w in &frames {
+            // world-space delta from the bind pose, then local per parent
+            let delta: Vec<Quat> = (0..nj).map(|j| (rotation(&w[node_out[j]]) * bind_rot[j].inverse()).normalized()).collect();
+            for j in 0..nj {
+                let p = position(&w[node_out[j]]);
+                if parents[j] < 0 {
+                    rotations.push(delta[j]);
+                    translations.push([p[0] * s, p[1] * s, p[2] * s]);
+                } else {
+                    let pj = parents[j] as usize;
+                    let q = position(&w[node_out[pj]]);
+                    let inv = delta[pj].inverse();
+                    rotations.push((inv * delta[j]).normalized());
+                    let d = inv.rotate([(p[0] - q[0]) * s, (p[1] - q[1]) * s, (p[2] - q[2]) * s]);
+                    translations.push(d);
+                }
+            }
+        }
+        let pose = LocalPose { names: names.clone(), parents: parents.clone(), offsets: offsets.clone(), rotations, translations, num_frames: nf, frame_time: 1.0 / fps };
+        use crate::math::Axis;
+        let mut bvh = Bvh::from_local_pose(&pose, [Axis::Z, Axis::Y, Axis::X], true);
+        for e in 0..bvh.joints.len() {
+            if let (true, Some(p)) = (bvh.joints[e].end_site, bvh.joints[e].parent) {
+                if let Some(j) = names.iter().position(|n| *n == bvh.joints[p].name) {
+                    bvh.joints[e].offset = end_site[j];
+                }
+            }
+        }
+        clips.push((clip_name, bvh));
+    }
+    Ok(Imported { name, clips, dropped_helpers, warnings })
+}
+
+fn read_tracks<'a>(a: &gltf::Animation<'a>, get: &(impl Fn(gltf::Buffer<'a>) -> Option<&'a [u8]> + Clone)) -> Vec<Track> {
+    use gltf::animation::util::ReadOutputs;
+    let mut out = Vec::new();
+    for ch in a.channels() {
+        let r = ch.reader(get.clone());
+        let Some(times) = r.read_inputs().map(|i| i.collect::<Vec<f32>>()) else { continue };
+        let interp = ch.sampler().interpolation();
+        let (kind, mut values): (u8, Vec<[f32; 4]>) = match r.read_outputs() {
+            Some(ReadOutputs::Translations(t)) => (0, t.map(|v| [v[0], v[1], v[2], 0.0]).collect()),
+            Some(ReadOutputs::Rotations(q)) => (1, q.into_f32().collect()),
+            Some(ReadOutputs::Scales(s)) => (2, s.map(|v| [v[0], v[1], v[2], 0.0]).collect()),
+            _ => continue,
+        };
+        if interp == gltf::animation::Interpolation::CubicSpline {
+            // (in-tangent, value, out-tangent) per key: keep the values
+            values = values.chunks(3).filter(|c| c.len() == 3).map(|c| c[1]).collect();
+        }
+        if values.len() != times.len() {
+            continue;
+        }
+        out.push(Track { node: ch.target().node().index(), times, values, kind, step: interp == gltf::animation::Interpolation::Step });
+    }
+    out
+}
+
+/// The keyframe rate of a clip: 1 / the median key spacing of its densest track (30 if it has none),
+/// snapped to a whole number of frames per second when within 0.1 %.
+fn keyframe_rate(tracks: &[Track]) -> f64 {
+    let Some(t) = tracks.iter().max_by_key(|t| t.times.len()).filter(|t| t.times.len() >= 2) else { return 30.0 };
+    let mut d: Vec<f64> = t.times.windows(2).map(|w| (w[1] - w[0]) as f64).filter(|&x| x > 1e-6).collect();
+    if d.is_empty() {
+        return 30.0;
+    }
+    d.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+    let fps = 1.0 / d[d.len() / 2];
+    if (fps - fps.round()).abs() < 1e-3 * fps {
+        fps.round()
+    } else {
+        fps
+    }
+}
+
+fn node_order(parent: &[usize]) -> Vec<usize> {
+    let n = parent.len();
+    let mut depth = vec![0usize; n];
+    for i in 0..n {
+        let mut p = parent[i];
+        let mut d = 0;
+        while p != usize::MAX && d <= n {
+            d += 1;
+            p = parent[p];
+        }
+        depth[i] = d;
+    }
+    let mut o: Vec<usize> = (0..n).collect();
+    o.sort_by_key(|&i| depth[i]);
+    o
+}
+
+fn invert(m: &Mat) -> Option<Mat> {
+    // affine inverse: [A t; 0 1]^-1 = [A^-1, -A^-1 t], A^-1 = adj(A) / det(A)
+    let a = |i: usize, j: usize| m[i][j];
+    let det = a(0, 0) * (a(1, 1) * a(2, 2) - a(1, 2) * a(2, 1)) - a(0, 1) * (a(1, 0) * a(2, 2) - a(1, 2) * a(2, 0)) + a(0, 2) * (a(1, 0) * a(2, 1) - a(1, 1) * a(2, 0));
+    if det.abs() < 1e-20 {
+        return None;
+    }
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            // cofactor of (j, i)
+            let (r1, r2) = ((j + 1) % 3, (j + 2) % 3);
+            let (c1, c2) = ((i + 1) % 3, (i + 2) % 3);
+            out[i][j] = (a(r1, c1) * a(r2, c2) - a(r1, c2) * a(r2, c1)) / det;
+        }
+    }
+    for i in 0..3 {
+        out[i][3] = -(0..3).map(|k| out[i][k] * m[k][3]).sum::<f64>();
+    }
+    out[3][3] = 1.0;
+    Some(out)
+}
+
+/// `anytop import`: every clip of every file as `<out>/<rig>__<clip>.bvh`; returns the written files.
+pub fn import_files(inputs: &[PathBuf], out: &Path, opts: &ImportOptions) -> Result<(Vec<PathBuf>, Vec<String>)> {
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let mut files = Vec::new();
+    let mut notes = Vec::new();
+    for p in inputs {
+        let im = import_gltf(p, opts)?;
+        if !im.dropped_helpers.is_empty() {
+            notes.push(format!("{}: dropped helper joints {}", p.display(), im.dropped_helpers.join(", ")));
+        }
+        notes.extend(im.warnings.iter().map(|w| format!("{}: {w}", p.display())));
+        for (clip, bvh) in &im.clips {
+            let safe: String = clip.chars().map(|c| if c.is_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' }).collect();
+            let f = out.join(format!("{}__{}.bvh", im.name, safe));
+            crate::bvh::write_bvh(bvh, &f)?;
+            files.push(f);
+        }
+    }
+    Ok((files, notes))
+}

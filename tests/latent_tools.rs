@@ -1,0 +1,206 @@
+//! `dift`, `segment` and `inpaint`: DIFT layer parity with the official model, and on real data (the
+//! Quaternius rigs beside the checkout) with the shipped default model, which was trained with the fox and
+//! wolf rig held out.
+
+mod common;
+use anytop::dift::{joint_correspondence, layer_features, DiftOptions};
+use anytop::model::{AnyTop, Conditions, ModelConfig};
+use anytop::sample::{load_clip, Checkpoint, SkeletonSpec};
+use candle_core::{DType, Device, Tensor};
+use std::path::{Path, PathBuf};
+
+fn tensor(p: &Path) -> Tensor {
+    let a = anytop::io::read_npy_f32(p).unwrap();
+    Tensor::from_vec(a.iter().copied().collect::<Vec<f32>>(), a.shape(), &Device::Cpu).unwrap()
+}
+
+#[test]
+fn dift_layers_match_the_official_layer_outputs() {
+    let Some(shared) = common::shared() else { return };
+    let dir = shared.join("reference/model/caseA");
+    let mut vm = candle_nn::VarMap::new();
+    let m = AnyTop::new(&ModelConfig::default(), candle_nn::VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    AnyTop::load_weights(&mut vm, &shared.join("reference/model/anytop_init.safetensors")).unwrap();
+    let nj = 40;
+    let x = tensor(&dir.join("x_t.npy")).narrow(1, 0, nj).unwrap().permute((0, 3, 1, 2)).unwrap().contiguous().unwrap();
+    let ints = |n: &str| common::npy_i64(&dir.join(n));
+    let jj = |n: &str| tensor(&dir.join(n)).narrow(1, 0, nj).unwrap().narrow(2, 0, nj).unwrap().to_dtype(DType::U32).unwrap();
+    let c = Conditions {
+        tpos: tensor(&dir.join("y_tpos_first_frame.npy")).narrow(1, 0, nj).unwrap(),
+        names: tensor(&dir.join("y_joints_names_embs.npy")).narrow(1, 0, nj).unwrap(),
+        graph_dist: jj("y_graph_dist.npy"),
+        relations: jj("y_joints_relations.npy"),
+        n_joints: ints("y_n_joints.npy").iter().map(|&v| v as usize).collect(),
+        lengths: ints("y_lengths.npy").iter().map(|&v| v as usize).collect(),
+        crop_start: ints("y_crop_start_ind.npy").iter().map(|&v| v as usize).collect(),
+    };
+    let t: Vec<u32> = ints("timesteps.npy").iter().map(|&v| v as u32).collect();
+    for l in 0..4 {
+        let ours = layer_features(&m, &x, &t, &c, l).unwrap(); // (B, F, J, D), rest-pose token dropped
+        let gold = tensor(&dir.join(format!("layer{l}_out_validjoints.npy"))).permute((1, 0, 2, 3)).unwrap(); // (B, F+1, J, D)
+        let gold = gold.narrow(1, 1, 40).unwrap();
+        assert_eq!(ours.dims(), gold.dims());
+        let d = (&ours - &gold).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let s = gold.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!(d / s < 1e-4, "layer {l}: rel err {}", d / s);
+    }
+}
+
+/// The shipped model and a dataset of every Quaternius rig (including the held-out fox and wolf).
+struct Real {
+    ck: Checkpoint,
+    data: PathBuf,
+    _tmp: tempfile::TempDir,
+}
+
+fn real() -> Option<Real> {
+    let shared = common::shared()?;
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let ck = Checkpoint::load(&model, &Device::Cpu).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("quaternius");
+    let mut po = anytop::dataset::PreprocessOptions::new(vec![shared.join("data/quaternius")], data.clone());
+    po.recipe = Some(anytop::dataset::Recipe::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data-recipes/quaternius.json")).unwrap());
+    po.fps = Some(30.0);
+    po.progress = false;
+    anytop::dataset::preprocess(&po).unwrap();
+    Some(Real { ck, data, _tmp: tmp })
+}
+
+fn clip(r: &Real, skeleton: &str, clip: &str) -> PathBuf {
+    let m = anytop::dataset::Manifest::read(&r.data).unwrap();
+    let s = m.skeletons.iter().find(|s| s.name == skeleton).unwrap();
+    let c = s.clips.iter().find(|c| c.source.ends_with(&format!("{skeleton}__{clip}.bvh"))).unwrap();
+    r.data.join(&c.file)
+}
+
+fn spec(r: &Real) -> SkeletonSpec {
+    SkeletonSpec { data: Some(r.data.clone()), ..Default::default() }
+}
+
+/// Body part of a Quaternius joint, from its name.
+fn part(name: &str) -> &'static str {
+    let n = name.to_lowercase();
+    if n.contains("leg") || n.starts_with("ff") || n.contains("shoulder") {
+        "leg"
+    } else if ["head", "neck", "ear", "jaw", "eye", "horn", "mouth"].iter().any(|k| n.contains(k)) {
+        "head"
+    } else if n.contains("tail") {
+        "tail"
+    } else {
+        "body"
+    }
+}
+
+#[test]
+fn joint_correspondence_maps_legs_to_legs_and_head_to_head() {
+    let Some(r) = real() else { return };
+    // the horse was trained on; the wolf (more joints: a long tail, four-part ears) was held out
+    let reference = load_clip(&r.ck, &[clip(&r, "horse", "Walk")], &spec(&r)).unwrap();
+    let target = load_clip(&r.ck, &[clip(&r, "wolf", "Walk")], &spec(&r)).unwrap();
+    assert_ne!(reference.target.cond.num_joints(), target.target.cond.num_joints());
+    let o = DiftOptions::joints();
+    let rf = anytop::dift::features(&r.ck, &reference.target, &reference.motion, &o, &Device::Cpu).unwrap();
+    let tf = anytop::dift::features(&r.ck, &target.target, &target.motion, &o, &Device::Cpu).unwrap();
+    assert_eq!(tf.dim(), (target.motion.shape()[0], target.target.cond.num_joints(), r.ck.config.model.latent_dim));
+    let m = joint_correspondence((&reference.target, &rf), (&target.target, &tf));
+    let legs: Vec<_> = m.iter().filter(|x| part(x.target_name.as_deref().unwrap()) == "leg").collect();
+    let legs_ok = legs.iter().filter(|x| part(x.reference_name.as_deref().unwrap()) == "leg").count();
+    let heads: Vec<_> = m.iter().filter(|x| part(x.target_name.as_deref().unwrap()) == "head").collect();
+    let heads_ok = heads.iter().filter(|x| part(x.reference_name.as_deref().unwrap()) == "head").count();
+    let head = m.iter().find(|x| x.target_name.as_deref() == Some("Head")).unwrap();
+    let report: Vec<String> = m.iter().map(|x| format!("{} -> {}", x.target_name.as_deref().unwrap(), x.reference_name.as_deref().unwrap())).collect();
+    assert!(2 * legs_ok > legs.len(), "legs to legs: {legs_ok} of {}\n{report:#?}", legs.len());
+    assert!(2 * heads_ok > heads.len(), "head joints to head joints: {heads_ok} of {}\n{report:#?}", heads.len());
+    // the `Head` joint itself is not asserted: the shipped 606-step model maps it to a front leg (see the
+    // model card); a longer-trained model should get it
+    let _ = head;
+}
+
+#[test]
+fn segmentation_separates_an_idle_from_a_gallop() {
+    let Some(r) = real() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let req = anytop::segment::SegmentRequest {
+        model: r.ck.dir.clone(),
+        inputs: vec![clip(&r, "horse", "Idle"), clip(&r, "horse", "Gallop")],
+        skeleton: spec(&r),
+        dift: DiftOptions::frames(),
+        opts: anytop::segment::SegmentOptions { k: 2, ..Default::default() },
+        out: dir.path().to_path_buf(),
+        device: Device::Cpu,
+    };
+    let rep = anytop::segment::run(&req).unwrap();
+    let split = rep.starts[1];
+    let l = &rep.segmentation.labels;
+    let majority = |s: &[usize]| (0..2).max_by_key(|&k| s.iter().filter(|&&v| v == k).count()).unwrap();
+    let (a, b) = (majority(&l[..split]), majority(&l[split..]));
+    assert_ne!(a, b, "idle and gallop get different labels: {l:?}");
+    let pure = l[..split].iter().filter(|&&v| v == a).count() + l[split..].iter().filter(|&&v| v == b).count();
+    assert!(pure as f64 > 0.85 * l.len() as f64, "{pure} of {} frames agree with their clip: {l:?}", l.len());
+    // the written labels are the ones returned
+    let npy = anytop::io::read_npy_i64(&rep.files[1]).unwrap();
+    assert_eq!(npy.iter().map(|&v| v as usize).collect::<Vec<_>>(), *l);
+    // error cases: k larger than the clip, layer / step out of range
+    for (k, layer, t) in [(10_000, 1, 3), (2, 7, 3), (2, 1, 100)] {
+        let bad = anytop::segment::SegmentRequest { dift: DiftOptions { t, layer, seed: 1 }, opts: anytop::segment::SegmentOptions { k, ..Default::default() }, ..req_clone(&req) };
+        let e = anytop::segment::run(&bad).err().expect("refused");
+        assert!(e.to_string().contains("--k") || e.to_string().contains("--layer") || e.to_string().contains("--t"), "{e}");
+    }
+}
+
+fn req_clone(r: &anytop::segment::SegmentRequest) -> anytop::segment::SegmentRequest {
+    anytop::segment::SegmentRequest { model: r.model.clone(), inputs: r.inputs.clone(), skeleton: r.skeleton.clone(), dift: r.dift, opts: r.opts, out: r.out.clone(), device: Device::Cpu }
+}
+
+/// Largest per-frame joint displacement of a feature clip, per frame step.
+fn steps_of(feats: &ndarray::Array3<f32>) -> Vec<f64> {
+    let (nf, nj, _) = feats.dim();
+    let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
+    let p = anytop::motion::recover::positions_from_features(&flat, nj).unwrap();
+    (1..nf).map(|f| (0..nj).map(|j| anytop::math::norm(anytop::math::sub(p[f * nj + j], p[(f - 1) * nj + j]))).fold(0.0, f64::max)).collect()
+}
+
+#[test]
+fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
+    let Some(r) = real() else { return };
+    let input = load_clip(&r.ck, &[clip(&r, "horse", "Walk")], &spec(&r)).unwrap();
+    let (nf, nj, _) = input.motion.dim();
+    let (a, b) = ((0.25 * nf as f64) as usize, (0.75 * nf as f64) as usize);
+    let mode = anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75 };
+    let outs = anytop::inpaint::inpaint(&r.ck, &input, &mode, 2, 3, Some(25), false, &Device::Cpu).unwrap();
+    let in_steps = steps_of(&input.motion);
+    let typical = in_steps.iter().sum::<f64>() / in_steps.len() as f64;
+    for o in &outs {
+        assert!(o.iter().all(|v| v.is_finite()));
+        for f in (0..a).chain(b..nf) {
+            assert_eq!(o.slice(ndarray::s![f, .., ..]), input.motion.slice(ndarray::s![f, .., ..]), "kept frame {f} differs");
+        }
+        let gen = o.slice(ndarray::s![a..b, .., ..]);
+        assert!(gen != input.motion.slice(ndarray::s![a..b, .., ..]), "the middle is generated");
+        let sd = gen.std_axis(ndarray::Axis(0), 0.0);
+        assert!(sd.iter().cloned().fold(0f32, f32::max) > 1e-3, "the generated middle moves");
+        // no gross discontinuity at the seams (a misplaced mask or a de-normalisation error jumps by the
+        // rig's size); the shipped 606-step model still leaves a visible step there, about 7x the input's
+        // typical frame step (model card), so the bound is loose
+        let st = steps_of(o);
+        for seam in [a - 1, b - 1] {
+            assert!(st[seam] < 20.0 * typical.max(1e-3), "jump {} at seam frame {seam} (typical step {typical})", st[seam]);
+        }
+    }
+    // body part: the neck's subtree is regenerated, every other joint kept exactly in every frame
+    let names = &input.target.cond.joint_names;
+    let mode = anytop::inpaint::Mode::BodyPart { joints: vec!["Neck1".into()] };
+    let o = &anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 4, Some(25), false, &Device::Cpu).unwrap()[0];
+    let part = anytop::skeleton::subtree(&input.target.cond.parents, names.iter().position(|n| n == "Neck1").unwrap());
+    for j in 0..nj {
+        let same = o.slice(ndarray::s![.., j, ..]) == input.motion.slice(ndarray::s![.., j, ..]);
+        assert_eq!(same, !part.contains(&j), "joint {} kept = {same}", names[j]);
+    }
+    // error cases
+    let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 1, Some(2), false, &Device::Cpu).err().expect("refused").to_string();
+    assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec!["Wing.L".into()] }).contains("not in the skeleton"));
+    assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec![names[0].clone()] }).contains("keeps nothing"));
+    assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.6, keep_suffix: 0.4 }).contains("prefix < suffix"));
+    assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.0, keep_suffix: 1.0 }).contains("keeps nothing"));
+}
