@@ -142,6 +142,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             stats_from: None,
             face_joints: None,
             preview: skeleton == "biped",
+            original_units: skeleton != "biped",
             progress: false,
             device: Device::Cpu,
         };

@@ -154,6 +154,9 @@ struct SampleArgs {
     /// Also write a stick-figure GIF preview per sample.
     #[arg(long)]
     preview: bool,
+    /// Also write <stem>_on_rig.bvh: the clip on the given BVH rig's own header, units and facing.
+    #[arg(long)]
+    original_units: bool,
     #[arg(long)]
     cuda: bool,
     #[arg(long)]
@@ -514,6 +517,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
         preview: a.preview,
+        original_units: a.original_units,
         progress: !a.quiet,
         device: device(a.cuda)?,
     };

@@ -7,6 +7,7 @@ pub mod process;
 pub mod recover;
 pub mod stats;
 
+pub mod retarget;
 pub use animation::{slerp, Animation};
 pub use process::{FaceJoints, Placement, RestPose, FEATURE_LEN};
 pub use stats::{compute_stats, Stats};

@@ -36,6 +36,9 @@ pub struct SampleOptions {
     pub face_joints: Option<[String; 4]>,
     /// Also write `<stem>.gif` stick-figure previews.
     pub preview: bool,
+    /// Also write `<stem>_on_rig.bvh`: the clip on the original rig's header, units and facing (needs a BVH
+    /// `skeleton`).
+    pub original_units: bool,
     pub progress: bool,
     pub device: Device,
 }
@@ -101,6 +104,8 @@ pub struct Target {
     /// Frame rate of the output (the skeleton's training data, or the given BVH's).
     pub fps: f64,
     pub warnings: Vec<String>,
+    /// For a rig given as a BVH: its rest-pose file and placement (to write clips on the original rig).
+    pub origin: Option<(PathBuf, crate::motion::Placement)>,
 }
 
 fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
@@ -140,6 +145,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let path = Path::new(&spec.skeleton);
     let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
     let mut clips = Vec::new();
+    let mut origin = None;
     let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
         let (c, n) = ck.skeleton(&spec.skeleton)?;
         let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
@@ -161,6 +167,8 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let names = name_embeddings(&p.cond, &ck.config.text_encoder)?;
         let fps = p.entry.fps;
         clips = p.clips;
+        let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
+        origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
         (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
@@ -194,7 +202,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
-    Ok((Target { cond, names, stats_source: source, warnings, fps }, clips))
+    Ok((Target { cond, names, stats_source: source, warnings, fps, origin }, clips))
 }
 
 /// A motion given to `dift`, `segment` or `inpaint`: de-normalised features and the skeleton they belong to.
@@ -449,11 +457,26 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let ck = Checkpoint::load(&opts.model, &opts.device)?;
     let target = resolve_target(&ck, opts)?;
     let clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    let rig = match (&target.origin, opts.original_units) {
+        (_, false) => None,
+        (Some((rest, placement)), true) => Some(crate::motion::retarget::OriginalRig::load(rest, &target.cond.joint_names, &target.cond.face_joints, *placement)?),
+        (None, true) => return Err(Error::invalid("--original-units needs --skeleton to be a BVH file of the rig")),
+    };
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     let mut files = Vec::new();
     for (k, clip) in clips.iter().enumerate() {
         let stem = format!("{}_sample{:02}", target.cond.name, k);
         files.extend(write_clip(&target, clip, &opts.out, &stem)?);
+        if let Some(rig) = &rig {
+            let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+            let c = &target.cond;
+            let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+            let anim = crate::motion::recover::animation_from_features(&feats, &c.joint_names, &c.parents, &offsets)?;
+            let p = opts.out.join(format!("{stem}_on_rig.bvh"));
+            let pos = crate::motion::recover::positions_from_features(&feats, c.num_joints())?;
+            crate::bvh::write_bvh(&rig.write(&anim, Some(&pos), 1.0 / target.fps)?, &p)?;
+            files.push(p);
+        }
         if opts.preview {
             let gif = opts.out.join(format!("{stem}.gif"));
             let bvh = crate::bvh::read_bvh(opts.out.join(format!("{stem}.bvh")))?;
