@@ -221,6 +221,9 @@ struct DiftArgs {
     layer: Option<usize>,
     #[arg(long, default_value_t = 10)]
     seed: u64,
+    /// With --correspond joints: GIFs of both clips, target bones coloured by their matched reference chain.
+    #[arg(long)]
+    preview: bool,
     #[command(flatten)]
     skel: ClipSkeletonArgs,
     /// Output folder.
@@ -579,6 +582,7 @@ fn dift(a: DiftArgs) -> Result<()> {
         correspond,
         opts,
         out: a.out,
+        preview: a.preview,
         device: device(a.cuda)?,
     };
     let r = anytop::dift::run(&req).context("dift failed")?;

@@ -156,21 +156,6 @@ pub fn frame_correspondence(reference: &Array3<f32>, tgt: &Array3<f32>) -> Vec<M
         .collect()
 }
 
-/// The kinematic chain (index into `chains`) each joint belongs to (the chain that lists it last wins for
-/// the joints where chains meet), for colouring matched joints.
-pub fn chain_of_joint(chains: &[Vec<usize>], nj: usize) -> Vec<usize> {
-    let mut out = vec![0; nj];
-    for (c, chain) in chains.iter().enumerate() {
-        for (k, &j) in chain.iter().enumerate() {
-            // a chain's first joint is its branching point, which belongs to the parent chain
-            if (k > 0 || c == 0) && j < nj {
-                out[j] = c;
-            }
-        }
-    }
-    out
-}
-
 /// What `anytop dift` compares.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Correspond {
@@ -188,6 +173,9 @@ pub struct DiftRequest {
     pub correspond: Option<Correspond>,
     pub opts: DiftOptions,
     pub out: std::path::PathBuf,
+    /// With a joint correspondence, also write GIFs of both clips, the target's bones coloured by the
+    /// kinematic chain of their matched reference joint.
+    pub preview: bool,
     pub device: Device,
 }
 
@@ -235,6 +223,19 @@ pub fn run(req: &DiftRequest) -> Result<DiftReport> {
         let p = req.out.join(name);
         crate::io::write_atomic(&p, serde_json::to_string_pretty(&json).expect("json").as_bytes())?;
         files.push(p);
+        if req.preview && req.correspond.unwrap_or(Correspond::Joints) == Correspond::Joints {
+            let ro = &rc.target.cond;
+            let chain = crate::render::chain_colours(&ro.parents);
+            let mut rclip = crate::render::StickClip::from_features(&rc.motion, &ro.parents, rc.target.fps)?;
+            rclip.bone_colour = chain.clone();
+            let mut tclip = crate::render::StickClip::from_features(&tgt.motion, &tgt.target.cond.parents, tgt.target.fps)?;
+            tclip.bone_colour = m.iter().map(|x| chain[x.reference]).collect();
+            let opts = crate::render::RenderOptions::default();
+            for (clip, p) in [(&rclip, req.out.join("reference.gif")), (&tclip, req.out.join("target_by_reference_chain.gif"))] {
+                crate::render::write_gif(clip, &opts, &p)?;
+                files.push(p);
+            }
+        }
         matches = m;
         reference_name = Some(rc.target.cond.name.clone());
     } else if req.correspond.is_some() {
