@@ -112,9 +112,7 @@ fn joint_correspondence_maps_legs_to_legs_and_head_to_head() {
     let report: Vec<String> = m.iter().map(|x| format!("{} -> {}", x.target_name.as_deref().unwrap(), x.reference_name.as_deref().unwrap())).collect();
     assert!(2 * legs_ok > legs.len(), "legs to legs: {legs_ok} of {}\n{report:#?}", legs.len());
     assert!(2 * heads_ok > heads.len(), "head joints to head joints: {heads_ok} of {}\n{report:#?}", heads.len());
-    // the `Head` joint itself is not asserted: the shipped 606-step model maps it to a front leg (see the
-    // model card); a longer-trained model should get it
-    let _ = head;
+    assert_eq!(part(head.reference_name.as_deref().unwrap()), "head", "the Head joint\n{report:#?}");
 }
 
 #[test]
@@ -180,12 +178,11 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         assert!(gen != input.motion.slice(ndarray::s![a..b, .., ..]), "the middle is generated");
         let sd = gen.std_axis(ndarray::Axis(0), 0.0);
         assert!(sd.iter().cloned().fold(0f32, f32::max) > 1e-3, "the generated middle moves");
-        // no gross discontinuity at the seams (a misplaced mask or a de-normalisation error jumps by the
-        // rig's size); the shipped 606-step model still leaves a visible step there, about 7x the input's
-        // typical frame step (model card), so the bound is loose
+        // continuity at the seams: the frame step there is not much larger than the input's typical step
+        // (the shipped model still leaves a visible step, 4.7-6.2x on this clip; see its model card)
         let st = steps_of(o);
         for seam in [a - 1, b - 1] {
-            assert!(st[seam] < 20.0 * typical.max(1e-3), "jump {} at seam frame {seam} (typical step {typical})", st[seam]);
+            assert!(st[seam] < 8.0 * typical.max(1e-3), "jump {} at seam frame {seam} (typical step {typical})", st[seam]);
         }
     }
     // body part: the neck's subtree is regenerated, every other joint kept exactly in every frame
