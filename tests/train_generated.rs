@@ -148,7 +148,9 @@ fn cpu_small_loss_falls_and_sampling_works() {
         };
         let rep = anytop::sample::sample(&so).unwrap();
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();
-        assert_eq!(bvhs.len(), 2);
+        // the unseen rig also gets its clips on the original rig (`_on_rig.bvh`)
+        let on_rig = bvhs.iter().filter(|p| p.to_string_lossy().ends_with("_on_rig.bvh")).count();
+        assert_eq!((bvhs.len(), on_rig), if skeleton == "biped" { (2, 0) } else { (4, 2) });
         for b in bvhs {
             let ours = anytop::bvh::read_bvh(b).unwrap();
             assert!((ours.frame_time - 1.0 / 30.0).abs() < 1e-9);
