@@ -7,14 +7,7 @@ use std::path::Path;
 
 fn positions(b: &anytop::bvh::Bvh) -> (Vec<String>, Vec<[f64; 3]>) {
     let pose = b.to_local_pose();
-    let a = anytop::motion::Animation {
-        names: pose.names.clone(),
-        parents: pose.parents.clone(),
-        offsets: pose.offsets.clone(),
-        rotations: pose.rotations.clone(),
-        positions: pose.translations.clone(),
-        num_frames: pose.num_frames,
-    };
+    let a = anytop::motion::Animation::from_local_pose_as_is(&pose);
     (pose.names, a.global_positions())
 }
 

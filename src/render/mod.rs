@@ -89,14 +89,7 @@ impl StickClip {
     /// ground of the foot joints (by name, else the leaves that reach the ground).
     pub fn from_bvh(bvh: &crate::bvh::Bvh) -> StickClip {
         let pose = bvh.to_local_pose();
-        let anim = crate::motion::Animation {
-            names: pose.names.clone(),
-            parents: pose.parents.clone(),
-            offsets: pose.offsets.clone(),
-            rotations: pose.rotations.clone(),
-            positions: pose.translations.clone(),
-            num_frames: pose.num_frames,
-        };
+        let anim = crate::motion::Animation::from_local_pose_as_is(&pose);
         let positions = anim.global_positions();
         let mut c = StickClip {
             bone_colour: chain_colours(&anim.parents),
