@@ -181,53 +181,161 @@ fn main() {
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
-/// Training step and sampling timings (chicken-sized batches), run with `bench model`.
-pub fn model_bench() {
-    use anytop::candle_core::{Device, Tensor};
-    use anytop::model::{Conditions, Dropper};
+/// Peak resident memory of this process so far, bytes.
+fn peak_rss() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let l = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    Some(l.split_whitespace().nth(1)?.parse::<u64>().ok()? * 1024)
+}
+
+/// sgemm throughput of this machine (2048^3, all threads), GFLOP/s: the yardstick for the model rows.
+fn sgemm_gflops() -> f64 {
+    let n = 2048;
+    let a = vec![0.5f32; n * n];
+    let b = vec![0.25f32; n * n];
+    let mut c = vec![0f32; n * n];
+    let threads = rayon::current_num_threads();
+    let t = time(3, || {
+        use anytop::model::fast::gemm::{matmul, View};
+        matmul(&mut c, n, false, View::rows(&a, n, n, n), View::rows(&b, n, n, n), threads);
+    });
+    2.0 * (n * n * n) as f64 / t / 1e9
+}
+
+fn model_row(what: &str, secs: f64, flops: f64, official: Option<f64>) {
+    let extra = official.map(|o| format!("   official {:>8}  {:>5.1}x", fmt(o), o / secs)).unwrap_or_default();
+    println!("{what:<58} {:>9}  {:>7.1} GFLOP  {:>6.1} GFLOP/s{extra}", fmt(secs), flops / 1e9, flops / secs / 1e9);
+}
+
+/// A chicken-sized batch (40 joints) of `b` crops of `f` frames for `preset`.
+fn bench_batch(b: usize, f: usize, j: usize, text_dim: usize) -> anytop::train::Batch {
+    use anytop::candle_core::{DType, Device, Tensor};
+    use anytop::model::Conditions;
     let dev = Device::Cpu;
-    let (mcfg, _) = anytop::train::preset("paper", 384).unwrap();
-    let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
-    let diff = anytop::diffusion::Diffusion::cosine(100);
-    let (b, f, j) = (16usize, 40usize, 40usize);
     let parents: Vec<i64> = (0..j as i64).map(|k| if k == 0 { -1 } else { (k - 1) / 2 }).collect();
     let topo = anytop::augment::topology(&parents, 5);
-    let cond = |b: usize, f: usize| Conditions {
-        tpos: Tensor::zeros((b, j, 13), anytop::candle_core::DType::F32, &dev).unwrap(),
-        names: Tensor::zeros((b, j, 384), anytop::candle_core::DType::F32, &dev).unwrap(),
-        graph_dist: Tensor::from_vec((0..b).flat_map(|_| topo.distances.iter().map(|&v| v as u32)).collect::<Vec<_>>(), (b, j, j), &dev).unwrap(),
-        relations: Tensor::from_vec((0..b).flat_map(|_| topo.relations.iter().map(|&v| v as u32)).collect::<Vec<_>>(), (b, j, j), &dev).unwrap(),
+    let rep = |v: &[u16]| -> Vec<u32> { (0..b).flat_map(|_| v.iter().map(|&x| x as u32)).collect() };
+    let rel: Vec<u16> = topo.relations.iter().map(|&r| r as u16).collect();
+    let cond = Conditions {
+        tpos: Tensor::randn(0f32, 1f32, (b, j, 13), &dev).unwrap(),
+        names: Tensor::randn(0f32, 0.1f32, (b, j, text_dim), &dev).unwrap(),
+        graph_dist: Tensor::from_vec(rep(&topo.distances), (b, j, j), &dev).unwrap(),
+        relations: Tensor::from_vec(rep(&rel), (b, j, j), &dev).unwrap(),
         n_joints: vec![j; b],
         lengths: vec![f; b],
         crop_start: vec![0; b],
     };
-    let c = cond(b, f);
-    let x0 = Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap();
-    let noise = Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap();
-    let batch = anytop::train::Batch { x0, cond: c, mean: Tensor::zeros((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap(), std: Tensor::ones((b, 1, j, 13), anytop::candle_core::DType::F32, &dev).unwrap() };
-    let data = vm.data().lock().unwrap();
-    #[allow(clippy::let_and_return)]
-    let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    drop(data);
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
-    let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
-    let drop = Dropper::new(1);
-    let step = time(3, || {
-        anytop::train::train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, 1.0, &drop).unwrap();
-    });
-    row("training step, paper sizes, B=16, 40 frames, 40 joints", step, Some(4.8));
-    let c1 = cond(1, 120);
-    let x = Tensor::randn(0f32, 1f32, (1, 120, j, 13), &dev).unwrap();
-    // inference as `sample` runs it: weights as plain tensors, no autograd graph
-    let wpath = std::env::temp_dir().join(format!("anytop-bench-{}.safetensors", std::process::id()));
-    vm.save(&wpath).unwrap();
-    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[wpath.clone()], anytop::candle_core::DType::F32, &dev).unwrap() };
-    let infer = anytop::model::AnyTop::new(&mcfg, vb).unwrap();
-    let fwd = time(3, || {
-        std::hint::black_box(infer.forward(&x, &[50], &c1, None, false).unwrap());
-    });
-    let _ = std::fs::remove_file(&wpath);
-    row("one forward, 1 x 120 frames, 40 joints", fwd, Some(0.138));
-    row("  => a 100-step sample (100 forwards)", fwd * 100.0, Some(16.0));
+    anytop::train::Batch {
+        x0: Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap(),
+        cond,
+        mean: Tensor::zeros((b, 1, j, 13), DType::F32, &dev).unwrap(),
+        std: Tensor::ones((b, 1, j, 13), DType::F32, &dev).unwrap(),
+    }
+}
+
+fn print_profile(total: f64, reps: f64) {
+    let rows = anytop::model::fast::profile::report();
+    let staged: f64 = rows.iter().map(|r| r.1).sum::<f64>() / reps;
+    for (name, s) in rows {
+        if s > 0.0 {
+            println!("    {name:<48} {:>9} {:>5.1} %", fmt(s / reps), 100.0 * s / reps / total);
+        }
+    }
+    println!("    {:<48} {:>9} {:>5.1} %", "outside the model (batch, loss, optimizer)", fmt(total - staged), 100.0 * (total - staged) / total);
+    anytop::model::fast::profile::enable(false);
+}
+
+/// Training-step and sampling timings (chicken-sized batches), run with `bench model [--candle]`: the
+/// FLOPs of each row and the achieved rate beside this machine's sgemm rate measured in the same run.
+pub fn model_bench() {
+    use anytop::candle_core::{Device, Tensor};
+    use anytop::model::fast::{self, FastModel, Pass, Workspace};
+    let with_candle = std::env::args().any(|a| a == "--candle");
+    let profile = std::env::args().any(|a| a == "--profile");
+    let dev = Device::Cpu;
+    let diff = anytop::diffusion::Diffusion::cosine(100);
+    let j = 40;
+    println!("threads: {}, AVX-512 kernels: {}", rayon::current_num_threads(), fast::kernels::has_avx512());
+    let mut rss = None;
+    for preset in ["paper", "cpu-small"] {
+        let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
+        let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
+        anytop::train::seeded_init(&vm, 1).unwrap();
+        let b = tcfg.batch_size;
+        let batch = bench_batch(b, 40, j, 384);
+        let noise = Tensor::randn(0f32, 1f32, batch.x0.shape(), &dev).unwrap();
+        let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
+        let fm = FastModel::from_varmap(&mcfg, &vm).unwrap();
+        let x_t = diff.q_sample(&batch.x0, &t, &noise).unwrap();
+        let ts: Vec<u32> = t.iter().map(|&i| i as u32).collect();
+        let fb = fast::Batch::from_padded(&x_t, &ts, &batch.cond, mcfg.d_max, mcfg.num_relations).unwrap();
+        let step_flops = 3.0 * fm.forward_flops(&fb);
+        let mut trainer = anytop::train::fast::FastTrainer::new(fm.clone(), 1e-4, 0.0);
+        let mut seed = 0;
+        let step = time(5, || {
+            seed += 1;
+            trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
+        });
+        let official = (preset == "paper").then_some(4.8);
+        model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
+        if profile {
+            fast::profile::enable(true);
+            let t0 = Instant::now();
+            for _ in 0..3 {
+                seed += 1;
+                trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
+            }
+            print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
+        }
+        if preset == "paper" {
+            rss = peak_rss();
+            println!("  workspace {:.0} MB, peak RSS so far {:.0} MB", trainer.ws.bytes() as f64 / 1e6, rss.unwrap_or(0) as f64 / 1e6);
+        }
+        if with_candle {
+            let data = vm.data().lock().unwrap();
+            let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+            drop(data);
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
+            let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
+            let dr = anytop::model::Dropper::new(1);
+            let s = time(1, || {
+                anytop::train::train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, 1.0, &dr).unwrap();
+            });
+            model_row(&format!("  same step, candle autograd path"), s, step_flops, None);
+        }
+        // sampling: 100 denoising forwards of one 120-frame clip
+        let sb = bench_batch(1, 120, j, 384);
+        let x = Tensor::randn(0f32, 1f32, (1, 120, j, 13), &dev).unwrap();
+        let mut fb = fast::Batch::from_padded(&x, &[50], &sb.cond, mcfg.d_max, mcfg.num_relations).unwrap();
+        let mut ws = Workspace::new();
+        let fwd_flops = fm.forward_flops(&fb);
+        let xs = fb.x.clone();
+        let sample = time(2, || {
+            for k in (0..100u32).rev() {
+                fb.set_motion(&xs, &[k]);
+                fm.forward(&mut ws, &fb, Pass::default()).unwrap();
+            }
+        });
+        if profile {
+            fast::profile::enable(true);
+            let t0 = Instant::now();
+            for k in (0..100u32).rev() {
+                fb.set_motion(&xs, &[k]);
+                fm.forward(&mut ws, &fb, Pass::default()).unwrap();
+            }
+            print_profile(t0.elapsed().as_secs_f64(), 1.0);
+        }
+        let official = (preset == "paper").then_some(16.0);
+        model_row(&format!("100-step sample, {preset}, 1 x 120 frames, 40 joints"), sample, 100.0 * fwd_flops, official);
+        if with_candle {
+            let f = time(1, || {
+                std::hint::black_box(model.forward(&x, &[50], &sb.cond, None, false).unwrap());
+            });
+            model_row("  one forward of it, candle path", f, fwd_flops, None);
+        }
+    }
+    println!("sgemm 2048^3 on this machine: {:.0} GFLOP/s (the model rows' yardstick)", sgemm_gflops());
+    if let Some(r) = rss {
+        println!("peak RSS after the paper training steps: {:.0} MB", r as f64 / 1e6);
+    }
 }

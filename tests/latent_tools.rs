@@ -4,7 +4,7 @@
 
 mod common;
 use anytop::dift::{joint_correspondence, layer_features, DiftOptions};
-use anytop::model::{AnyTop, Conditions, ModelConfig};
+use anytop::model::{AnyTop, Conditions, Denoiser, ModelConfig};
 use anytop::sample::{load_clip, Checkpoint, SkeletonSpec};
 use candle_core::{DType, Device, Tensor};
 use std::path::{Path, PathBuf};
@@ -35,8 +35,10 @@ fn dift_layers_match_the_official_layer_outputs() {
         crop_start: ints("y_crop_start_ind.npy").iter().map(|&v| v as usize).collect(),
     };
     let t: Vec<u32> = ints("timesteps.npy").iter().map(|&v| v as u32).collect();
-    for l in 0..4 {
-        let ours = layer_features(&m, &x, &t, &c, l).unwrap(); // (B, F, J, D), rest-pose token dropped
+    let fast = anytop::model::fast::FastModel::from_varmap(&ModelConfig::default(), &vm).unwrap();
+    let models = [Denoiser::Candle(m), Denoiser::Fast(fast)];
+    for (l, model) in (0..4).flat_map(|l| models.iter().map(move |m| (l, m))) {
+        let ours = layer_features(model, &x, &t, &c, l).unwrap(); // (B, F, J, D), rest-pose token dropped
         let gold = tensor(&dir.join(format!("layer{l}_out_validjoints.npy"))).permute((1, 0, 2, 3)).unwrap(); // (B, F+1, J, D)
         let gold = gold.narrow(1, 1, 40).unwrap();
         assert_eq!(ours.dims(), gold.dims());
@@ -127,6 +129,7 @@ fn segmentation_separates_an_idle_from_a_gallop() {
         opts: anytop::segment::SegmentOptions { k: 2, ..Default::default() },
         out: dir.path().to_path_buf(),
         device: Device::Cpu,
+        engine: anytop::model::Engine::default(),
     };
     let rep = anytop::segment::run(&req).unwrap();
     let split = rep.starts[1];
@@ -148,7 +151,7 @@ fn segmentation_separates_an_idle_from_a_gallop() {
 }
 
 fn req_clone(r: &anytop::segment::SegmentRequest) -> anytop::segment::SegmentRequest {
-    anytop::segment::SegmentRequest { model: r.model.clone(), inputs: r.inputs.clone(), skeleton: r.skeleton.clone(), dift: r.dift, opts: r.opts, out: r.out.clone(), device: Device::Cpu }
+    anytop::segment::SegmentRequest { model: r.model.clone(), inputs: r.inputs.clone(), skeleton: r.skeleton.clone(), dift: r.dift, opts: r.opts, out: r.out.clone(), device: Device::Cpu, engine: anytop::model::Engine::default() }
 }
 
 /// Largest per-frame joint displacement of a feature clip, per frame step.

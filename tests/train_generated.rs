@@ -30,6 +30,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         resume: false,
         progress: false,
         device: Device::Cpu,
+        engine: anytop::model::Engine::default(),
         hold_out: vec![],
     }
 }
@@ -118,7 +119,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
     let tcfg = train::TrainConfig { seed: 3, ..tcfg };
     let (m0, vm0) = train::build_model(&mcfg, &Device::Cpu).unwrap();
     let _ = vm0;
-    let before = train::validation_loss(&m0, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
+    let before = train::validation_loss(&anytop::model::Denoiser::Candle(m0), &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 300);
     let ck = anytop::sample::Checkpoint::load(&run, &Device::Cpu).unwrap();
@@ -145,6 +146,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             original_units: skeleton != "biped",
             progress: false,
             device: Device::Cpu,
+        engine: anytop::model::Engine::default(),
         };
         let rep = anytop::sample::sample(&so).unwrap();
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();

@@ -115,9 +115,8 @@ struct TrainArgs {
     /// Skeletons to leave out of training (comma-separated), e.g. to sample them as unseen rigs later.
     #[arg(long, value_delimiter = ',')]
     hold_out: Vec<String>,
-    /// Run on the first CUDA GPU (needs a build with `--features cuda`).
-    #[arg(long)]
-    cuda: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -157,8 +156,8 @@ struct SampleArgs {
     /// Also write <stem>_on_rig.bvh: the clip on the given BVH rig's own header, units and facing.
     #[arg(long)]
     original_units: bool,
-    #[arg(long)]
-    cuda: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
     #[arg(long)]
     quiet: bool,
 }
@@ -229,8 +228,8 @@ struct DiftArgs {
     /// Output folder.
     #[arg(long, short)]
     out: PathBuf,
-    #[arg(long)]
-    cuda: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
 }
 
 #[derive(clap::Args)]
@@ -260,8 +259,8 @@ struct SegmentArgs {
     skel: ClipSkeletonArgs,
     #[arg(long, short)]
     out: PathBuf,
-    #[arg(long)]
-    cuda: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
 }
 
 #[derive(clap::Args)]
@@ -296,8 +295,8 @@ struct InpaintArgs {
     skel: ClipSkeletonArgs,
     #[arg(long, short)]
     out: PathBuf,
-    #[arg(long)]
-    cuda: bool,
+    #[command(flatten)]
+    compute: ComputeArgs,
     #[arg(long)]
     quiet: bool,
 }
@@ -472,11 +471,37 @@ fn synth(out: PathBuf, unseen: Option<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-fn device(cuda: bool) -> Result<anytop::candle_core::Device> {
-    if cuda {
-        anytop::candle_core::Device::new_cuda(0).context("no CUDA device (build with `--features cuda` on a machine with a GPU)")
-    } else {
-        Ok(anytop::candle_core::Device::Cpu)
+/// Where and how the denoiser runs (train, sample, dift, segment, inpaint).
+#[derive(clap::Args, Clone, Copy)]
+struct ComputeArgs {
+    /// Run on the first CUDA GPU (needs a build with `--features cuda`; uses the candle engine).
+    #[arg(long)]
+    cuda: bool,
+    /// Denoiser implementation on the CPU: `fast` (explicit forward and backward, the default) or `candle`
+    /// (autograd; the reference implementation).
+    #[arg(long, value_enum, default_value_t = EngineArg::Fast)]
+    engine: EngineArg,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum EngineArg {
+    Fast,
+    Candle,
+}
+
+impl ComputeArgs {
+    fn device(&self) -> Result<anytop::candle_core::Device> {
+        if self.cuda {
+            anytop::candle_core::Device::new_cuda(0).context("no CUDA device (build with `--features cuda` on a machine with a GPU)")
+        } else {
+            Ok(anytop::candle_core::Device::Cpu)
+        }
+    }
+    fn engine(&self) -> anytop::model::Engine {
+        match self.engine {
+            EngineArg::Fast => anytop::model::Engine::Fast,
+            EngineArg::Candle => anytop::model::Engine::Candle,
+        }
     }
 }
 
@@ -492,7 +517,8 @@ fn train(a: TrainArgs) -> Result<()> {
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: !a.quiet,
-        device: device(a.cuda)?,
+        device: a.compute.device()?,
+        engine: a.compute.engine(),
         hold_out: a.hold_out,
     };
     let r = anytop::train::train(&opts).context("train failed")?;
@@ -522,7 +548,8 @@ fn sample(a: SampleArgs) -> Result<()> {
         preview: a.preview,
         original_units: a.original_units,
         progress: !a.quiet,
-        device: device(a.cuda)?,
+        device: a.compute.device()?,
+        engine: a.compute.engine(),
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {
@@ -583,7 +610,8 @@ fn dift(a: DiftArgs) -> Result<()> {
         opts,
         out: a.out,
         preview: a.preview,
-        device: device(a.cuda)?,
+        device: a.compute.device()?,
+        engine: a.compute.engine(),
     };
     let r = anytop::dift::run(&req).context("dift failed")?;
     if let Some(rn) = &r.reference_name {
@@ -609,7 +637,8 @@ fn segment(a: SegmentArgs) -> Result<()> {
         dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
         opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.seed },
         out: a.out,
-        device: device(a.cuda)?,
+        device: a.compute.device()?,
+        engine: a.compute.engine(),
     };
     let r = anytop::segment::run(&req).context("segment failed")?;
     println!("{} segments (PCA keeps {:.1} % of the variance):", r.segmentation.segments.len(), 100.0 * r.segmentation.explained_variance);
@@ -638,7 +667,8 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         steps: a.steps,
         out: a.out,
         progress: !a.quiet,
-        device: device(a.cuda)?,
+        device: a.compute.device()?,
+        engine: a.compute.engine(),
     };
     for f in anytop::inpaint::run(&req).context("inpaint failed")? {
         println!("{}", f.display());

@@ -116,6 +116,16 @@ impl Diffusion {
         Ok((mean, t.iter().map(|&i| self.posterior_log_variance_clipped[i]).collect()))
     }
 
+    /// One ancestral step on plain arrays, all samples at step `t`: `x <- mean(x0, x) + 1[t>0] exp(logvar/2) z`
+    /// (the same arithmetic as [`Diffusion::p_sample`], in f32).
+    pub fn p_sample_slice(&self, x0: &[f32], x: &mut [f32], t: usize, z: &[f32]) {
+        let (c1, c2) = (self.posterior_mean_coef1[t] as f32, self.posterior_mean_coef2[t] as f32);
+        let sd = if t > 0 { (0.5 * self.posterior_log_variance_clipped[t]).exp() as f32 } else { 0.0 };
+        for ((xv, &x0v), &zv) in x.iter_mut().zip(x0).zip(z) {
+            *xv = (x0v * c1 + *xv * c2) + zv * sd;
+        }
+    }
+
     /// One ancestral step: `x_{t-1} = mean + 1[t>0] exp(logvar/2) z`.
     pub fn p_sample(&self, x0: &Tensor, x_t: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
         let (mean, logvar) = self.posterior(x0, x_t, t)?;

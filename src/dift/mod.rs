@@ -9,7 +9,7 @@
 
 use crate::diffusion::Diffusion;
 use crate::error::{Error, Result};
-use crate::model::{AnyTop, Conditions};
+use crate::model::{Conditions, Denoiser};
 use crate::sample::{conditions, normalise, Checkpoint, Target};
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3, Axis};
@@ -39,9 +39,10 @@ impl DiftOptions {
     }
 }
 
-fn check(model: &AnyTop, steps: usize, opts: &DiftOptions) -> Result<()> {
-    if opts.layer >= model.config.num_layers {
-        return Err(Error::invalid(format!("--layer {} is out of range: this model has layers 0..{}", opts.layer, model.config.num_layers - 1)));
+fn check(model: &Denoiser, steps: usize, opts: &DiftOptions) -> Result<()> {
+    let nl = model.config().num_layers;
+    if opts.layer >= nl {
+        return Err(Error::invalid(format!("--layer {} is out of range: this model has layers 0..{}", opts.layer, nl - 1)));
     }
     if opts.t >= steps {
         return Err(Error::invalid(format!("--t {} is out of range: the diffusion has steps 0..{}", opts.t, steps - 1)));
@@ -51,11 +52,12 @@ fn check(model: &AnyTop, steps: usize, opts: &DiftOptions) -> Result<()> {
 
 /// Layer `layer`'s output for the noised motion `x_t: (B, F, J, 13)`, without the rest-pose token:
 /// `(B, F, J, D)`.
-pub fn layer_features(model: &AnyTop, x_t: &Tensor, timesteps: &[u32], cond: &Conditions, layer: usize) -> candle_core::Result<Tensor> {
-    let out = model.forward(x_t, timesteps, cond, None, true)?;
-    let h = &out.layers[layer];
-    let t = h.dim(1)?;
-    h.narrow(1, 1, t - 1)
+pub fn layer_features(model: &Denoiser, x_t: &Tensor, timesteps: &[u32], cond: &Conditions, layer: usize) -> Result<Tensor> {
+    let out = model.forward(x_t, timesteps, cond, true)?;
+    let h = out.layers.get(layer).ok_or_else(|| Error::invalid(format!("the model has no layer {layer}")))?;
+    let ce = |e: candle_core::Error| Error::invalid(format!("DIFT features: {e}"));
+    let t = h.dim(1).map_err(ce)?;
+    h.narrow(1, 1, t - 1).map_err(ce)
 }
 
 /// DIFT features `(F, J, D)` of a de-normalised clip `(F, J, 13)` of `target`.
@@ -74,7 +76,7 @@ pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &D
     let noise = Tensor::from_vec(noise, (1, nf, nj, 13), device).map_err(ce)?;
     let x_t = Diffusion::cosine(steps).q_sample(&x0, &[opts.t], &noise).map_err(ce)?;
     let cond = conditions(ck, target, 1, nf, device)?;
-    let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer).map_err(ce)?;
+    let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer)?;
     let d = h.dim(3).map_err(ce)?;
     let v: Vec<f32> = h.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
     Ok(Array3::from_shape_vec((nf, nj, d), v).expect("shape"))
@@ -177,6 +179,8 @@ pub struct DiftRequest {
     /// kinematic chain of their matched reference joint.
     pub preview: bool,
     pub device: Device,
+    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
+    pub engine: crate::model::Engine,
 }
 
 /// What `anytop dift` wrote and found.
@@ -194,7 +198,7 @@ fn stem(p: &std::path::Path) -> String {
 /// `anytop dift`: features (`<stem>_dift.npy`, `(F, J, D)`), and with a reference, the correspondence
 /// (`joint_correspondence.json` / `frame_correspondence.json`).
 pub fn run(req: &DiftRequest) -> Result<DiftReport> {
-    let ck = Checkpoint::load(&req.model, &req.device)?;
+    let ck = Checkpoint::load_with(&req.model, &req.device, req.engine)?;
     let tgt = crate::sample::load_clip(&ck, &req.target.0, &req.target.1)?;
     let tf = features(&ck, &tgt.target, &tgt.motion, &req.opts, &req.device)?;
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;

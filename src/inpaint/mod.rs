@@ -96,6 +96,8 @@ pub struct InpaintRequest {
     pub out: std::path::PathBuf,
     pub progress: bool,
     pub device: Device,
+    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
+    pub engine: crate::model::Engine,
 }
 
 /// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit; returns the written files.
@@ -103,7 +105,7 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     if req.num == 0 {
         return Err(Error::invalid("--num must be at least 1"));
     }
-    let ck = Checkpoint::load(&req.model, &req.device)?;
+    let ck = Checkpoint::load_with(&req.model, &req.device, req.engine)?;
     let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
     let outs = inpaint(&ck, &clip, &req.mode, req.num, req.seed, req.steps, req.progress, &req.device)?;
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;

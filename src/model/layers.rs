@@ -4,6 +4,7 @@
 //! Ops are composed from differentiable primitives (`ops::softmax`, a composed layer norm): candle's fused
 //! `softmax_last_dim` / `layer_norm` have no backward pass (`rust-stack.md`).
 
+use super::fast::kernels::{self, row_key, DropSpec, Site};
 use super::{ModelConfig, TopologyEmbeddings};
 use candle_core::{Module, Result, Tensor, D};
 use candle_nn::{Linear, VarBuilder};
@@ -37,37 +38,56 @@ impl LayerNorm {
     }
 }
 
-/// Seeded dropout masks (candle's CPU RNG cannot be seeded, and exact `--resume` needs reproducible masks).
-pub struct Dropper(std::sync::Mutex<rand_chacha::ChaCha8Rng>);
+/// Seeded dropout masks, drawn from the same counter-based generator as the fast path
+/// ([`super::fast::kernels`]): an element's mask depends only on (seed, site, layer, its logical row and
+/// column), so both implementations drop the same elements and `--resume` reproduces a run.
+pub struct Dropper {
+    seed: u64,
+}
 
 impl Dropper {
     pub fn new(seed: u64) -> Self {
-        use rand::SeedableRng;
-        Dropper(std::sync::Mutex::new(rand_chacha::ChaCha8Rng::seed_from_u64(seed)))
+        Dropper { seed }
     }
 
-    pub fn apply(&self, x: &Tensor, p: f32) -> Result<Tensor> {
-        use rand::Rng;
-        let n = x.elem_count();
-        let scale = 1.0 / (1.0 - p);
-        let thr = (p as f64 * 4294967296.0) as u64;
-        let mut rng = self.0.lock().expect("dropout rng");
-        let mut mask = Vec::with_capacity(n + 1);
-        while mask.len() < n {
-            let r: u64 = rng.random();
-            mask.push(if (r & 0xffff_ffff) >= thr { scale } else { 0.0 });
-            mask.push(if (r >> 32) >= thr { scale } else { 0.0 });
+    /// The seed of this step's masks.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Drop elements of `x` with probability `p`. The leading dimensions of `x` (all but the last) are the
+    /// row coordinates of the site, e.g. `(B, T, J)` for token sites, `(B, T, H, J_query)` for skeletal
+    /// attention weights; the last dimension is the column.
+    pub fn apply(&self, x: &Tensor, p: f32, site: Site, layer: usize) -> Result<Tensor> {
+        use rayon::prelude::*;
+        let spec = DropSpec { p, seed: self.seed };
+        let dims = x.dims();
+        let cols = *dims.last().unwrap_or(&1);
+        let lead = &dims[..dims.len().saturating_sub(1)];
+        if lead.len() > 4 {
+            candle_core::bail!("dropout: at most 4 row coordinates");
         }
-        mask.truncate(n);
-        drop(rng);
+        let rows: usize = lead.iter().product();
+        let key = spec.key(site, layer);
+        let (thr, scale) = (spec.threshold(), spec.scale());
+        let mut mask = vec![0f32; rows * cols];
+        mask.par_chunks_mut(cols).enumerate().for_each(|(r, m)| {
+            let mut coords = [0u32; 4];
+            let mut rem = r;
+            for (k, &n) in lead.iter().enumerate().rev() {
+                coords[k] = (rem % n) as u32;
+                rem /= n;
+            }
+            kernels::mask_row(m, row_key(key, coords), 0, thr, scale);
+        });
         let m = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
         x * m
     }
 }
 
-pub(crate) fn dropout(x: &Tensor, p: f32, drop: Option<&Dropper>) -> Result<Tensor> {
+pub(crate) fn dropout(x: &Tensor, p: f32, drop: Option<&Dropper>, site: Site, layer: usize) -> Result<Tensor> {
     match drop {
-        Some(d) if p > 0.0 => d.apply(x, p),
+        Some(d) if p > 0.0 => d.apply(x, p, site, layer),
         _ => Ok(x.clone()),
     }
 }
@@ -108,7 +128,7 @@ impl SpatialAttention {
     }
 
     /// `x: (B, T, J, D)`, `mask: (B, 1, 1, J, J)` additive.
-    fn forward(&self, x: &Tensor, emb: &TopologyEmbeddings, mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, emb: &TopologyEmbeddings, mask: &Tensor, drop: Option<&Dropper>, layer: usize) -> Result<Tensor> {
         let (b, t, j, d) = x.dims4()?;
         let h = self.heads;
         let dh = d / h;
@@ -132,7 +152,7 @@ impl SpatialAttention {
         let bias = c.matmul(emb.onehot)?.reshape((b, j, t, h, j))?.permute((0, 2, 3, 1, 4))?;
         let scores = ((scores.reshape((b, t, h, j, j))? + bias)? * (dh as f64).powf(-0.5))?.broadcast_add(mask)?;
         let attn = super::ops::softmax_last(&scores)?;
-        let attn = dropout(&attn, self.dropout, drop)?.reshape((b * t, h, j, j))?;
+        let attn = dropout(&attn, self.dropout, drop, Site::SpatialAttn, layer)?.reshape((b * t, h, j, j))?;
         let o = merge_heads(&attn.matmul(&v)?)?; // (BT, J, D)
         self.out.forward(&o)?.reshape((b, t, j, d))
     }
@@ -161,7 +181,7 @@ impl TemporalAttention {
     }
 
     /// `x: (B, T, J, D)`, `mask: (B, 1, T, T)` additive.
-    fn forward(&self, x: &Tensor, mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
+    fn forward(&self, x: &Tensor, mask: &Tensor, drop: Option<&Dropper>, layer: usize) -> Result<Tensor> {
         let (b, t, j, d) = x.dims4()?;
         let h = self.heads;
         let dh = d / h;
@@ -172,7 +192,7 @@ impl TemporalAttention {
         let v = heads(&qkv.narrow(2, 2 * d, d)?, h)?;
         let scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
         let attn = super::ops::softmax_last(&scores)?;
-        let attn = dropout(&attn, self.dropout, drop)?.reshape((b * j, h, t, t))?;
+        let attn = dropout(&attn, self.dropout, drop, Site::TemporalAttn, layer)?.reshape((b * j, h, t, t))?;
         let o = merge_heads(&attn.matmul(&v)?)?; // (BJ, T, D)
         self.out.forward(&o)?.reshape((b, j, t, d))?.transpose(1, 2)
     }
@@ -189,10 +209,11 @@ pub struct SttLayer {
     norm2: LayerNorm,
     norm3: LayerNorm,
     dropout: f32,
+    index: usize,
 }
 
 impl SttLayer {
-    pub fn new(c: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+    pub fn new(c: &ModelConfig, index: usize, vb: VarBuilder) -> Result<Self> {
         let d = c.latent_dim;
         Ok(SttLayer {
             embed_timesteps: candle_nn::linear(d, d, vb.pp("embed_timesteps"))?,
@@ -204,6 +225,7 @@ impl SttLayer {
             norm2: LayerNorm::new(d, vb.pp("norm2"))?,
             norm3: LayerNorm::new(d, vb.pp("norm3"))?,
             dropout: c.dropout,
+            index,
         })
     }
 
@@ -211,12 +233,13 @@ impl SttLayer {
         let (b, _, _, d) = x.dims4()?;
         let te = self.embed_timesteps.forward(t_emb)?.reshape((b, 1, 1, d))?;
         let x = x.broadcast_add(&te)?;
-        let s = dropout(&self.spatial.forward(&x, emb, sp_mask, drop)?, self.dropout, drop)?;
+        let l = self.index;
+        let s = dropout(&self.spatial.forward(&x, emb, sp_mask, drop, l)?, self.dropout, drop, Site::SpatialOut, l)?;
         let x = self.norm1.forward(&(x + s)?)?;
-        let tt = dropout(&self.temporal.forward(&x, tm_mask, drop)?, self.dropout, drop)?;
+        let tt = dropout(&self.temporal.forward(&x, tm_mask, drop, l)?, self.dropout, drop, Site::TemporalOut, l)?;
         let x = self.norm2.forward(&(x + tt)?)?;
-        let ff = self.linear2.forward(&dropout(&self.linear1.forward(&x)?.apply(&super::ops::gelu)?, self.dropout, drop)?)?;
-        let ff = dropout(&ff, self.dropout, drop)?;
+        let ff = self.linear2.forward(&dropout(&self.linear1.forward(&x)?.apply(&super::ops::gelu)?, self.dropout, drop, Site::FfnInner, l)?)?;
+        let ff = dropout(&ff, self.dropout, drop, Site::FfnOut, l)?;
         self.norm3.forward(&(x + ff)?)
     }
 }

@@ -7,6 +7,7 @@
 //! batch maximum and frames to the batch's crop length; masks are built per sample. Weight names are the
 //! official PyTorch state-dict keys, so `anytop_init.safetensors` loads as it is.
 
+pub mod fast;
 mod layers;
 pub mod ops;
 
@@ -111,7 +112,7 @@ impl AnyTop {
         let dec = vb.pp("seqTransDecoder");
         let n_dist = config.d_max + 1;
         let emb = |name: &str, n: usize| dec.pp(name).get_with_hints((n, d), "weight", candle_nn::init::Init::Randn { mean: 0.0, stdev: 1.0 });
-        let layers = (0..config.num_layers).map(|l| SttLayer::new(config, dec.pp(format!("layers.{l}")))).collect::<Result<Vec<_>>>()?;
+        let layers = (0..config.num_layers).map(|l| SttLayer::new(config, l, dec.pp(format!("layers.{l}")))).collect::<Result<Vec<_>>>()?;
         let op = vb.pp("output_process");
         Ok(AnyTop {
             config: config.clone(),
@@ -148,7 +149,7 @@ impl AnyTop {
         let motion = Self::split_linear(x, &self.root_embedding, &self.joint_embedding)?;
         let rest = Self::split_linear(&c.tpos.unsqueeze(1)?, &self.tpos_root_embedding, &self.tpos_joint_embedding)?;
         let tokens = Tensor::cat(&[rest, motion], 1)?; // (B, T, J, D)
-        let names = layers::dropout(&c.names, self.config.dropout, drop)?;
+        let names = layers::dropout(&c.names, self.config.dropout, drop, fast::Site::Names, 0)?;
         let text = self.text_embedding.forward(&names)?.unsqueeze(1)?; // (B, 1, J, D)
         // positional encoding: token 0 (rest pose) at 0, frame f at f + 1 + crop_start (per sample)
         let mut pe = Vec::with_capacity(b);
@@ -251,4 +252,79 @@ pub fn one_hot(codes: &Tensor, n: usize) -> Result<Tensor> {
     let mut shape = codes.dims().to_vec();
     shape.push(1);
     codes.reshape(shape)?.broadcast_eq(&classes)?.to_dtype(DType::F32)
+}
+
+/// Which implementation runs the denoiser.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Engine {
+    /// The explicit CPU fast path ([`fast`]); the default on the CPU.
+    #[default]
+    Fast,
+    /// The candle model with autograd: the reference implementation, and the one that runs on CUDA.
+    Candle,
+}
+
+impl Engine {
+    /// The engine that runs on `device` when `asked` is requested: the fast path exists only on the CPU.
+    pub fn for_device(asked: Engine, device: &Device) -> Engine {
+        if device.is_cpu() {
+            asked
+        } else {
+            Engine::Candle
+        }
+    }
+}
+
+/// A denoiser for inference, on either engine.
+pub enum Denoiser {
+    Candle(AnyTop),
+    Fast(fast::FastModel),
+}
+
+impl Denoiser {
+    pub fn config(&self) -> &ModelConfig {
+        match self {
+            Denoiser::Candle(m) => &m.config,
+            Denoiser::Fast(m) => &m.config,
+        }
+    }
+
+    pub fn engine(&self) -> Engine {
+        match self {
+            Denoiser::Candle(_) => Engine::Candle,
+            Denoiser::Fast(_) => Engine::Fast,
+        }
+    }
+
+    /// One forward pass without dropout on padded inputs, with the outputs laid out as
+    /// [`AnyTop::forward`] returns them (padding entries are zero on the fast path).
+    pub fn forward(&self, x: &Tensor, timesteps: &[u32], c: &Conditions, keep_layers: bool) -> AResult<Output> {
+        match self {
+            Denoiser::Candle(m) => m.forward(x, timesteps, c, None, keep_layers).map_err(|e| Error::invalid(format!("forward pass failed: {e}"))),
+            Denoiser::Fast(m) => {
+                let ce = |e: candle_core::Error| Error::invalid(format!("forward pass failed: {e}"));
+                let (_, nf, nj, _) = x.dims4().map_err(ce)?;
+                let cfg = &m.config;
+                let b = fast::Batch::from_padded(x, timesteps, c, cfg.d_max, cfg.num_relations)?;
+                let mut ws = fast::Workspace::new();
+                m.forward(&mut ws, &b, fast::Pass { keep_layers, ..Default::default() })?;
+                let x0 = b.frames_to_padded(ws.x0(), nf, nj, x.device()).map_err(ce)?;
+                let pad = |rows: &[f32]| -> AResult<Tensor> {
+                    let t = b.tokens_to_padded(rows, cfg.latent_dim, x.device()).map_err(ce)?;
+                    // pad the frames to the input's length as the candle model does
+                    let have = t.dim(1).map_err(ce)?;
+                    if have < nf + 1 {
+                        let z = Tensor::zeros((t.dim(0).map_err(ce)?, nf + 1 - have, t.dim(2).map_err(ce)?, cfg.latent_dim), DType::F32, x.device()).map_err(ce)?;
+                        Tensor::cat(&[t, z], 1).map_err(ce)
+                    } else {
+                        Ok(t)
+                    }
+                };
+                let layers = ws.kept.iter().map(|l| pad(l)).collect::<AResult<Vec<_>>>()?;
+                let input = if keep_layers { Some(pad(ws.input_tokens())?) } else { None };
+                Ok(Output { x0, layers, input })
+            }
+        }
+    }
 }

@@ -12,7 +12,8 @@
 use crate::dataset::{PreprocessOptions, SkeletonCond};
 use crate::diffusion::Diffusion;
 use crate::error::{Error, Result};
-use crate::model::{AnyTop, Conditions};
+use crate::model::fast::{self, FastModel};
+use crate::model::{AnyTop, Conditions, Denoiser, Engine};
 use crate::train::{name_embeddings, RunConfig};
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3};
@@ -41,6 +42,8 @@ pub struct SampleOptions {
     pub original_units: bool,
     pub progress: bool,
     pub device: Device,
+    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
+    pub engine: Engine,
 }
 
 /// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
@@ -64,23 +67,33 @@ pub fn model_dir(given: Option<PathBuf>) -> Result<PathBuf> {
 pub struct Checkpoint {
     pub dir: PathBuf,
     pub config: RunConfig,
-    pub model: AnyTop,
+    pub model: Denoiser,
 }
 
 impl Checkpoint {
-    /// Load for inference: the weights are plain tensors (not variables), so no autograd graph is built and
-    /// every intermediate is freed as soon as it is used.
+    /// Load for inference on the default engine (the fast path on the CPU).
     pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint> {
+        Self::load_with(dir, device, Engine::Fast)
+    }
+
+    /// Load for inference. On the candle engine the weights are plain tensors (not variables), so no
+    /// autograd graph is built and every intermediate is freed as soon as it is used.
+    pub fn load_with(dir: &Path, device: &Device, engine: Engine) -> Result<Checkpoint> {
         let config = RunConfig::read(dir)?;
         let weights = dir.join("model.safetensors");
         if !weights.exists() {
             return Err(Error::file(&weights, "missing: not a training run directory (anytop train --out ...)"));
         }
-        // validate the file first: a truncated or foreign file gets a clear error, not a panic
-        candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::file(&weights, format!("corrupted checkpoint: {e}")))?;
-        let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], candle_core::DType::F32, device) }
-            .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
-        let model = AnyTop::new(&config.model, vb).map_err(|e| Error::file(&weights, format!("weights do not fit the model in config.json: {e}")))?;
+        let model = match Engine::for_device(engine, device) {
+            Engine::Fast => Denoiser::Fast(FastModel::load(&config.model, &weights)?),
+            Engine::Candle => {
+                // validate the file first: a truncated or foreign file gets a clear error, not a panic
+                candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::file(&weights, format!("corrupted checkpoint: {e}")))?;
+                let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], candle_core::DType::F32, device) }
+                    .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
+                Denoiser::Candle(AnyTop::new(&config.model, vb).map_err(|e| Error::file(&weights, format!("weights do not fit the model in config.json: {e}")))?)
+            }
+        };
         Ok(Checkpoint { dir: dir.to_path_buf(), config, model })
     }
 
@@ -313,27 +326,46 @@ pub fn denormalise(cond: &SkeletonCond, motion: &Array3<f32>) -> Array3<f32> {
     out
 }
 
+/// One skeleton's model inputs: normalised rest pose `(J, 13)`, name embeddings `(J, E)`, graph distances
+/// and relations `(J, J)`.
+pub struct SkeletonInputs {
+    pub tpos: Vec<f32>,
+    pub names: Vec<f32>,
+    pub dist: Vec<u32>,
+    pub rel: Vec<u32>,
+}
+
+pub fn skeleton_inputs(ck: &Checkpoint, target: &Target) -> SkeletonInputs {
+    let c = &target.cond;
+    let std1 = c.std.mapv(|s| s + 1e-6);
+    let tpos = ((&c.tpos_first_frame - &c.mean) / &std1).mapv(|v| if v.is_finite() { v } else { 0.0 });
+    let topo = crate::augment::topology(&c.parents, ck.config.model.d_max);
+    SkeletonInputs {
+        tpos: tpos.iter().copied().collect(),
+        names: target.names.iter().copied().collect(),
+        dist: topo.distances.iter().map(|&d| d as u32).collect(),
+        rel: topo.relations.iter().map(|&d| d as u32).collect(),
+    }
+}
+
 /// The model conditions of `num` copies of one skeleton, `frames` frames each.
 pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, device: &Device) -> Result<Conditions> {
     let ce = |e: candle_core::Error| Error::invalid(format!("building the model conditions failed: {e}"));
-    let c = &target.cond;
-    let nj = c.num_joints();
-    let std1 = c.std.mapv(|s| s + 1e-6);
-    let tpos = ((&c.tpos_first_frame - &c.mean) / &std1).mapv(|v| if v.is_finite() { v } else { 0.0 });
-    let rep = |a: &Array2<f32>| -> Result<Tensor> {
-        let v: Vec<f32> = (0..num).flat_map(|_| a.iter().copied()).collect();
-        Tensor::from_vec(v, (num, a.nrows(), a.ncols()), device).map_err(ce)
+    let nj = target.cond.num_joints();
+    let si = skeleton_inputs(ck, target);
+    let rep = |v: &[f32], w: usize| -> Result<Tensor> {
+        let all: Vec<f32> = (0..num).flat_map(|_| v.iter().copied()).collect();
+        Tensor::from_vec(all, (num, nj, w), device).map_err(ce)
     };
-    let topo = crate::augment::topology(&c.parents, ck.config.model.d_max);
-    let pairs = |v: Vec<u32>| -> Result<Tensor> {
+    let pairs = |v: &[u32]| -> Result<Tensor> {
         let all: Vec<u32> = (0..num).flat_map(|_| v.iter().copied()).collect();
         Tensor::from_vec(all, (num, nj, nj), device).map_err(ce)
     };
     Ok(Conditions {
-        tpos: rep(&tpos)?,
-        names: rep(&target.names)?,
-        graph_dist: pairs(topo.distances.iter().map(|&d| d as u32).collect())?,
-        relations: pairs(topo.relations.iter().map(|&d| d as u32).collect())?,
+        tpos: rep(&si.tpos, 13)?,
+        names: rep(&si.names, target.names.ncols())?,
+        graph_dist: pairs(&si.dist)?,
+        relations: pairs(&si.rel)?,
         n_joints: vec![nj; num],
         lengths: vec![frames; num],
         crop_start: vec![0; num],
@@ -375,51 +407,71 @@ pub fn generate_with(
         Some(s) => Diffusion::respaced(ck.config.train.diffusion_steps, s),
         None => Diffusion::cosine(ck.config.train.diffusion_steps),
     };
-    let cond = conditions(ck, target, num, frames, device)?;
-    let shape = (num, frames, nj, 13);
-    let (known, keep) = match inpaint {
+    let fl = crate::motion::FEATURE_LEN;
+    let per = frames * nj * fl;
+    let n = num * per;
+    // kept entries (inpainting): known values and a per-entry mask, repeated for every sample
+    let known: Option<(Vec<f32>, Vec<bool>)> = match inpaint {
         Some(ip) => {
-            if ip.known.shape() != [frames, nj, 13] || ip.keep.shape() != [frames, nj] {
-                return Err(Error::invalid(format!("inpainting constraints have shape {:?}, expected ({frames}, {nj}, 13)", ip.known.shape())));
+            if ip.known.shape() != [frames, nj, fl] || ip.keep.shape() != [frames, nj] {
+                return Err(Error::invalid(format!("inpainting constraints have shape {:?}, expected ({frames}, {nj}, {fl})", ip.known.shape())));
             }
             let k: Vec<f32> = (0..num).flat_map(|_| ip.known.iter().copied()).collect();
-            let m: Vec<u8> = (0..num).flat_map(|_| ip.keep.iter().flat_map(|&b| std::iter::repeat_n(b as u8, 13))).collect();
-            let known = Tensor::from_vec(k, shape, device).map_err(ce)?;
-            let keep = Tensor::from_vec(m, shape, device).map_err(ce)?;
-            (Some(known), Some(keep))
+            let m: Vec<bool> = (0..num).flat_map(|_| ip.keep.iter().flat_map(|&b| std::iter::repeat_n(b, fl))).collect();
+            Some((k, m))
         }
-        None => (None, None),
+        None => None,
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut randn = |n: usize| -> Result<Tensor> {
-        let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
-        Tensor::from_vec(v, shape, device).map_err(ce)
-    };
-    let replace = |x0: &Tensor| -> Result<Tensor> {
-        match (&known, &keep) {
-            (Some(k), Some(m)) => m.where_cond(k, x0).map_err(ce),
-            _ => Ok(x0.clone()),
+    let mut randn = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+    // the model's x0 for the current x_t, on either engine
+    let mut predict: Box<dyn FnMut(&[f32], u32) -> Result<Vec<f32>>> = match &ck.model {
+        Denoiser::Fast(fm) => {
+            let si = skeleton_inputs(ck, target);
+            let zeros = vec![0f32; per];
+            let inputs: Vec<fast::SampleInput> = (0..num)
+                .map(|_| fast::SampleInput { joints: nj, frames, crop_start: 0, timestep: 0, x: &zeros, tpos: &si.tpos, names: &si.names, dist: &si.dist, rel: &si.rel })
+                .collect();
+            let cfg = &fm.config;
+            let mut batch = fast::Batch::new(&inputs, fl, cfg.text_dim, cfg.d_max, cfg.num_relations)?;
+            let mut ws = fast::Workspace::new();
+            let mut first = true;
+            Box::new(move |x: &[f32], t: u32| {
+                batch.set_motion(x, &vec![t; num]);
+                fm.forward(&mut ws, &batch, fast::Pass { reuse_constants: !first, ..Default::default() })?;
+                first = false;
+                Ok(ws.x0().to_vec())
+            })
+        }
+        Denoiser::Candle(m) => {
+            let cond = conditions(ck, target, num, frames, device)?;
+            Box::new(move |x: &[f32], t: u32| {
+                let xt = Tensor::from_slice(x, (num, frames, nj, fl), device).map_err(ce)?;
+                let out = m.forward(&xt, &vec![t; num], &cond, None, false).map_err(ce)?;
+                out.x0.flatten_all().and_then(|v| v.to_vec1::<f32>()).map_err(ce)
+            })
         }
     };
-    let n = num * frames * nj * 13;
-    let mut x = randn(n)?;
+    let mut x = randn(n);
     let bar = if progress { indicatif::ProgressBar::new(diff.num_steps() as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_style(indicatif::ProgressStyle::with_template("sample [{bar:30}] {pos}/{len} steps {elapsed} eta {eta}").unwrap().progress_chars("=> "));
     for i in (0..diff.num_steps()).rev() {
-        let t = vec![i; num];
-        let ts = vec![diff.timestep_map[i]; num];
-        let out = ck.model.forward(&x, &ts, &cond, None, false).map_err(ce)?;
-        let x0 = replace(&out.x0.detach())?;
-        let z = randn(n)?;
-        // detach: keep no graph alive through x
-        x = diff.p_sample(&x0, &x, &t, &z).map_err(ce)?.detach();
+        let mut x0 = predict(&x, diff.timestep_map[i])?;
+        if let Some((k, m)) = &known {
+            for ((v, &kv), &keep) in x0.iter_mut().zip(k).zip(m) {
+                if keep {
+                    *v = kv;
+                }
+            }
+        }
+        let z = randn(n);
+        diff.p_sample_slice(&x0, &mut x, i, &z);
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let v: Vec<f32> = x.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
     let mut outs = Vec::new();
     for s in 0..num {
-        let a = Array3::from_shape_vec((frames, nj, 13), v[s * frames * nj * 13..(s + 1) * frames * nj * 13].to_vec()).expect("shape");
+        let a = Array3::from_shape_vec((frames, nj, fl), x[s * per..(s + 1) * per].to_vec()).expect("shape");
         outs.push(denormalise(c, &a));
     }
     Ok(outs)
@@ -454,7 +506,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     if opts.frames < 2 || opts.num == 0 {
         return Err(Error::invalid("--frames must be at least 2 and --num at least 1"));
     }
-    let ck = Checkpoint::load(&opts.model, &opts.device)?;
+    let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.engine)?;
     let target = resolve_target(&ck, opts)?;
     let clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
     let rig = match (&target.origin, opts.original_units) {

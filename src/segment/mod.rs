@@ -252,6 +252,8 @@ pub struct SegmentRequest {
     pub opts: SegmentOptions,
     pub out: std::path::PathBuf,
     pub device: candle_core::Device,
+    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
+    pub engine: crate::model::Engine,
 }
 
 /// What `anytop segment` wrote and found.
@@ -264,7 +266,7 @@ pub struct SegmentReport {
 
 /// `anytop segment`: `<stem>_segments.json` (labels, segments, settings) and `<stem>_labels.npy` (i64).
 pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
-    let ck = crate::sample::Checkpoint::load(&req.model, &req.device)?;
+    let ck = crate::sample::Checkpoint::load_with(&req.model, &req.device, req.engine)?;
     let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
     let f = crate::dift::features(&ck, &clip.target, &clip.motion, &req.dift, &req.device)?;
     let seg = segment_frames(&crate::dift::frame_descriptors(&f), &req.opts)?;

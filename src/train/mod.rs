@@ -7,6 +7,7 @@
 //! same run. Ctrl-C saves a checkpoint before exiting.
 
 mod batch;
+pub mod fast;
 mod optim;
 
 pub use batch::{collate, draw, Batch, SkeletonData};
@@ -15,7 +16,7 @@ pub use optim::AdamW;
 use crate::dataset::{Dataset, SkeletonCond};
 use crate::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
 use crate::error::{Error, Result};
-use crate::model::{AnyTop, Dropper, ModelConfig};
+use crate::model::{AnyTop, Denoiser, Dropper, Engine, ModelConfig};
 use crate::text::TextEncoder;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -135,6 +136,8 @@ pub struct TrainOptions {
     pub resume: bool,
     pub progress: bool,
     pub device: Device,
+    /// The implementation that trains (the fast path on the CPU unless `Engine::Candle`).
+    pub engine: Engine,
     /// Skeletons of the dataset to leave out of training (e.g. to test generalisation to an unseen rig).
     pub hold_out: Vec<String>,
 }
@@ -194,17 +197,49 @@ fn write_run_skeletons(run: &Path, data: &[SkeletonData]) -> Result<()> {
     Ok(())
 }
 
-fn save_checkpoint(run: &Path, varmap: &VarMap, opt: &AdamW, state: &RunState) -> Result<()> {
-    let tmp = run.join(".model.safetensors.tmp");
-    varmap.save(&tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
-    std::fs::rename(&tmp, run.join("model.safetensors")).map_err(|e| Error::io(run, e))?;
-    let mut t = opt.tensors();
-    t.insert("step".into(), Tensor::new(&[opt.t as u32], &Device::Cpu).map_err(|e| Error::invalid(e.to_string()))?);
-    let t: std::collections::HashMap<String, Tensor> = t.into_iter().map(|(k, v)| (k, v.to_device(&Device::Cpu).expect("cpu copy"))).collect();
-    let tmp = run.join(".optimizer.safetensors.tmp");
+/// Write named tensors as safetensors through a temporary file (never a partial file).
+fn save_tensors(path: &Path, tensors: &std::collections::HashMap<String, Tensor>) -> Result<()> {
+    let tmp = path.with_file_name(format!(".{}.tmp", path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default()));
+    let t: std::collections::HashMap<String, Tensor> = tensors.iter().map(|(k, v)| Ok((k.clone(), v.to_device(&Device::Cpu).map_err(|e| Error::file(path, e.to_string()))?))).collect::<Result<_>>()?;
     candle_core::safetensors::save(&t, &tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
-    std::fs::rename(&tmp, run.join("optimizer.safetensors")).map_err(|e| Error::io(run, e))?;
-    crate::io::write_atomic(&run.join("state.json"), serde_json::to_string_pretty(state).expect("json").as_bytes())
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// The trainer of one run, on either engine.
+enum Trainer {
+    Fast(fast::FastTrainer),
+    Candle { model: AnyTop, vm: VarMap, vars: Vec<(String, candle_core::Var)>, opt: AdamW },
+}
+
+impl Trainer {
+    fn set_lr(&mut self, lr: f64) {
+        match self {
+            Trainer::Fast(t) => t.opt.lr = lr,
+            Trainer::Candle { opt, .. } => opt.lr = lr,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn step(&mut self, diff: &Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<(f64, f64, f64)> {
+        match self {
+            Trainer::Fast(tr) => tr.step(diff, batch, t, noise, lambda_geo, drop_seed),
+            Trainer::Candle { model, vars, opt, .. } => train_step(model, vars, opt, diff, batch, t, noise, lambda_geo, &Dropper::new(drop_seed)),
+        }
+    }
+
+    fn save(&self, run: &Path, state: &RunState) -> Result<()> {
+        let (weights, mut moments, t) = match self {
+            Trainer::Fast(tr) => (tr.model.named_tensors(&tr.model.params)?.into_iter().collect(), tr.opt.tensors(&tr.model)?, tr.opt.t),
+            Trainer::Candle { vm, opt, .. } => {
+                let w = vm.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+                (w, opt.tensors(), opt.t)
+            }
+        };
+        save_tensors(&run.join("model.safetensors"), &weights)?;
+        moments.insert("step".into(), Tensor::new(&[t as u32], &Device::Cpu).map_err(|e| Error::invalid(e.to_string()))?);
+        save_tensors(&run.join("optimizer.safetensors"), &moments)?;
+        crate::io::write_atomic(&run.join("state.json"), serde_json::to_string_pretty(state).expect("json").as_bytes())
+    }
 }
 
 fn append_log(run: &Path, line: &serde_json::Value) {
@@ -298,7 +333,7 @@ fn sorted_vars(vm: &VarMap) -> Vec<(String, candle_core::Var)> {
 /// Re-initialise every variable from a seeded RNG (candle's initialisers use an unseedable RNG), keeping
 /// each tensor's scale: uniform ±1/sqrt(fan_in) for matrices, zeros for biases, ones for norm weights,
 /// N(0,1) for embeddings.
-fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
+pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     for (name, var) in sorted_vars(vm) {
         let shape = var.shape().clone();
@@ -354,11 +389,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
+    let engine = Engine::for_device(opts.engine, &opts.device);
     let (model, mut vm) = build_model(&model_cfg, &opts.device)?;
-    let mut opt = AdamW::new(cfg.lr, cfg.weight_decay);
     let mut state = RunState { step: 0, lr: cfg.lr };
+    let mut restored = None;
     if resuming {
-        AnyTop::load_weights(&mut vm, &run.join("model.safetensors"))?;
+        let wp = run.join("model.safetensors");
+        AnyTop::load_weights(&mut vm, &wp)?;
         let p = run.join("optimizer.safetensors");
         let t = candle_core::safetensors::load(&p, &opts.device).map_err(|e| Error::file(&p, format!("corrupted optimizer state: {e}")))?;
         let sp = run.join("state.json");
@@ -367,7 +404,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if saved_t != state.step {
             return Err(Error::file(&p, format!("optimizer is at step {saved_t} but state.json says {}: inconsistent checkpoint", state.step)));
         }
-        opt.restore(t, state.step);
+        restored = Some((t, p));
     } else {
         seeded_init(&vm, cfg.seed)?;
         let rc = RunConfig {
@@ -387,7 +424,26 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         write_run_skeletons(run, &data)?;
         let _ = std::fs::remove_file(run.join("train.jsonl"));
     }
-    let vars = sorted_vars(&vm);
+    let mut trainer = match engine {
+        Engine::Fast => {
+            let fm = crate::model::fast::FastModel::from_varmap(&model_cfg, &vm)?;
+            let mut tr = fast::FastTrainer::new(fm, cfg.lr, cfg.weight_decay);
+            if let Some((t, p)) = &restored {
+                let tensors: std::collections::HashMap<String, Tensor> = t.clone();
+                tr.opt.restore(&tr.model, &tensors, state.step, p)?;
+            }
+            drop(model);
+            Trainer::Fast(tr)
+        }
+        Engine::Candle => {
+            let mut opt = AdamW::new(cfg.lr, cfg.weight_decay);
+            if let Some((t, _)) = restored {
+                opt.restore(t, state.step);
+            }
+            let vars = sorted_vars(&vm);
+            Trainer::Candle { model, vm, vars, opt }
+        }
+    };
     STOP.store(false, Ordering::SeqCst);
     HANDLER.call_once(|| {
         let _ = ctrlc::set_handler(request_stop);
@@ -406,10 +462,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             break;
         }
         let step = state.step;
-        opt.lr = cfg.lr * cfg.lr_decay.powi((step / cfg.lr_decay_every.max(1)) as i32);
+        let lr = cfg.lr * cfg.lr_decay.powi((step / cfg.lr_decay_every.max(1)) as i32);
+        trainer.set_lr(lr);
         let (batch, t, noise, drop_seed) = step_inputs(&data, &cfg, &model_cfg, &diff, step, &opts.device)?;
-        let drop = Dropper::new(drop_seed);
-        let (loss, mse, geo) = train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, cfg.lambda_geo, &drop)?;
+        let (loss, mse, geo) = trainer.step(&diff, &batch, &t, &noise, cfg.lambda_geo, drop_seed)?;
         if !loss.is_finite() {
             return Err(Error::invalid(format!("loss became {loss} at step {step}; lower the learning rate")));
         }
@@ -419,19 +475,19 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         last = loss;
         ema = if ema.is_nan() { loss } else { 0.98 * ema + 0.02 * loss };
         state.step += 1;
-        state.lr = opt.lr;
+        state.lr = lr;
         let done = state.step - start_step;
         let sps = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(state.step);
         bar.set_message(format!("loss {ema:.4} {sps:.2} steps/s"));
         if state.step % cfg.log_every == 0 || state.step == cfg.steps {
-            append_log(run, &serde_json::json!({"step": state.step, "loss": loss, "mse": mse, "geodesic": geo, "lr": opt.lr, "steps_per_s": sps}));
+            append_log(run, &serde_json::json!({"step": state.step, "loss": loss, "mse": mse, "geodesic": geo, "lr": lr, "steps_per_s": sps}));
         }
         if state.step % cfg.save_every == 0 && state.step < cfg.steps {
-            save_checkpoint(run, &vm, &opt, &state)?;
+            trainer.save(run, &state)?;
         }
     }
-    save_checkpoint(run, &vm, &opt, &state)?;
+    trainer.save(run, &state)?;
     bar.finish_and_clear();
     let done = state.step - start_step;
     Ok(TrainReport { step: state.step, first_loss: first, last_loss: last, interrupted, steps_per_second: done as f64 / t0.elapsed().as_secs_f64().max(1e-9) })
@@ -439,7 +495,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
 
 /// A deterministic validation loss: `n` batches drawn with `seed` (no augmentation, no dropout), timesteps
 /// spread evenly over the schedule. Used to check that training makes progress.
-pub fn validation_loss(model: &AnyTop, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
+pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let ce = |e: candle_core::Error| Error::invalid(e.to_string());
     let mut total = 0.0;
@@ -450,7 +506,7 @@ pub fn validation_loss(model: &AnyTop, data: &[SkeletonData], cfg: &TrainConfig,
         let t: Vec<usize> = (0..b).map(|i| (i * diff.num_steps() + k) / b % diff.num_steps()).collect();
         let x_t = diff.q_sample(&batch.x0, &t, &noise).map_err(ce)?;
         let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
-        let out = model.forward(&x_t, &ts, &batch.cond, None, false).map_err(ce)?;
+        let out = model.forward(&x_t, &ts, &batch.cond, false)?;
         let (bb, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
         let c = &batch.cond;
         let mask = valid_mask(bb, nf, nj, &c.lengths, &c.n_joints, device).map_err(ce)?;

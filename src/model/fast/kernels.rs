@@ -1,0 +1,527 @@
+//! Element-wise kernels of the fast path: exp, GELU (erf), row softmax, layer normalisation and the
+//! counter-based dropout masks. Plain loops written so that LLVM vectorises them; every public kernel is
+//! compiled twice (AVX-512 and the baseline target) and picks one at runtime.
+
+/// Whether this CPU runs the AVX-512 versions (detected once).
+#[inline]
+pub fn has_avx512() -> bool {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        1 => false,
+        2 => true,
+        _ => {
+            let yes = detect_avx512();
+            STATE.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+            yes
+        }
+    }
+}
+
+fn detect_avx512() -> bool {
+    if std::env::var_os("ANYTOP_NO_AVX512").is_some() {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vl") && std::is_x86_feature_detected!("avx512dq") && std::is_x86_feature_detected!("avx512bw") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Sum with 16 independent lanes (vectorises; the order differs from a sequential sum).
+#[inline(always)]
+pub fn sum_lanes(x: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut it = x.chunks_exact(16);
+    for c in &mut it {
+        for k in 0..16 {
+            acc[k] += c[k];
+        }
+    }
+    let mut s = 0.0;
+    for v in it.remainder() {
+        s += v;
+    }
+    s + acc.iter().sum::<f32>()
+}
+
+/// Maximum with 16 lanes.
+#[inline(always)]
+pub fn max_lanes(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 16];
+    let mut it = x.chunks_exact(16);
+    for c in &mut it {
+        for k in 0..16 {
+            acc[k] = if c[k] > acc[k] { c[k] } else { acc[k] };
+        }
+    }
+    let mut m = f32::NEG_INFINITY;
+    for &v in it.remainder().iter().chain(acc.iter()) {
+        m = if v > m { v } else { m };
+    }
+    m
+}
+
+/// Dot product with 16 lanes.
+#[inline(always)]
+pub fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0f32; 16];
+    let (mut ia, mut ib) = (a.chunks_exact(16), b.chunks_exact(16));
+    for (x, y) in (&mut ia).zip(&mut ib) {
+        for k in 0..16 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut s = 0.0;
+    for (x, y) in ia.remainder().iter().zip(ib.remainder()) {
+        s += x * y;
+    }
+    s + acc.iter().sum::<f32>()
+}
+
+/// Define a function compiled twice — with AVX-512 enabled and for the baseline target — that dispatches
+/// at runtime. The body must not use anything that stops inlining (closures passed in, trait objects).
+macro_rules! multiversion {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$m])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn fast($($arg: $ty),*) $(-> $ret)? $body
+                if $crate::model::fast::kernels::has_avx512() {
+                    // SAFETY: the CPU supports the enabled features (checked just above).
+                    return unsafe { fast($($arg),*) };
+                }
+            }
+            #[allow(clippy::too_many_arguments)]
+            fn base($($arg: $ty),*) $(-> $ret)? $body
+            base($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+/// 1.5 * 2^23: adding it rounds an f32 of magnitude < 2^22 to an integer kept in the low mantissa bits.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// `e^x` to ~2 ulp for x in [-87, 88] (clamped outside; no NaN handling beyond propagation), branch-free.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * LOG2E + ROUND_MAGIC;
+    let n = t - ROUND_MAGIC;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    // minimax polynomial for e^r on [-ln2/2, ln2/2] (Cephes expf)
+    let p = 1.987_569_1e-4;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    let bits = (t.to_bits() as i32).wrapping_sub(0x4B40_0000).wrapping_add(127) << 23;
+    e * f32::from_bits(bits as u32)
+}
+
+/// erf(x) as a rational function of x on [-4, 4] (Eigen's / XLA's float erf; 1 outside), no exp.
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let p = -2.726_142_3e-10;
+    let p = p * x2 + 2.770_681_4e-8;
+    let p = p * x2 - 2.101_024e-6;
+    let p = p * x2 - 5.692_506_4e-5;
+    let p = p * x2 - 7.349_906_3e-4;
+    let p = p * x2 - 2.954_6e-3;
+    let p = p * x2 - 1.609_603_3e-2;
+    let q = -1.456_607_2e-5;
+    let q = q * x2 - 2.133_740_6e-4;
+    let q = q * x2 - 1.682_827e-3;
+    let q = q * x2 - 7.373_329_2e-3;
+    let q = q * x2 - 1.426_474e-2;
+    x * p / q
+}
+
+const INV_SQRT2: f32 = std::f32::consts::FRAC_1_SQRT_2;
+/// 1 / sqrt(2 pi)
+const INV_SQRT_2PI: f32 = 0.398_942_3;
+
+/// Exact (erf) GELU `x Φ(x)`.
+#[inline(always)]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * INV_SQRT2))
+}
+
+/// d/dx of [`gelu`]: `Φ(x) + x φ(x)`.
+#[inline(always)]
+pub fn gelu_grad(x: f32) -> f32 {
+    0.5 * (1.0 + erf(x * INV_SQRT2)) + x * INV_SQRT_2PI * exp(-0.5 * x * x)
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Dropout: a counter-based generator, so that masks can be drawn in parallel, in any order, and
+// recomputed in the backward pass instead of stored. An element is addressed by its site (which dropout
+// of which layer), its logical row (e.g. batch b, frame t, joint j) and its column; the candle model
+// draws the same masks from the same addresses (`model::Dropper`).
+
+/// splitmix64 finaliser.
+#[inline(always)]
+pub fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// 32-bit integer hash (Wellons' lowbias32), a bijection.
+#[inline(always)]
+pub fn hash32(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^= x >> 16;
+    x
+}
+
+/// Where a dropout is applied.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u64)]
+pub enum Site {
+    /// Joint-name embeddings before `text_embedding`; row (b, j).
+    Names = 1,
+    /// Skeletal attention weights; row (b, t, h, i query joint), column key joint.
+    SpatialAttn = 2,
+    /// Skeletal attention output (`dropout1`); row (b, t, j).
+    SpatialOut = 3,
+    /// Temporal attention weights; row (b, j, h, i query token), column key token.
+    TemporalAttn = 4,
+    /// Temporal attention output (`dropout2`); row (b, t, j).
+    TemporalOut = 5,
+    /// Inside the feed-forward block, after GELU; row (b, t, j).
+    FfnInner = 6,
+    /// Feed-forward output (`dropout3`); row (b, t, j).
+    FfnOut = 7,
+}
+
+/// The dropout of one step: probability and seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DropSpec {
+    pub p: f32,
+    pub seed: u64,
+}
+
+impl DropSpec {
+    /// Key of one site of one layer.
+    #[inline]
+    pub fn key(&self, site: Site, layer: usize) -> u64 {
+        mix64(self.seed ^ mix64(((site as u64) << 32) | layer as u64))
+    }
+    /// Threshold: an element is kept when its hash is at least this.
+    #[inline]
+    pub fn threshold(&self) -> u32 {
+        (self.p.clamp(0.0, 1.0) as f64 * 4_294_967_296.0).min(4_294_967_295.0) as u32
+    }
+    /// The multiplier of kept elements, `1 / (1 - p)`.
+    #[inline]
+    pub fn scale(&self) -> f32 {
+        1.0 / (1.0 - self.p)
+    }
+}
+
+/// The row key of a logical row address (up to four coordinates).
+#[inline]
+pub fn row_key(site_key: u64, coords: [u32; 4]) -> u32 {
+    let mut z = site_key;
+    for c in coords {
+        z = mix64(z ^ c as u64);
+    }
+    (z >> 32) as u32
+}
+
+/// Whether column `col` of the row with key `rk` is kept.
+#[inline(always)]
+pub fn keep(rk: u32, col: u32, threshold: u32) -> bool {
+    hash32(rk ^ col.wrapping_mul(0x9E37_79B9)) >= threshold
+}
+
+multiversion! {
+    /// `x[c] *= mask(rk, col0 + c)` with kept elements scaled by `scale`.
+    pub fn dropout_row(x: &mut [f32], rk: u32, col0: u32, threshold: u32, scale: f32) {
+        for (c, v) in x.iter_mut().enumerate() {
+            let k = keep(rk, col0.wrapping_add(c as u32), threshold);
+            *v = if k { *v * scale } else { 0.0 };
+        }
+    }
+}
+
+multiversion! {
+    /// The mask row itself: `m[c] = scale` or 0.
+    pub fn mask_row(m: &mut [f32], rk: u32, col0: u32, threshold: u32, scale: f32) {
+        for (c, v) in m.iter_mut().enumerate() {
+            *v = if keep(rk, col0.wrapping_add(c as u32), threshold) { scale } else { 0.0 };
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+
+multiversion! {
+    /// In-place softmax of `x` over the entries `[lo, hi)` and the always-allowed column `extra` (or
+    /// `usize::MAX` for none); every other entry becomes 0.
+    pub fn softmax_range(x: &mut [f32], lo: usize, hi: usize, extra: usize) {
+        let n = x.len();
+        let has_extra = extra < n && !(lo..hi).contains(&extra);
+        let mut m = max_lanes(&x[lo..hi]);
+        if has_extra {
+            m = m.max(x[extra]);
+        }
+        let ex = if has_extra { exp(x[extra] - m) } else { 0.0 };
+        for v in &mut x[lo..hi] {
+            *v = exp(*v - m);
+        }
+        let inv = 1.0 / (sum_lanes(&x[lo..hi]) + ex);
+        x[..lo].fill(0.0);
+        x[hi..].fill(0.0);
+        for v in &mut x[lo..hi] {
+            *v *= inv;
+        }
+        if has_extra {
+            x[extra] = ex * inv;
+        }
+    }
+}
+
+multiversion! {
+    /// Softmax over the whole row.
+    pub fn softmax(x: &mut [f32]) {
+        let m = max_lanes(x);
+        for v in x.iter_mut() {
+            *v = exp(*v - m);
+        }
+        let inv = 1.0 / sum_lanes(x);
+        for v in x.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+multiversion! {
+    /// Softmax backward on one row: `ds = p * (dp - sum(p * dp))`, written into `dp`, times `scale`.
+    pub fn softmax_backward(p: &[f32], dp: &mut [f32], scale: f32) {
+        let dot = dot_lanes(p, dp);
+        for (d, &a) in dp.iter_mut().zip(p) {
+            *d = a * (*d - dot) * scale;
+        }
+    }
+}
+
+multiversion! {
+    /// Layer normalisation of rows of width `d`: `xhat = (x - mean) / sqrt(var + eps)`, `y = xhat g + b`.
+    /// Writes `xhat` and `rstd` per row when they are non-empty, and `y`.
+    pub fn layer_norm_rows(x: &[f32], d: usize, g: &[f32], b: &[f32], eps: f32, xhat: &mut [f32], rstd: &mut [f32], y: &mut [f32]) {
+        let store = !xhat.is_empty();
+        let (g, b) = (&g[..d], &b[..d]);
+        for (r, xr) in x.chunks_exact(d).enumerate() {
+            let mean = sum_lanes(xr) / d as f32;
+            let mut acc = [0f32; 16];
+            let mut it = xr.chunks_exact(16);
+            for c in &mut it {
+                for k in 0..16 {
+                    acc[k] += (c[k] - mean) * (c[k] - mean);
+                }
+            }
+            let mut q: f32 = it.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
+            q += acc.iter().sum::<f32>();
+            let inv = 1.0 / (q / d as f32 + eps).sqrt();
+            if !rstd.is_empty() {
+                rstd[r] = inv;
+            }
+            let yr = &mut y[r * d..(r + 1) * d];
+            if store {
+                let hr = &mut xhat[r * d..(r + 1) * d];
+                for c in 0..d {
+                    let h = (xr[c] - mean) * inv;
+                    hr[c] = h;
+                    yr[c] = h * g[c] + b[c];
+                }
+            } else {
+                for c in 0..d {
+                    yr[c] = (xr[c] - mean) * inv * g[c] + b[c];
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Layer-norm backward for rows of width `d`: from `dy`, `xhat`, `rstd`, `g` write `dx`, and add the
+    /// parameter gradients into `dg`, `db`.
+    pub fn layer_norm_backward_rows(dy: &[f32], xhat: &[f32], rstd: &[f32], d: usize, g: &[f32], dx: &mut [f32], dg: &mut [f32], db: &mut [f32]) {
+        let inv_d = 1.0 / d as f32;
+        let (g, dg, db) = (&g[..d], &mut dg[..d], &mut db[..d]);
+        for r in 0..rstd.len() {
+            let dyr = &dy[r * d..(r + 1) * d];
+            let hr = &xhat[r * d..(r + 1) * d];
+            let (mut a1, mut a2) = ([0f32; 16], [0f32; 16]);
+            let mut c0 = 0;
+            while c0 + 16 <= d {
+                for k in 0..16 {
+                    let dh = dyr[c0 + k] * g[c0 + k];
+                    a1[k] += dh;
+                    a2[k] += dh * hr[c0 + k];
+                }
+                c0 += 16;
+            }
+            let (mut s1, mut s2) = (0f32, 0f32);
+            for c in c0..d {
+                let dh = dyr[c] * g[c];
+                s1 += dh;
+                s2 += dh * hr[c];
+            }
+            s1 += a1.iter().sum::<f32>();
+            s2 += a2.iter().sum::<f32>();
+            for c in 0..d {
+                dg[c] += dyr[c] * hr[c];
+                db[c] += dyr[c];
+            }
+            let (m1, m2) = (s1 * inv_d, s2 * inv_d);
+            let dxr = &mut dx[r * d..(r + 1) * d];
+            for c in 0..d {
+                dxr[c] = rstd[r] * (dyr[c] * g[c] - m1 - hr[c] * m2);
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `a = gelu(h) * mask` over rows of width `w`, the mask drawn per row from `row_keys`
+    /// (`threshold` 0 and `scale` 1 for no dropout).
+    pub fn gelu_dropout_rows(h: &[f32], w: usize, row_keys: &[u32], threshold: u32, scale: f32, a: &mut [f32]) {
+        let drop = threshold > 0;
+        for r in 0..h.len() / w {
+            let hr = &h[r * w..(r + 1) * w];
+            let ar = &mut a[r * w..(r + 1) * w];
+            if drop {
+                let rk = row_keys[r];
+                for c in 0..w {
+                    let g = gelu(hr[c]);
+                    ar[c] = if keep(rk, c as u32, threshold) { g * scale } else { 0.0 };
+                }
+            } else {
+                for c in 0..w {
+                    ar[c] = gelu(hr[c]);
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// In place `da = da * mask * gelu'(h)` over rows of width `w`.
+    pub fn gelu_dropout_backward_rows(h: &[f32], w: usize, row_keys: &[u32], threshold: u32, scale: f32, da: &mut [f32]) {
+        let drop = threshold > 0;
+        for r in 0..h.len() / w {
+            let hr = &h[r * w..(r + 1) * w];
+            let dr = &mut da[r * w..(r + 1) * w];
+            if drop {
+                let rk = row_keys[r];
+                for c in 0..w {
+                    let k = keep(rk, c as u32, threshold);
+                    dr[c] = if k { dr[c] * scale * gelu_grad(hr[c]) } else { 0.0 };
+                }
+            } else {
+                for c in 0..w {
+                    dr[c] *= gelu_grad(hr[c]);
+                }
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `y[c] += a * x[c]`.
+    pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y += a * x;
+        }
+    }
+}
+
+multiversion! {
+    /// `y[c] += x[c]`.
+    pub fn add_to(y: &mut [f32], x: &[f32]) {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y += x;
+        }
+    }
+}
+
+multiversion! {
+    /// Dot product.
+    pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+        dot_lanes(a, b)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_and_erf_are_accurate() {
+        let mut worst = 0f64;
+        for k in -8700..8800 {
+            let x = k as f32 * 0.01;
+            let e = (x as f64).exp();
+            worst = worst.max(((exp(x) as f64 - e) / e).abs());
+        }
+        assert!(worst < 5e-7, "exp rel err {worst}");
+        // erf by its Taylor series in f64 (well conditioned for |x| <= 3)
+        let erf64 = |x: f64| {
+            let (mut term, mut sum) = (x, x);
+            for n in 1..200 {
+                term *= -x * x / n as f64;
+                sum += term / (2 * n + 1) as f64;
+            }
+            sum * 2.0 / std::f64::consts::PI.sqrt()
+        };
+        for k in -300..300 {
+            let x = k as f32 * 0.01;
+            assert!((erf(x) as f64 - erf64(x as f64)).abs() < 5e-7, "erf({x}) = {} vs {}", erf(x), erf64(x as f64));
+        }
+    }
+
+    #[test]
+    fn gelu_grad_matches_finite_differences() {
+        for k in -50..50 {
+            let x = k as f32 * 0.13;
+            let h = 1e-2f64;
+            let fd = (gelu((x as f64 + h) as f32) as f64 - gelu((x as f64 - h) as f32) as f64) / (2.0 * h);
+            assert!((gelu_grad(x) as f64 - fd).abs() < 2e-3, "gelu'({x}) = {} vs {fd}", gelu_grad(x));
+        }
+    }
+
+    #[test]
+    fn dropout_keeps_the_expected_share() {
+        let spec = DropSpec { p: 0.1, seed: 7 };
+        let rk = row_key(spec.key(Site::FfnInner, 0), [1, 2, 3, 0]);
+        let kept = (0..100_000u32).filter(|&c| keep(rk, c, spec.threshold())).count();
+        assert!((kept as f64 / 1e5 - 0.9).abs() < 0.005, "{kept}");
+        // different rows give different masks
+        let rk2 = row_key(spec.key(Site::FfnInner, 0), [1, 2, 4, 0]);
+        let same = (0..10_000u32).filter(|&c| keep(rk, c, spec.threshold()) == keep(rk2, c, spec.threshold())).count();
+        assert!(same < 8700, "rows too correlated: {same}");
+    }
+}

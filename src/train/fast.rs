@@ -1,0 +1,144 @@
+//! Training on the CPU fast path ([`crate::model::fast`]): the loss gradient with respect to the
+//! predicted x0 (the loss itself stays the candle code that matches the reference), and AdamW on the
+//! flat parameter buffer.
+
+use super::Batch;
+use crate::diffusion::{geodesic_loss, masked_mse, valid_mask};
+use crate::error::{Error, Result};
+use crate::model::fast::{self, FastModel};
+use candle_core::{Tensor, Var};
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// Loss terms of one step: (total, mse, geodesic) batch means.
+pub type LossValues = (f64, f64, f64);
+
+/// The training loss of predicted x0 rows `pred` (ragged, `fb`'s layout) against the batch, and its
+/// gradient with respect to `pred`.
+pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("training loss failed: {e}"));
+    let (b, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
+    let dev = batch.x0.device();
+    let p = Var::from_tensor(&fb.frames_to_padded(pred, nf, nj, dev).map_err(ce)?).map_err(ce)?;
+    let c = &batch.cond;
+    let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, dev).map_err(ce)?;
+    let mse = masked_mse(&batch.x0, p.as_tensor(), &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+    let geo = geodesic_loss(&batch.x0, p.as_tensor(), &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
+    let loss = (&mse + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
+    let grads = loss.backward().map_err(ce)?;
+    let g = grads.get(p.as_tensor()).ok_or_else(|| Error::invalid("training loss: no gradient for the prediction"))?;
+    let g: Vec<f32> = g.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    let s = |t: &Tensor| -> Result<f64> { Ok(t.mean_all().and_then(|v| v.to_scalar::<f32>()).map_err(ce)? as f64) };
+    Ok(((s(&loss)?, s(&mse)?, s(&geo)?), padded_to_frames(fb, &g, nf, nj)))
+}
+
+fn padded_to_frames(fb: &fast::Batch, padded: &[f32], nf: usize, nj: usize) -> Vec<f32> {
+    let fl = fb.feature_len;
+    let mut out = vec![0f32; fb.frame_rows * fl];
+    for (k, s) in fb.samples.iter().enumerate() {
+        for f in 0..s.frames {
+            let dst = (s.frow0 + f * s.joints) * fl;
+            let src = ((k * nf + f) * nj) * fl;
+            out[dst..dst + s.joints * fl].copy_from_slice(&padded[src..src + s.joints * fl]);
+        }
+    }
+    out
+}
+
+/// AdamW over a flat parameter buffer (the same update as [`super::AdamW`], fused and parallel), with
+/// its moments saved under the same names (`m.<param>`, `v.<param>`).
+pub struct FlatAdamW {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+    pub t: u64,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+impl FlatAdamW {
+    pub fn new(lr: f64, weight_decay: f64, len: usize) -> Self {
+        FlatAdamW { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, t: 0, m: vec![0.0; len], v: vec![0.0; len] }
+    }
+
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
+        self.t += 1;
+        let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
+        let c1 = (1.0 - self.beta1.powi(self.t as i32)) as f32;
+        let c2 = (1.0 - self.beta2.powi(self.t as i32)) as f32;
+        let (lr, eps) = (self.lr as f32, self.eps as f32);
+        let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        const CH: usize = 1 << 14;
+        params.par_chunks_mut(CH).zip(grads.par_chunks(CH)).zip(self.m.par_chunks_mut(CH).zip(self.v.par_chunks_mut(CH))).for_each(|((p, g), (m, v))| {
+            for i in 0..p.len() {
+                let gi = g[i];
+                m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                let update = (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+                p[i] = p[i] * decay - lr * update;
+            }
+        });
+    }
+
+    /// Moments as named tensors.
+    pub fn tensors(&self, model: &FastModel) -> Result<HashMap<String, Tensor>> {
+        let mut out = HashMap::new();
+        for (k, t) in model.named_tensors(&self.m)? {
+            out.insert(format!("m.{k}"), t);
+        }
+        for (k, t) in model.named_tensors(&self.v)? {
+            out.insert(format!("v.{k}"), t);
+        }
+        Ok(out)
+    }
+
+    /// Restore the moments saved by [`FlatAdamW::tensors`] (or by the candle [`super::AdamW`]).
+    pub fn restore(&mut self, model: &FastModel, tensors: &HashMap<String, Tensor>, t: u64, what: &std::path::Path) -> Result<()> {
+        let w = what.display().to_string();
+        let mut moments = Vec::new();
+        for prefix in ["m", "v"] {
+            let mut get = |name: &str| -> Option<(Vec<usize>, Vec<f32>)> {
+                let x = tensors.get(&format!("{prefix}.{name}"))?;
+                Some((x.dims().to_vec(), x.flatten_all().and_then(|x| x.to_vec1::<f32>()).ok()?))
+            };
+            moments.push(model.layout.gather(&mut get, &w).map_err(|e| e.in_file(what))?);
+        }
+        self.v = moments.pop().unwrap_or_default();
+        self.m = moments.pop().unwrap_or_default();
+        self.t = t;
+        Ok(())
+    }
+}
+
+/// Everything one fast training run keeps across steps.
+pub struct FastTrainer {
+    pub model: FastModel,
+    pub opt: FlatAdamW,
+    pub ws: fast::Workspace,
+    grads: Vec<f32>,
+}
+
+impl FastTrainer {
+    pub fn new(model: FastModel, lr: f64, weight_decay: f64) -> Self {
+        let n = model.layout.len;
+        FastTrainer { model, opt: FlatAdamW::new(lr, weight_decay, n), ws: fast::Workspace::new(), grads: vec![0.0; n] }
+    }
+
+    /// One optimisation step (the fast counterpart of [`super::train_step`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(&mut self, diff: &crate::diffusion::Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<LossValues> {
+        let ce = |e: candle_core::Error| Error::invalid(format!("training step failed: {e}"));
+        let cfg = &self.model.config;
+        let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
+        let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
+        let fb = fast::Batch::from_padded(&x_t, &ts, &batch.cond, cfg.d_max, cfg.num_relations)?;
+        let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
+        self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;
+        let (losses, dx0) = loss_grad(&fb, self.ws.x0(), batch, lambda_geo)?;
+        self.model.backward(&mut self.ws, &fb, drop, &dx0, &mut self.grads)?;
+        self.opt.step(&mut self.model.params, &self.grads);
+        Ok(losses)
+    }
+}

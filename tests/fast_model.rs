@@ -1,0 +1,234 @@
+//! The CPU fast path (`model::fast`) against the candle model (its reference implementation) and the
+//! official goldens: forward outputs, every layer, and every parameter's gradient — without dropout and
+//! with dropout drawing the same masks.
+
+mod common;
+use anytop::model::fast::{self, DropSpec, FastModel, Pass, SampleInput, Workspace};
+use anytop::model::{AnyTop, Conditions, Dropper, ModelConfig};
+use anytop::train::{self, fast::loss_grad, Batch};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use std::path::Path;
+
+fn tensor(p: &Path) -> Tensor {
+    let a = anytop::io::read_npy_f32(p).unwrap();
+    Tensor::from_vec(a.iter().copied().collect::<Vec<_>>(), a.shape(), &Device::Cpu).unwrap()
+}
+
+fn rel_err(ours: &[f32], gold: &[f32]) -> f32 {
+    assert_eq!(ours.len(), gold.len());
+    let d = ours.iter().zip(gold).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    let s = gold.iter().map(|v| v.abs()).fold(0f32, f32::max);
+    d / s.max(1e-12)
+}
+
+fn flat(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+/// The official chicken batch (`reference/model/caseA`, or caseB's lengths and crop offsets).
+fn official_case(shared: &Path, case: &str) -> (Tensor, Vec<u32>, Conditions) {
+    let a = shared.join("reference/model/caseA");
+    let dir = shared.join("reference/model").join(case);
+    let pick = |name: &str| if dir.join(name).exists() { dir.join(name) } else { a.join(name) };
+    let nj = 40;
+    let ints = |name: &str| common::npy_i64(&pick(name));
+    let x = tensor(&pick("x_t.npy")).narrow(1, 0, nj).unwrap().permute((0, 3, 1, 2)).unwrap().contiguous().unwrap();
+    let jj = |name: &str| tensor(&pick(name)).narrow(1, 0, nj).unwrap().narrow(2, 0, nj).unwrap().to_dtype(DType::U32).unwrap();
+    let c = Conditions {
+        tpos: tensor(&pick("y_tpos_first_frame.npy")).narrow(1, 0, nj).unwrap(),
+        names: tensor(&pick("y_joints_names_embs.npy")).narrow(1, 0, nj).unwrap(),
+        graph_dist: jj("y_graph_dist.npy"),
+        relations: jj("y_joints_relations.npy"),
+        n_joints: ints("y_n_joints.npy").iter().map(|&v| v as usize).collect(),
+        lengths: ints("y_lengths.npy").iter().map(|&v| v as usize).collect(),
+        crop_start: ints("y_crop_start_ind.npy").iter().map(|&v| v as usize).collect(),
+    };
+    (x, ints("timesteps.npy").iter().map(|&v| v as u32).collect(), c)
+}
+
+#[test]
+fn fast_forward_matches_the_official_model() {
+    let Some(shared) = common::shared() else { return };
+    let cfg = ModelConfig::default();
+    let m = FastModel::load(&cfg, &shared.join("reference/model/anytop_init.safetensors")).unwrap();
+    let (x, t, c) = official_case(&shared, "caseA");
+    let b = fast::Batch::from_padded(&x, &t, &c, cfg.d_max, cfg.num_relations).unwrap();
+    let mut ws = Workspace::new();
+    m.forward(&mut ws, &b, Pass { keep_layers: true, ..Default::default() }).unwrap();
+    let dir = shared.join("reference/model/caseA");
+    let input = b.tokens_to_padded(ws.input_tokens(), cfg.latent_dim, &Device::Cpu).unwrap();
+    let e = rel_err(&flat(&input.get(0).unwrap()), &flat(&tensor(&dir.join("input_process_out_sample0_validjoints.npy"))));
+    assert!(e < 1e-5, "input tokens rel err {e}");
+    for l in 0..4 {
+        let ours = b.tokens_to_padded(&ws.kept[l], cfg.latent_dim, &Device::Cpu).unwrap();
+        let gold = tensor(&dir.join(format!("layer{l}_out_validjoints.npy"))).permute((1, 0, 2, 3)).unwrap();
+        let e = rel_err(&flat(&ours), &flat(&gold));
+        assert!(e < 1e-4, "layer {l} rel err {e}");
+    }
+    let gold = tensor(&dir.join("x0_pred.npy")).narrow(1, 0, 40).unwrap().permute((0, 3, 1, 2)).unwrap();
+    let ours = b.frames_to_padded(ws.x0(), 40, 40, &Device::Cpu).unwrap();
+    let e = rel_err(&flat(&ours), &flat(&gold));
+    assert!(e < 1e-4, "x0 rel err {e}");
+    // caseB: different lengths and crop offsets; sample 0 is unaffected by the reference's offset bug
+    let (x, t, c) = official_case(&shared, "caseB");
+    let b = fast::Batch::from_padded(&x, &t, &c, cfg.d_max, cfg.num_relations).unwrap();
+    m.forward(&mut ws, &b, Pass::default()).unwrap();
+    let gold = tensor(&shared.join("reference/model/caseB/x0_pred.npy")).narrow(1, 0, 40).unwrap().permute((0, 3, 1, 2)).unwrap();
+    let ours = b.frames_to_padded(ws.x0(), 40, 40, &Device::Cpu).unwrap();
+    let e = rel_err(&flat(&ours.get(0).unwrap()), &flat(&gold.get(0).unwrap()));
+    assert!(e < 1e-4, "caseB sample 0 rel err {e}");
+}
+
+/// A random batch of skeletons of different sizes, lengths and crop offsets, in both layouts.
+struct Case {
+    batch: Batch,
+    x_t: Tensor,
+    t: Vec<u32>,
+}
+
+fn random_case(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usize, seed: u64) -> Case {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (b, nj, e, fl) = (joints.len(), *joints.iter().max().unwrap(), cfg.text_dim, cfg.feature_len);
+    let mut randn = |n: usize, s: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0) * s).collect() };
+    let mut tpos = randn(b * nj * fl, 1.0);
+    let mut names = randn(b * nj * e, 1.0);
+    let mut x0 = randn(b * crop * nj * fl, 1.0);
+    let mut x_t = randn(b * crop * nj * fl, 1.0);
+    let mean = randn(b * nj * fl, 0.5);
+    let std: Vec<f32> = randn(b * nj * fl, 0.4).into_iter().map(|v| v + 1.0).collect();
+    let mut dist = vec![0u32; b * nj * nj];
+    let mut rel = vec![0u32; b * nj * nj];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 99);
+    for (s, &j) in joints.iter().enumerate() {
+        let parents: Vec<i64> = (0..j as i64).map(|k| if k == 0 { -1 } else { rng.random_range(0..k) }).collect();
+        let topo = anytop::augment::topology(&parents, cfg.d_max);
+        for a in 0..j {
+            for c in 0..j {
+                dist[(s * nj + a) * nj + c] = topo.distances[a * j + c] as u32;
+                rel[(s * nj + a) * nj + c] = topo.relations[a * j + c] as u32;
+            }
+        }
+        // zero the padding as collate does
+        for jj in j..nj {
+            tpos[(s * nj + jj) * fl..(s * nj + jj + 1) * fl].fill(0.0);
+            names[(s * nj + jj) * e..(s * nj + jj + 1) * e].fill(0.0);
+        }
+        for f in 0..crop {
+            for jj in 0..nj {
+                if f >= lengths[s] || jj >= j {
+                    x0[((s * crop + f) * nj + jj) * fl..((s * crop + f) * nj + jj + 1) * fl].fill(0.0);
+                    x_t[((s * crop + f) * nj + jj) * fl..((s * crop + f) * nj + jj + 1) * fl].fill(0.0);
+                }
+            }
+        }
+    }
+    let dev = Device::Cpu;
+    let cond = Conditions {
+        tpos: Tensor::from_vec(tpos, (b, nj, fl), &dev).unwrap(),
+        names: Tensor::from_vec(names, (b, nj, e), &dev).unwrap(),
+        graph_dist: Tensor::from_vec(dist, (b, nj, nj), &dev).unwrap(),
+        relations: Tensor::from_vec(rel, (b, nj, nj), &dev).unwrap(),
+        n_joints: joints.to_vec(),
+        lengths: lengths.to_vec(),
+        crop_start: (0..b).map(|s| s * 3).collect(),
+    };
+    let batch = Batch {
+        x0: Tensor::from_vec(x0, (b, crop, nj, fl), &dev).unwrap(),
+        cond,
+        mean: Tensor::from_vec(mean, (b, 1, nj, fl), &dev).unwrap(),
+        std: Tensor::from_vec(std, (b, 1, nj, fl), &dev).unwrap(),
+    };
+    let t = (0..b).map(|s| (s * 37 % 100) as u32).collect();
+    Case { batch, x_t: Tensor::from_vec(x_t, (b, crop, nj, fl), &dev).unwrap(), t }
+}
+
+fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
+    let vm = VarMap::new();
+    let m = AnyTop::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+    train::seeded_init(&vm, seed).unwrap();
+    // make norms and biases non-trivial so that their gradients are tested on general values
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
+    for (name, v) in vm.data().lock().unwrap().iter() {
+        if name.ends_with("bias") || name.contains("norm") {
+            let n = v.elem_count();
+            let base = if name.contains("norm") && name.ends_with("weight") { 1.0 } else { 0.0 };
+            let vals: Vec<f32> = (0..n).map(|_| base + rng.random_range(-0.2f32..0.2)).collect();
+            v.set(&Tensor::from_vec(vals, v.shape(), &Device::Cpu).unwrap()).unwrap();
+        }
+    }
+    (m, vm)
+}
+
+/// Forward and every gradient of the fast path equal the candle model's, with and without dropout.
+fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usize) {
+    let (model, vm) = candle_model(cfg, 3);
+    let fm = FastModel::from_varmap(cfg, &vm).unwrap();
+    let case = random_case(cfg, joints, lengths, crop, 5);
+    let c = &case.batch.cond;
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, c, cfg.d_max, cfg.num_relations).unwrap();
+    let mut ws = Workspace::new();
+    for drop_seed in [None, Some(1234u64)] {
+        let dropper = drop_seed.map(Dropper::new);
+        let spec = drop_seed.map(|seed| DropSpec { p: cfg.dropout, seed });
+        // candle: forward, loss, autograd
+        let out = model.forward(&case.x_t, &case.t, c, dropper.as_ref(), false).unwrap();
+        let (nf, nj) = (crop, *joints.iter().max().unwrap());
+        // fast forward
+        fm.forward(&mut ws, &fb, Pass { drop: spec, store: true, ..Default::default() }).unwrap();
+        let ours = fb.frames_to_padded(ws.x0(), nf, nj, &Device::Cpu).unwrap();
+        let valid = anytop::diffusion::valid_mask(joints.len(), nf, nj, &c.lengths, &c.n_joints, &Device::Cpu).unwrap();
+        let gold = flat(&out.x0.broadcast_mul(&valid).unwrap());
+        let e = rel_err(&flat(&ours), &gold);
+        assert!(e < 1e-4, "x0 rel err {e} (dropout {drop_seed:?})");
+        // gradients: the real training loss
+        let ((loss, _, _), dx0) = loss_grad(&fb, ws.x0(), &case.batch, 1.0).unwrap();
+        let mask = valid;
+        let mse = anytop::diffusion::masked_mse(&case.batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).unwrap();
+        let geo = anytop::diffusion::geodesic_loss(&case.batch.x0, &out.x0, &case.batch.mean, &case.batch.std, &mask, &c.lengths, &c.n_joints).unwrap();
+        let closs = (mse + geo).unwrap().mean_all().unwrap();
+        let lc = closs.to_scalar::<f32>().unwrap() as f64;
+        assert!((lc - loss).abs() / lc.abs() < 1e-4, "loss {loss} vs candle {lc}");
+        let grads = closs.backward().unwrap();
+        let mut g = vec![0f32; fm.layout.len];
+        fm.backward(&mut ws, &fb, spec, &dx0, &mut g).unwrap();
+        let data = vm.data().lock().unwrap();
+        let mut worst = (0f32, String::new());
+        for (e, ours) in fm.layout.split(&g) {
+            let var = data.get(&e.name).unwrap_or_else(|| panic!("no variable {}", e.name));
+            let theirs = grads.get(var.as_tensor()).map(flat).unwrap_or_else(|| vec![0.0; e.len]);
+            let scale = theirs.iter().map(|v| v.abs()).fold(0f32, f32::max);
+            assert!(scale > 0.0, "{}: candle gradient is zero", e.name);
+            let r = rel_err(ours, &theirs);
+            if r > worst.0 {
+                worst = (r, e.name.clone());
+            }
+            assert!(r < 1e-3, "{}: gradient rel err {r} (dropout {drop_seed:?})", e.name);
+        }
+        eprintln!("config {} layers d {}: dropout {drop_seed:?}: worst gradient rel err {:.2e} ({})", cfg.num_layers, cfg.latent_dim, worst.0, worst.1);
+    }
+}
+
+#[test]
+fn fast_gradients_match_candle_tiny() {
+    let (cfg, _) = train::preset("tiny", 24).unwrap();
+    // three skeletons, a short clip (padding frames) and a long one (several temporal query blocks)
+    check_against_candle(&cfg, &[7, 12, 5], &[70, 31, 9], 70);
+}
+
+#[test]
+fn fast_gradients_match_candle_cpu_small() {
+    let (cfg, _) = train::preset("cpu-small", 32).unwrap();
+    check_against_candle(&cfg, &[9, 14], &[40, 25], 40);
+}
+
+#[test]
+fn sample_inputs_are_validated() {
+    let cfg = train::preset("tiny", 4).unwrap().0;
+    let x = vec![0f32; 2 * 3 * 13];
+    let bad = SampleInput { joints: 3, frames: 2, crop_start: 0, timestep: 0, x: &x, tpos: &[0.0; 39], names: &[0.0; 11], dist: &[0; 9], rel: &[0; 9] };
+    assert!(fast::Batch::new(&[bad], 13, cfg.text_dim, cfg.d_max, cfg.num_relations).is_err());
+    let bad_rel = SampleInput { joints: 3, frames: 2, crop_start: 0, timestep: 0, x: &x, tpos: &[0.0; 39], names: &[0.0; 12], dist: &[0; 9], rel: &[9; 9] };
+    assert!(fast::Batch::new(&[bad_rel], 13, cfg.text_dim, cfg.d_max, cfg.num_relations).is_err());
+}
