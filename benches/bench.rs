@@ -62,6 +62,9 @@ fn main() {
     if std::env::args().nth(1).as_deref() == Some("model") {
         return model_bench();
     }
+    if std::env::args().nth(1).as_deref() == Some("attention") {
+        return attention_bench();
+    }
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
     let tmp = std::env::temp_dir().join(format!("anytop-bench-{}", std::process::id()));
     println!("threads: {}", rayon::current_num_threads());
@@ -337,5 +340,64 @@ pub fn model_bench() {
     println!("sgemm 2048^3 on this machine: {:.0} GFLOP/s (the model rows' yardstick)", sgemm_gflops());
     if let Some(r) = rss {
         println!("peak RSS after the paper training steps: {:.0} MB", r as f64 / 1e6);
+    }
+}
+
+/// The attention cores alone, one thread: `bench attention`.
+fn attention_bench() {
+    use anytop::model::fast::attention::{self, AttnDims};
+    let only = std::env::args().nth(2);
+    for (name, d, heads, j, t) in [("paper", 128usize, 4usize, 40usize, 41usize), ("cpu-small", 64, 4, 40, 41), ("paper, 121 tokens", 128, 4, 40, 121)] {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
+        let a = AttnDims { d, heads, dh: d / heads, nd: 6, na: 12, half: 15 };
+        let hna = heads * 12;
+        let qkv: Vec<f32> = (0..j.max(t) * 3 * d).map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5).collect();
+        let coef = vec![0.1f32; j * hna];
+        let jp = j.div_ceil(16) * 16;
+        let mut oh = vec![0f32; j * 13 * jp];
+        for i in 0..j {
+            for k in 0..jp {
+                let a = if k < j { (i + k) % 6 } else { 12 };
+                oh[(i * 13 + a) * jp + k] = 1.0;
+                if k < j {
+                    oh[(i * 13 + 6 + (i * k) % 6) * jp + k] = 1.0;
+                }
+            }
+        }
+        let mut p = vec![0f32; heads * j * jp];
+        let mut o = vec![0f32; j * d];
+        let mut scratch = vec![0f32; attention::scratch_len(&a, j, t)];
+        let mut dq = vec![0f32; j.max(t) * 3 * d];
+        let mut dc = vec![0f32; j * hna];
+        let reps = 2000;
+        let flops = 4.0 * (j * j * d) as f64;
+        let f = time(3, || {
+            for _ in 0..reps {
+                attention::spatial_forward(&a, j, &qkv, &coef, &oh, None, [0, 0], &mut p, &mut scratch, &mut o);
+            }
+        }) / reps as f64;
+        let b = time(3, || {
+            for _ in 0..reps {
+                attention::spatial_backward(&a, j, &qkv, &p, &oh, None, [0, 0], &o, &mut scratch, &mut dq, &mut dc);
+            }
+        }) / reps as f64;
+        println!("{name:<20} skeletal  per frame  fwd {:>9} {:>6.1} GFLOP/s   bwd {:>9} {:>6.1} GFLOP/s", fmt(f), flops / f / 1e9, fmt(b), 2.0 * flops / b / 1e9);
+        let bl = attention::band_len(&a, t);
+        let mut pt = vec![0f32; heads * bl];
+        let mut ot = vec![0f32; t * d];
+        let tflops = 4.0 * (bl * d) as f64;
+        let f = time(3, || {
+            for _ in 0..reps / 4 {
+                attention::temporal_forward(&a, t, &qkv, None, [0, 0], &mut pt, &mut scratch, &mut ot);
+            }
+        }) / (reps / 4) as f64;
+        let b = time(3, || {
+            for _ in 0..reps / 4 {
+                attention::temporal_backward(&a, t, &qkv, &pt, None, [0, 0], &ot, &mut scratch, &mut dq);
+            }
+        }) / (reps / 4) as f64;
+        println!("{name:<20} temporal  per joint  fwd {:>9} {:>6.1} GFLOP/s   bwd {:>9} {:>6.1} GFLOP/s", fmt(f), tflops / f / 1e9, fmt(b), 2.0 * tflops / b / 1e9);
     }
 }

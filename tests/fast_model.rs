@@ -150,7 +150,11 @@ fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
     train::seeded_init(&vm, seed).unwrap();
     // make norms and biases non-trivial so that their gradients are tested on general values
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 1);
-    for (name, v) in vm.data().lock().unwrap().iter() {
+    let data = vm.data().lock().unwrap();
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let v = &data[name];
         if name.ends_with("bias") || name.contains("norm") {
             let n = v.elem_count();
             let base = if name.contains("norm") && name.ends_with("weight") { 1.0 } else { 0.0 };
@@ -158,6 +162,7 @@ fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
             v.set(&Tensor::from_vec(vals, v.shape(), &Device::Cpu).unwrap()).unwrap();
         }
     }
+    drop(data);
     (m, vm)
 }
 
@@ -169,6 +174,7 @@ fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], 
     let c = &case.batch.cond;
     let fb = fast::Batch::from_padded(&case.x_t, &case.t, c, cfg.d_max, cfg.num_relations).unwrap();
     let mut ws = Workspace::new();
+    let mut undropped = None;
     for drop_seed in [None, Some(1234u64)] {
         let dropper = drop_seed.map(Dropper::new);
         let spec = drop_seed.map(|seed| DropSpec { p: cfg.dropout, seed });
@@ -182,15 +188,24 @@ fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], 
         let gold = flat(&out.x0.broadcast_mul(&valid).unwrap());
         let e = rel_err(&flat(&ours), &gold);
         assert!(e < 1e-4, "x0 rel err {e} (dropout {drop_seed:?})");
-        // gradients: the real training loss
-        let ((loss, _, _), dx0) = loss_grad(&fb, ws.x0(), &case.batch, 1.0).unwrap();
-        let mask = valid;
-        let mse = anytop::diffusion::masked_mse(&case.batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).unwrap();
-        let geo = anytop::diffusion::geodesic_loss(&case.batch.x0, &out.x0, &case.batch.mean, &case.batch.std, &mask, &c.lengths, &c.n_joints).unwrap();
-        let closs = (mse + geo).unwrap().mean_all().unwrap();
-        let lc = closs.to_scalar::<f32>().unwrap() as f64;
+        match &undropped {
+            None => undropped = Some(gold.clone()),
+            Some(u) => assert!(rel_err(&gold, u) > 1e-2, "dropout does not change the output"),
+        }
+        // the real training loss agrees ...
+        let ((loss, _, _), _) = loss_grad(&fb, ws.x0(), &case.batch, 1.0).unwrap();
+        let mse = anytop::diffusion::masked_mse(&case.batch.x0, &out.x0, &valid, &c.lengths, &c.n_joints).unwrap();
+        let geo = anytop::diffusion::geodesic_loss(&case.batch.x0, &out.x0, &case.batch.mean, &case.batch.std, &valid, &c.lengths, &c.n_joints).unwrap();
+        let lc = (mse + geo).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap() as f64;
         assert!((lc - loss).abs() / lc.abs() < 1e-4, "loss {loss} vs candle {lc}");
-        let grads = closs.backward().unwrap();
+        // ... and every parameter's gradient of L = sum(x0 * R) (R random on the valid entries) does too:
+        // the same upstream gradient for both, so that the loss's own conditioning (the geodesic term's
+        // arccos is steep near 0 and pi) does not blur the comparison of the networks' backward passes
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let r: Vec<f32> = (0..out.x0.elem_count()).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let r = Tensor::from_vec(r, out.x0.shape(), &Device::Cpu).unwrap().broadcast_mul(&valid).unwrap();
+        let grads = (&out.x0 * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let dx0 = fb.padded_to_frames(&flat(&r), nf, nj);
         let mut g = vec![0f32; fm.layout.len];
         fm.backward(&mut ws, &fb, spec, &dx0, &mut g).unwrap();
         let data = vm.data().lock().unwrap();
@@ -232,3 +247,32 @@ fn sample_inputs_are_validated() {
     let bad_rel = SampleInput { joints: 3, frames: 2, crop_start: 0, timestep: 0, x: &x, tpos: &[0.0; 39], names: &[0.0; 12], dist: &[0; 9], rel: &[9; 9] };
     assert!(fast::Batch::new(&[bad_rel], 13, cfg.text_dim, cfg.d_max, cfg.num_relations).is_err());
 }
+
+#[test]
+fn fast_path_is_deterministic() {
+    let (cfg, _) = train::preset("cpu-small", 32).unwrap();
+    let (_, vm) = candle_model(&cfg, 3);
+    let fm = FastModel::from_varmap(&cfg, &vm).unwrap();
+    let case = random_case(&cfg, &[9, 14, 6], &[40, 25, 33], 40, 5);
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, cfg.d_max, cfg.num_relations).unwrap();
+    let spec = Some(DropSpec { p: cfg.dropout, seed: 77 });
+    let run = |ws: &mut Workspace| {
+        fm.forward(ws, &fb, Pass { drop: spec, store: true, ..Default::default() }).unwrap();
+        let x0 = ws.x0().to_vec();
+        let ((_, _, _), dx0) = loss_grad(&fb, &x0, &case.batch, 1.0).unwrap();
+        let mut g = vec![0f32; fm.layout.len];
+        fm.backward(ws, &fb, spec, &dx0, &mut g).unwrap();
+        (x0, dx0, g)
+    };
+    let mut ws = Workspace::new();
+    let a = run(&mut ws);
+    for _ in 0..3 {
+        let b = run(&mut Workspace::new());
+        assert!(a.0 == b.0, "forward differs between runs");
+        assert!(a.1 == b.1, "loss gradient differs between runs");
+        assert!(a.2 == b.2, "parameter gradients differ between runs");
+        let c = run(&mut ws);
+        assert!(a.2 == c.2, "a reused workspace changes the gradients");
+    }
+}
+

@@ -29,20 +29,7 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64)
     let g = grads.get(p.as_tensor()).ok_or_else(|| Error::invalid("training loss: no gradient for the prediction"))?;
     let g: Vec<f32> = g.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
     let s = |t: &Tensor| -> Result<f64> { Ok(t.mean_all().and_then(|v| v.to_scalar::<f32>()).map_err(ce)? as f64) };
-    Ok(((s(&loss)?, s(&mse)?, s(&geo)?), padded_to_frames(fb, &g, nf, nj)))
-}
-
-fn padded_to_frames(fb: &fast::Batch, padded: &[f32], nf: usize, nj: usize) -> Vec<f32> {
-    let fl = fb.feature_len;
-    let mut out = vec![0f32; fb.frame_rows * fl];
-    for (k, s) in fb.samples.iter().enumerate() {
-        for f in 0..s.frames {
-            let dst = (s.frow0 + f * s.joints) * fl;
-            let src = ((k * nf + f) * nj) * fl;
-            out[dst..dst + s.joints * fl].copy_from_slice(&padded[src..src + s.joints * fl]);
-        }
-    }
-    out
+    Ok(((s(&loss)?, s(&mse)?, s(&geo)?), fb.padded_to_frames(&g, nf, nj)))
 }
 
 /// AdamW over a flat parameter buffer (the same update as [`super::AdamW`], fused and parallel), with
@@ -131,14 +118,16 @@ impl FastTrainer {
     pub fn step(&mut self, diff: &crate::diffusion::Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<LossValues> {
         let ce = |e: candle_core::Error| Error::invalid(format!("training step failed: {e}"));
         let cfg = &self.model.config;
-        let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
-        let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
-        let fb = fast::Batch::from_padded(&x_t, &ts, &batch.cond, cfg.d_max, cfg.num_relations)?;
+        let fb = fast::profile::timed(14, || {
+            let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
+            let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
+            fast::Batch::from_padded(&x_t, &ts, &batch.cond, cfg.d_max, cfg.num_relations)
+        })?;
         let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
         self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;
-        let (losses, dx0) = loss_grad(&fb, self.ws.x0(), batch, lambda_geo)?;
+        let (losses, dx0) = fast::profile::timed(15, || loss_grad(&fb, self.ws.x0(), batch, lambda_geo))?;
         self.model.backward(&mut self.ws, &fb, drop, &dx0, &mut self.grads)?;
-        self.opt.step(&mut self.model.params, &self.grads);
+        fast::profile::timed(16, || self.opt.step(&mut self.model.params, &self.grads));
         Ok(losses)
     }
 }

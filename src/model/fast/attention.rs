@@ -7,13 +7,18 @@
 //!   one product with the embedding tables) gathered by the distance and relation codes;
 //! - temporal attention, per joint over the tokens of one sample, within the window: token i sees the
 //!   rest-pose token 0 and tokens `[i - half, i + half + 2)` (15 back, 16 forward for W = 31, as the
-//!   reference). Queries are processed in blocks; a block touches only the keys of its band.
+//!   reference) — only that band is ever computed.
 //!
 //! Padding never exists here (the batch is ragged), so no additive masks are needed. Softmax weights are
-//! stored for the backward pass; dropout masks are recomputed from their counter-based keys.
+//! stored for the backward pass; dropout masks are recomputed from their counter-based keys. The kernels
+//! are written per query row (scores against a transposed, zero-padded key block, then the weighted sum
+//! of value rows in registers), specialised for the usual head widths and compiled with AVX-512 when the
+//! CPU has it.
 
-use super::gemm::{matmul, View};
-use super::kernels::{self, row_key};
+use super::kernels::{self, multiversion, row_key, Isa};
+
+/// Widest head the kernels take.
+pub const MAX_HEAD_DIM: usize = 128;
 
 /// Shapes shared by both cores.
 #[derive(Clone, Copy, Debug)]
@@ -28,6 +33,13 @@ pub struct AttnDims {
     pub half: usize,
 }
 
+impl AttnDims {
+    /// Band columns of a temporal query besides token 0: `2 half + 2`.
+    pub fn band(&self) -> usize {
+        2 * self.half + 2
+    }
+}
+
 /// Dropout of attention weights at one site of one layer.
 #[derive(Clone, Copy, Debug)]
 pub struct AttnDrop {
@@ -36,286 +48,483 @@ pub struct AttnDrop {
     pub scale: f32,
 }
 
-fn mask_into(m: &mut [f32], drop: &AttnDrop, rk: u32, cols: impl Fn(usize) -> u32) {
+#[inline(always)]
+fn round16(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
+/// Stored softmax entries per (sequence, head) of the temporal core for `t` tokens: one row per query of
+/// `round16(1 + band)` entries (token 0, then the band starting at `max(i - half, 1)`, then zeros).
+pub fn band_len(a: &AttnDims, t: usize) -> usize {
+    t * round16(1 + a.band())
+}
+
+/// Scratch floats one task of the cores needs.
+pub fn scratch_len(a: &AttnDims, max_joints: usize, max_tokens: usize) -> usize {
+    let jp = round16(max_joints);
+    let sp = a.dh * jp + 3 * jp + 2 * max_joints * a.dh;
+    let rw = round16(1 + a.band());
+    let tm = a.dh * (max_tokens + rw) + 4 * rw;
+    sp.max(tm)
+}
+
+/// The band of temporal query `i` of `t` tokens: tokens `[lo, hi)`, `lo >= 1` (token 0 is separate).
+#[inline(always)]
+pub fn band_of(i: usize, half: usize, t: usize) -> (usize, usize) {
+    let lo = i.saturating_sub(half).max(1);
+    let hi = (i + half + 2).min(t).max(lo);
+    (lo, hi)
+}
+
+/// `s[k] = Σ_c q[c] kt[c * stride + k] + Σ_a cf[a] oh[a * stride + k]` for `k < s.len()` (a multiple of
+/// 16), 16 columns at a time in registers. `oh` may be empty (no extra rows).
+#[inline(always)]
+fn row_scores<I: Isa, const DH: usize>(dh: usize, q: &[f32], kt: &[f32], stride: usize, cf: &[f32], oh: &[f32], s: &mut [f32]) {
+    let dh = if DH == 0 { dh } else { DH };
+    let w = s.len();
+    let na = cf.len();
+    assert!(w % 16 == 0 && q.len() >= dh && (dh == 0 || (dh - 1) * stride + w <= kt.len()) && (na == 0 || (na - 1) * stride + w <= oh.len()));
+    for (blk, out) in s.chunks_exact_mut(16).enumerate() {
+        let b = blk * 16;
+        let (mut a0, mut a1) = ([0f32; 16], [0f32; 16]);
+        let mut c = 0;
+        while c + 2 <= dh {
+            // SAFETY: c + 1 < dh <= q.len(), and (c + 1) * stride + b + 16 <= (dh - 1) * stride + w <= kt.len().
+            let (q0, q1) = unsafe { (*q.get_unchecked(c), *q.get_unchecked(c + 1)) };
+            let k0 = unsafe { kt.get_unchecked(c * stride + b..c * stride + b + 16) };
+            let k1 = unsafe { kt.get_unchecked((c + 1) * stride + b..(c + 1) * stride + b + 16) };
+            for l in 0..16 {
+                a0[l] = I::madd(q0, k0[l], a0[l]);
+                a1[l] = I::madd(q1, k1[l], a1[l]);
+            }
+            c += 2;
+        }
+        if c < dh {
+            let kr = &kt[c * stride + b..c * stride + b + 16];
+            for l in 0..16 {
+                a0[l] = I::madd(q[c], kr[l], a0[l]);
+            }
+        }
+        for (a, &cv) in cf.iter().enumerate() {
+            // SAFETY: a < na, so a * stride + b + 16 <= (na - 1) * stride + w <= oh.len().
+            let r = unsafe { oh.get_unchecked(a * stride + b..a * stride + b + 16) };
+            for l in 0..16 {
+                a1[l] = I::madd(cv, r[l], a1[l]);
+            }
+        }
+        for l in 0..16 {
+            out[l] = a0[l] + a1[l];
+        }
+    }
+}
+
+/// `out[..dh] = Σ_k w[k] rows[k * rs ..][..dh]`, the sum kept in registers for the usual widths.
+#[inline(always)]
+fn weighted_rows<I: Isa, const DH: usize>(dh: usize, w: &[f32], rows: &[f32], rs: usize, out: &mut [f32]) {
+    if DH == 0 {
+        let out = &mut out[..dh];
+        out.fill(0.0);
+        for (k, &wk) in w.iter().enumerate() {
+            for (a, &v) in out.iter_mut().zip(&rows[k * rs..k * rs + dh]) {
+                *a = I::madd(wk, v, *a);
+            }
+        }
+        return;
+    }
+    let n = w.len();
+    assert!(n == 0 || (n - 1) * rs + DH <= rows.len());
+    let (mut a0, mut a1) = ([0f32; DH], [0f32; DH]);
+    let mut k = 0;
+    while k + 2 <= n {
+        // SAFETY: k + 1 < n = w.len(), so (k + 1) * rs + DH <= rows.len() (asserted above).
+        let (r0, r1) = unsafe { (rows.get_unchecked(k * rs..k * rs + DH), rows.get_unchecked((k + 1) * rs..(k + 1) * rs + DH)) };
+        let (w0, w1) = unsafe { (*w.get_unchecked(k), *w.get_unchecked(k + 1)) };
+        for c in 0..DH {
+            a0[c] = I::madd(w0, r0[c], a0[c]);
+            a1[c] = I::madd(w1, r1[c], a1[c]);
+        }
+        k += 2;
+    }
+    if k < n {
+        let r = &rows[k * rs..k * rs + DH];
+        for c in 0..DH {
+            a0[c] = I::madd(w[k], r[c], a0[c]);
+        }
+    }
+    let out = &mut out[..DH];
+    for c in 0..DH {
+        out[c] = a0[c] + a1[c];
+    }
+}
+
+/// `y[..dh] += a x[..dh]`.
+#[inline(always)]
+fn axpy_dh<I: Isa, const DH: usize>(dh: usize, y: &mut [f32], a: f32, x: &[f32]) {
+    let dh = if DH == 0 { dh } else { DH };
+    let (y, x) = (&mut y[..dh], &x[..dh]);
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y = I::madd(a, x, *y);
+    }
+}
+
+#[inline(always)]
+fn dot_dh<I: Isa, const DH: usize>(dh: usize, a: &[f32], b: &[f32]) -> f32 {
+    let dh = if DH == 0 { dh } else { DH };
+    kernels::dot_lanes::<I>(&a[..dh], &b[..dh])
+}
+
+/// Softmax of `row[..valid]` (after `row *= scale`) over a row whose length is a multiple of 16; the
+/// entries from `valid` on become 0. Every step runs on whole 16-lane blocks.
+#[inline(always)]
+fn softmax_masked(row: &mut [f32], valid: usize, scale: f32) {
+    let mut mx = [f32::NEG_INFINITY; 16];
+    for (b, blk) in row.chunks_exact_mut(16).enumerate() {
+        for l in 0..16 {
+            let v = if b * 16 + l < valid { blk[l] * scale } else { f32::NEG_INFINITY };
+            blk[l] = v;
+            mx[l] = if v > mx[l] { v } else { mx[l] };
+        }
+    }
+    let mut m = f32::NEG_INFINITY;
+    for &v in &mx {
+        m = if v > m { v } else { m };
+    }
+    let mut sm = [0f32; 16];
+    for (b, blk) in row.chunks_exact_mut(16).enumerate() {
+        for l in 0..16 {
+            let e = if b * 16 + l < valid { kernels::exp(blk[l] - m) } else { 0.0 };
+            blk[l] = e;
+            sm[l] += e;
+        }
+    }
+    let inv = 1.0 / kernels::sum_lanes(&sm);
+    for blk in row.chunks_exact_mut(16) {
+        for l in 0..16 {
+            blk[l] *= inv;
+        }
+    }
+}
+
+/// `dp = p (dp - Σ p dp) scale` over a row whose length is a multiple of 16.
+#[inline(always)]
+fn softmax_backward_row<I: Isa>(p: &[f32], dp: &mut [f32], scale: f32) {
+    let mut acc = [0f32; 16];
+    for (pb, db) in p.chunks_exact(16).zip(dp.chunks_exact(16)) {
+        for l in 0..16 {
+            acc[l] = I::madd(pb[l], db[l], acc[l]);
+        }
+    }
+    let dot = kernels::sum_lanes(&acc);
+    for (pb, db) in p.chunks_exact(16).zip(dp.chunks_exact_mut(16)) {
+        for l in 0..16 {
+            db[l] = pb[l] * (db[l] - dot) * scale;
+        }
+    }
+}
+
+/// `x *= m` and `y = p * m` over whole 16-lane blocks.
+#[inline(always)]
+fn mask_mul(m: &[f32], x: &mut [f32]) {
+    for (mb, xb) in m.chunks_exact(16).zip(x.chunks_exact_mut(16)) {
+        for l in 0..16 {
+            xb[l] *= mb[l];
+        }
+    }
+}
+
+/// The mask row (`scale` or 0) of one dropout row; column `c` has counter `col(c)`.
+#[inline(always)]
+fn mask_row(m: &mut [f32], drop: &AttnDrop, rk: u32, col: impl Fn(usize) -> u32) {
     for (c, v) in m.iter_mut().enumerate() {
-        *v = if kernels::keep(rk, cols(c), drop.threshold) { drop.scale } else { 0.0 };
+        *v = if kernels::keep(rk, col(c), drop.threshold) { drop.scale } else { 0.0 };
     }
 }
 
-/// Skeletal attention forward for one frame of one sample (`j` joints, rows contiguous).
-/// `qkv: (j, 3D)`, `coef: (j, H * na)`, `dist`/`rel: (j, j)`; writes `p: (H, j, j)` (softmax, before
-/// dropout) and `o: (j, D)`. `coords = [b, t]` address the dropout masks.
+/// Gather columns `[off, off + dh)` of `n` rows of width `rs` into a transposed `(dh, stride)` block,
+/// zero beyond `n`.
+#[inline(always)]
+fn gather_t(dh: usize, src: &[f32], rs: usize, off: usize, n: usize, stride: usize, dst: &mut [f32]) {
+    for c in 0..dh {
+        for v in &mut dst[c * stride + n..(c + 1) * stride] {
+            *v = 0.0;
+        }
+    }
+    for r in 0..n {
+        let row = &src[r * rs + off..r * rs + off + dh];
+        for (c, &v) in row.iter().enumerate() {
+            dst[c * stride + r] = v;
+        }
+    }
+}
+
+/// Rows of the one-hot topology table per query joint: `na` code rows (distance codes, then relation
+/// codes) and one padding row.
+pub fn onehot_rows(a: &AttnDims) -> usize {
+    a.na + 1
+}
+
+/// The coefficient that sends padding columns to `-inf` before the softmax.
+const PAD_COEF: f32 = -1e30;
+
+// ------------------------------------------------------------------------------------------------
+// skeletal attention
+
 #[allow(clippy::too_many_arguments)]
-pub fn spatial_forward(a: &AttnDims, j: usize, qkv: &[f32], coef: &[f32], dist: &[u8], rel: &[u8], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+#[inline(always)]
+fn spatial_fwd<I: Isa, const DH: usize>(a: &AttnDims, j: usize, qkv: &[f32], coef: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
     let (d, dh, na) = (a.d, a.dh, a.na);
     let scale = (dh as f32).powf(-0.5);
     let hna = a.heads * na;
+    let jp = round16(j);
+    let nr = onehot_rows(a);
+    let (kt, rest) = scratch.split_at_mut(dh * jp);
+    let m = &mut rest[..jp];
+    let mut cf = [0f32; 32];
+    cf[na] = PAD_COEF;
     for h in 0..a.heads {
-        let ph = &mut p[h * j * j..(h + 1) * j * j];
-        let q = View::rows(&qkv[h * dh..], j, dh, 3 * d);
-        let kt = View::transposed(&qkv[d + h * dh..], dh, j, 3 * d);
-        matmul(ph, j, false, q, kt, 1);
+        gather_t(dh, qkv, 3 * d, d + h * dh, j, jp, kt);
         for i in 0..j {
-            let row = &mut ph[i * j..(i + 1) * j];
-            let ci = &coef[i * hna + h * na..i * hna + (h + 1) * na];
-            let (di, ri) = (&dist[i * j..(i + 1) * j], &rel[i * j..(i + 1) * j]);
-            for k in 0..j {
-                row[k] = (row[k] + ci[di[k] as usize] + ci[a.nd + ri[k] as usize]) * scale;
-            }
-            kernels::softmax(row);
-        }
-        let pd: &[f32] = match drop {
-            Some(dr) => {
-                let s = &mut scratch[..j * j];
-                for i in 0..j {
-                    let rk = row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]);
-                    mask_into(&mut s[i * j..(i + 1) * j], dr, rk, |c| c as u32);
-                    for (m, &pv) in s[i * j..(i + 1) * j].iter_mut().zip(&ph[i * j..(i + 1) * j]) {
-                        *m *= pv;
-                    }
-                }
-                s
-            }
-            None => ph,
-        };
-        let v = View::rows(&qkv[2 * d + h * dh..], j, dh, 3 * d);
-        matmul(&mut o[h * dh..], d, false, View::rows(pd, j, j, j), v, 1);
-    }
-}
-
-/// Backward of [`spatial_forward`]: from `dout: (j, D)` write `dqkv: (j, 3D)` and `dcoef: (j, H * na)`.
-#[allow(clippy::too_many_arguments)]
-pub fn spatial_backward(a: &AttnDims, j: usize, qkv: &[f32], p: &[f32], dist: &[u8], rel: &[u8], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32], dcoef: &mut [f32]) {
-    let (d, dh, na) = (a.d, a.dh, a.na);
-    let scale = (dh as f32).powf(-0.5);
-    let hna = a.heads * na;
-    dcoef[..j * hna].fill(0.0);
-    let (mbuf, rest) = scratch.split_at_mut(j * j);
-    let (pdbuf, rest) = rest.split_at_mut(j * j);
-    let dp = &mut rest[..j * j];
-    for h in 0..a.heads {
-        let ph = &p[h * j * j..(h + 1) * j * j];
-        if let Some(dr) = drop {
-            for i in 0..j {
-                let rk = row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]);
-                mask_into(&mut mbuf[i * j..(i + 1) * j], dr, rk, |c| c as u32);
-            }
-            for ((x, &m), &pv) in pdbuf.iter_mut().zip(mbuf.iter()).zip(ph) {
-                *x = m * pv;
-            }
-        }
-        let pd: &[f32] = if drop.is_some() { pdbuf } else { ph };
-        // dP' = dO V^T ; dV = P'^T dO
-        let dout_h = View::rows(&dout[h * dh..], j, dh, d);
-        matmul(dp, j, false, dout_h, View::transposed(&qkv[2 * d + h * dh..], dh, j, 3 * d), 1);
-        matmul(&mut dqkv[2 * d + h * dh..], 3 * d, false, View::transposed(pd, j, j, j), dout_h, 1);
-        if drop.is_some() {
-            for (x, &m) in dp.iter_mut().zip(mbuf.iter()) {
-                *x *= m;
-            }
-        }
-        for i in 0..j {
-            let row = &mut dp[i * j..(i + 1) * j];
-            kernels::softmax_backward(&ph[i * j..(i + 1) * j], row, scale);
-            let ci = &mut dcoef[i * hna + h * na..i * hna + (h + 1) * na];
-            let (di, ri) = (&dist[i * j..(i + 1) * j], &rel[i * j..(i + 1) * j]);
-            for k in 0..j {
-                ci[di[k] as usize] += row[k];
-                ci[a.nd + ri[k] as usize] += row[k];
-            }
-        }
-        // dQ = dS K ; dK = dS^T Q
-        matmul(&mut dqkv[h * dh..], 3 * d, false, View::rows(dp, j, j, j), View::rows(&qkv[d + h * dh..], j, dh, 3 * d), 1);
-        matmul(&mut dqkv[d + h * dh..], 3 * d, false, View::transposed(dp, j, j, j), View::rows(&qkv[h * dh..], j, dh, 3 * d), 1);
-    }
-}
-
-/// One query block of the temporal band: queries `[i0, i1)`, key columns: token 0, then tokens `[b0, hi)`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Block {
-    pub i0: usize,
-    pub i1: usize,
-    pub b0: usize,
-    pub hi: usize,
-}
-
-impl Block {
-    pub fn cols(&self) -> usize {
-        1 + self.hi - self.b0
-    }
-    /// The allowed band columns of query `i` (column 0, token 0, is always allowed).
-    pub fn row_cols(&self, i: usize, half: usize, t: usize) -> (usize, usize) {
-        let lo = i.saturating_sub(half).max(1);
-        let hi = (i + half + 2).min(t);
-        (1 + lo - self.b0, 1 + hi - self.b0)
-    }
-    pub fn token(&self, col: usize) -> usize {
-        if col == 0 {
-            0
-        } else {
-            self.b0 + col - 1
-        }
-    }
-}
-
-/// The query blocks of a sequence of `t` tokens (one block when short, else blocks of 32 queries).
-pub fn blocks(t: usize, half: usize) -> Vec<Block> {
-    let bq = if t <= 64 { t } else { 32 };
-    let mut out = Vec::new();
-    let mut i0 = 0;
-    while i0 < t {
-        let i1 = (i0 + bq).min(t);
-        let b0 = i0.saturating_sub(half).max(1).min(t);
-        let hi = (i1 - 1 + half + 2).min(t).max(b0);
-        out.push(Block { i0, i1, b0, hi });
-        i0 = i1;
-    }
-    out
-}
-
-/// Stored softmax entries per (sequence, head) for `t` tokens.
-pub fn band_len(t: usize, half: usize) -> usize {
-    blocks(t, half).iter().map(|b| (b.i1 - b.i0) * b.cols()).sum()
-}
-
-/// Temporal attention forward for one (sample, joint) sequence of `t` tokens, gathered contiguously:
-/// `qkv: (t, 3D)` (q not yet scaled); writes `p` (`H * band_len` softmax entries) and `o: (t, D)`.
-/// `coords = [b, j]` address the dropout masks.
-#[allow(clippy::too_many_arguments)]
-pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
-    let (d, dh) = (a.d, a.dh);
-    let scale = (dh as f32).powf(-0.5);
-    let blocks = blocks(t, a.half);
-    let per_head: usize = blocks.iter().map(|b| (b.i1 - b.i0) * b.cols()).sum();
-    let k0 = &qkv[d..2 * d];
-    let v0 = &qkv[2 * d..3 * d];
-    for h in 0..a.heads {
-        let mut off = h * per_head;
-        for bl in &blocks {
-            let (nb, nc) = (bl.i1 - bl.i0, bl.cols());
-            let pb = &mut p[off..off + nb * nc];
-            off += nb * nc;
-            let nband = bl.hi - bl.b0;
-            if nband > 0 {
-                let q = View::rows(&qkv[bl.i0 * 3 * d + h * dh..], nb, dh, 3 * d);
-                let kt = View::transposed(&qkv[bl.b0 * 3 * d + d + h * dh..], dh, nband, 3 * d);
-                matmul(&mut pb[1..], nc, false, q, kt, 1);
-            }
-            for r in 0..nb {
-                let i = bl.i0 + r;
-                let row = &mut pb[r * nc..(r + 1) * nc];
-                row[0] = kernels::dot(&qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh], &k0[h * dh..(h + 1) * dh]);
-                for v in row.iter_mut() {
-                    *v *= scale;
-                }
-                let (lo, hi) = bl.row_cols(i, a.half, t);
-                kernels::softmax_range(row, lo, hi, 0);
-            }
-            let pd: &[f32] = match drop {
+            cf[..na].copy_from_slice(&coef[i * hna + h * na..i * hna + (h + 1) * na]);
+            let row = &mut p[(h * j + i) * jp..(h * j + i + 1) * jp];
+            row_scores::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], kt, jp, &cf[..nr], &oh[i * nr * jp..(i + 1) * nr * jp], row);
+            softmax_masked(row, j, scale);
+            let w: &[f32] = match drop {
                 Some(dr) => {
-                    let s = &mut scratch[..nb * nc];
-                    for r in 0..nb {
-                        let rk = row_key(dr.key, [coords[0], coords[1], h as u32, (bl.i0 + r) as u32]);
-                        mask_into(&mut s[r * nc..(r + 1) * nc], dr, rk, |c| bl.token(c) as u32);
-                        for (m, &pv) in s[r * nc..(r + 1) * nc].iter_mut().zip(&pb[r * nc..(r + 1) * nc]) {
-                            *m *= pv;
-                        }
+                    mask_row(m, dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
+                    for (mv, &pv) in m.iter_mut().zip(row.iter()) {
+                        *mv *= pv;
                     }
-                    s
+                    &m[..j]
                 }
-                None => pb,
+                None => &row[..j],
             };
-            let ob = &mut o[bl.i0 * d..];
-            if nband > 0 {
-                matmul(&mut ob[h * dh..], d, false, View { data: &pd[1..], rows: nb, cols: nband, rs: nc, cs: 1 }, View::rows(&qkv[bl.b0 * 3 * d + 2 * d + h * dh..], nband, dh, 3 * d), 1);
-            } else {
-                for r in 0..nb {
-                    ob[r * d + h * dh..r * d + (h + 1) * dh].fill(0.0);
-                }
-            }
-            for r in 0..nb {
-                kernels::axpy(&mut ob[r * d + h * dh..r * d + (h + 1) * dh], pd[r * nc], &v0[h * dh..(h + 1) * dh]);
-            }
+            weighted_rows::<I, DH>(dh, w, &qkv[2 * d + h * dh..], 3 * d, &mut o[i * d + h * dh..]);
         }
     }
 }
 
-/// Backward of [`temporal_forward`]: from `dout: (t, D)` write `dqkv: (t, 3D)` (gradient of the unscaled
-/// projections).
 #[allow(clippy::too_many_arguments)]
-pub fn temporal_backward(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32]) {
+#[inline(always)]
+fn spatial_bwd<I: Isa, const DH: usize>(a: &AttnDims, j: usize, qkv: &[f32], p: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32], dcoef: &mut [f32]) {
+    let (d, dh, na) = (a.d, a.dh, a.na);
+    let scale = (dh as f32).powf(-0.5);
+    let hna = a.heads * na;
+    let jp = round16(j);
+    let nr = onehot_rows(a);
+    let (vt, rest) = scratch.split_at_mut(dh * jp);
+    let (dr, rest) = rest.split_at_mut(jp);
+    let (pd, rest) = rest.split_at_mut(jp);
+    let (m, rest) = rest.split_at_mut(jp);
+    let (dk, rest) = rest.split_at_mut(j * dh);
+    let dv = &mut rest[..j * dh];
+    for h in 0..a.heads {
+        gather_t(dh, qkv, 3 * d, 2 * d + h * dh, j, jp, vt);
+        dk.fill(0.0);
+        dv.fill(0.0);
+        for i in 0..j {
+            let pr = &p[(h * j + i) * jp..(h * j + i + 1) * jp];
+            let doi = &dout[i * d + h * dh..i * d + (h + 1) * dh];
+            // dP' = dO V^T
+            row_scores::<I, DH>(dh, doi, vt, jp, &[], &[], dr);
+            match drop {
+                Some(dq) => {
+                    mask_row(m, dq, row_key(dq.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
+                    pd.copy_from_slice(pr);
+                    mask_mul(m, pd);
+                    mask_mul(m, dr);
+                }
+                None => pd.copy_from_slice(pr),
+            }
+            // dS = P (dP - Σ P dP) / sqrt(dh); the padding has P = 0
+            softmax_backward_row::<I>(pr, dr, scale);
+            // topology coefficients: dC[a] = Σ_k dS_k onehot[a][k]
+            let ohi = &oh[i * nr * jp..(i + 1) * nr * jp];
+            let ci = &mut dcoef[i * hna + h * na..i * hna + (h + 1) * na];
+            for (a_, cv) in ci.iter_mut().enumerate() {
+                *cv = kernels::dot_lanes::<I>(dr, &ohi[a_ * jp..(a_ + 1) * jp]);
+            }
+            // dQ_i = Σ_k dS_ik K_k ; dK_k += dS_ik Q_i ; dV_k += P'_ik dO_i
+            weighted_rows::<I, DH>(dh, &dr[..j], &qkv[d + h * dh..], 3 * d, &mut dqkv[i * 3 * d + h * dh..]);
+            let qi = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
+            for k in 0..j {
+                axpy_dh::<I, DH>(dh, &mut dk[k * dh..], dr[k], qi);
+                axpy_dh::<I, DH>(dh, &mut dv[k * dh..], pd[k], doi);
+            }
+        }
+        for k in 0..j {
+            dqkv[k * 3 * d + d + h * dh..k * 3 * d + d + (h + 1) * dh].copy_from_slice(&dk[k * dh..(k + 1) * dh]);
+            dqkv[k * 3 * d + 2 * d + h * dh..k * 3 * d + 2 * d + (h + 1) * dh].copy_from_slice(&dv[k * dh..(k + 1) * dh]);
+        }
+    }
+}
+
+multiversion! {
+    /// Skeletal attention forward for one frame of one sample (`j` joints, rows contiguous).
+    /// `qkv: (j, 3D)`, `coef: (j, H * na)`, `oh`: the sample's one-hot topology table
+    /// (`j x (na + 1) x jp`, `jp = round16(j)`); writes `p: (H, j, jp)` (softmax, before dropout; 0 in
+    /// the padding) and `o: (j, D)`. `coords = [b, t]` address the dropout masks.
+    pub fn spatial_forward(a: &AttnDims, j: usize, qkv: &[f32], coef: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+        match a.dh {
+            8 => spatial_fwd::<Isa, 8>(a, j, qkv, coef, oh, drop, coords, p, scratch, o),
+            16 => spatial_fwd::<Isa, 16>(a, j, qkv, coef, oh, drop, coords, p, scratch, o),
+            32 => spatial_fwd::<Isa, 32>(a, j, qkv, coef, oh, drop, coords, p, scratch, o),
+            64 => spatial_fwd::<Isa, 64>(a, j, qkv, coef, oh, drop, coords, p, scratch, o),
+            _ => spatial_fwd::<Isa, 0>(a, j, qkv, coef, oh, drop, coords, p, scratch, o),
+        }
+    }
+}
+
+multiversion! {
+    /// Backward of [`spatial_forward`]: from `dout: (j, D)` write `dqkv: (j, 3D)` and `dcoef: (j, H * na)`.
+    pub fn spatial_backward(a: &AttnDims, j: usize, qkv: &[f32], p: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32], dcoef: &mut [f32]) {
+        match a.dh {
+            8 => spatial_bwd::<Isa, 8>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef),
+            16 => spatial_bwd::<Isa, 16>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef),
+            32 => spatial_bwd::<Isa, 32>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef),
+            64 => spatial_bwd::<Isa, 64>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef),
+            _ => spatial_bwd::<Isa, 0>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef),
+        }
+    }
+}
+
+// ------------------------------------------------------------------------------------------------
+// temporal attention
+
+/// Width of a stored temporal softmax row: token 0, then the band, rounded up to 16.
+#[inline(always)]
+fn row_width(a: &AttnDims) -> usize {
+    round16(1 + a.band())
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
     let (d, dh) = (a.d, a.dh);
     let scale = (dh as f32).powf(-0.5);
-    let blocks = blocks(t, a.half);
-    let per_head: usize = blocks.iter().map(|b| (b.i1 - b.i0) * b.cols()).sum();
-    dqkv[..t * 3 * d].fill(0.0);
-    let cap = blocks.iter().map(|b| (b.i1 - b.i0) * b.cols()).max().unwrap_or(0);
-    let (mbuf, rest) = scratch.split_at_mut(cap);
-    let (pdbuf, rest) = rest.split_at_mut(cap);
-    let dp = &mut rest[..cap];
+    let rw = row_width(a);
+    let wb = rw - 16; // band columns scored (a multiple of 16, at least the band)
+    let ts = t + rw;
+    let (kt, rest) = scratch.split_at_mut(dh * ts);
+    let (s, rest) = rest.split_at_mut(rw);
+    let m = &mut rest[..rw];
+    let mut acc = [0f32; MAX_HEAD_DIM];
     for h in 0..a.heads {
-        let mut off = h * per_head;
-        let hs = h * dh..(h + 1) * dh;
-        for bl in &blocks {
-            let (nb, nc) = (bl.i1 - bl.i0, bl.cols());
-            let pb = &p[off..off + nb * nc];
-            off += nb * nc;
-            let nband = bl.hi - bl.b0;
-            let (m, pdd, dpb) = (&mut mbuf[..nb * nc], &mut pdbuf[..nb * nc], &mut dp[..nb * nc]);
-            if let Some(dr) = drop {
-                for r in 0..nb {
-                    let rk = row_key(dr.key, [coords[0], coords[1], h as u32, (bl.i0 + r) as u32]);
-                    mask_into(&mut m[r * nc..(r + 1) * nc], dr, rk, |c| bl.token(c) as u32);
+        gather_t(dh, qkv, 3 * d, d + h * dh, t, ts, kt);
+        let (ko, vo) = (d + h * dh, 2 * d + h * dh);
+        for i in 0..t {
+            let (lo, hi) = band_of(i, a.half, t);
+            let n = hi - lo;
+            let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
+            let bandw = if wb >= a.band() { wb } else { rw };
+            row_scores::<I, DH>(dh, q, &kt[lo..], ts, &[], &[], &mut s[..bandw]);
+            let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
+            row[0] = dot_dh::<I, DH>(dh, q, &qkv[ko..]);
+            row[1..1 + n].copy_from_slice(&s[..n]);
+            softmax_masked(row, 1 + n, scale);
+            let w: &[f32] = match drop {
+                Some(dr) => {
+                    mask_row(&mut m[..1 + n], dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
+                    for (mv, &pv) in m[..1 + n].iter_mut().zip(row.iter()) {
+                        *mv *= pv;
+                    }
+                    &m[..1 + n]
                 }
-                for ((x, &mv), &pv) in pdd.iter_mut().zip(m.iter()).zip(pb) {
-                    *x = mv * pv;
-                }
-            }
-            let pd: &[f32] = if drop.is_some() { pdd } else { pb };
-            let dob = View::rows(&dout[bl.i0 * d + h * dh..], nb, dh, d);
+                None => &row[..1 + n],
+            };
+            weighted_rows::<I, DH>(dh, &w[1..], &qkv[lo * 3 * d + vo..], 3 * d, &mut acc);
+            axpy_dh::<I, DH>(dh, &mut acc, w[0], &qkv[vo..]);
+            o[i * d + h * dh..i * d + (h + 1) * dh].copy_from_slice(&acc[..dh]);
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn temporal_bwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32]) {
+    let (d, dh) = (a.d, a.dh);
+    let scale = (dh as f32).powf(-0.5);
+    let rw = row_width(a);
+    let wb = rw - 16;
+    let ts = t + rw;
+    dqkv[..t * 3 * d].fill(0.0);
+    let (vt, rest) = scratch.split_at_mut(dh * ts);
+    let (s, rest) = rest.split_at_mut(rw);
+    let (dp, rest) = rest.split_at_mut(rw);
+    let (pd, rest) = rest.split_at_mut(rw);
+    let m = &mut rest[..rw];
+    let mut acc = [0f32; MAX_HEAD_DIM];
+    for h in 0..a.heads {
+        gather_t(dh, qkv, 3 * d, 2 * d + h * dh, t, ts, vt);
+        let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
+        for i in 0..t {
+            let (lo, hi) = band_of(i, a.half, t);
+            let n = hi - lo;
+            let row = &p[(h * t + i) * rw..(h * t + i + 1) * rw];
+            let doi = &dout[i * d + h * dh..i * d + (h + 1) * dh];
             // dP' = dO [v0 | V_band]^T
-            if nband > 0 {
-                matmul(&mut dpb[1..], nc, false, dob, View::transposed(&qkv[bl.b0 * 3 * d + 2 * d + h * dh..], dh, nband, 3 * d), 1);
-                // dV_band += P'^T dO
-                matmul(&mut dqkv[bl.b0 * 3 * d + 2 * d + h * dh..], 3 * d, true, View { data: &pd[1..], rows: nband, cols: nb, rs: 1, cs: nc }, dob, 1);
+            let bandw = if wb >= a.band() { wb } else { rw };
+            row_scores::<I, DH>(dh, doi, &vt[lo..], ts, &[], &[], &mut s[..bandw]);
+            dp[0] = dot_dh::<I, DH>(dh, doi, &qkv[vo..]);
+            dp[1..1 + n].copy_from_slice(&s[..n]);
+            for v in &mut dp[1 + n..] {
+                *v = 0.0;
             }
-            for r in 0..nb {
-                let i = bl.i0 + r;
-                let dor = &dout[i * d + h * dh..i * d + (h + 1) * dh];
-                dpb[r * nc] = kernels::dot(dor, &qkv[2 * d + h * dh..2 * d + (h + 1) * dh]);
-                let pv0 = pd[r * nc];
-                kernels::axpy(&mut dqkv[2 * d + h * dh..2 * d + (h + 1) * dh], pv0, dor);
-            }
-            if drop.is_some() {
-                for (x, &mv) in dpb.iter_mut().zip(m.iter()) {
-                    *x *= mv;
+            match drop {
+                Some(dr) => {
+                    for v in m.iter_mut() {
+                        *v = 0.0;
+                    }
+                    mask_row(&mut m[..1 + n], dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
+                    pd.copy_from_slice(row);
+                    mask_mul(m, pd);
+                    mask_mul(m, dp);
                 }
+                None => pd.copy_from_slice(row),
             }
-            for r in 0..nb {
-                kernels::softmax_backward(&pb[r * nc..(r + 1) * nc], &mut dpb[r * nc..(r + 1) * nc], scale);
-            }
-            // dQ = dS [k0 | K_band] ; dK_band += dS^T Q ; dk0 += dS_0^T Q
-            if nband > 0 {
-                matmul(&mut dqkv[bl.i0 * 3 * d + h * dh..], 3 * d, true, View { data: &dpb[1..], rows: nb, cols: nband, rs: nc, cs: 1 }, View::rows(&qkv[bl.b0 * 3 * d + d + h * dh..], nband, dh, 3 * d), 1);
-                matmul(&mut dqkv[bl.b0 * 3 * d + d + h * dh..], 3 * d, true, View { data: &dpb[1..], rows: nband, cols: nb, rs: 1, cs: nc }, View::rows(&qkv[bl.i0 * 3 * d + h * dh..], nb, dh, 3 * d), 1);
-            }
-            for r in 0..nb {
-                let i = bl.i0 + r;
-                let ds0 = dpb[r * nc];
-                let (qs, ks) = (i * 3 * d + hs.start, d + hs.start);
-                // dq_i += ds0 k0 ; dk0 += ds0 q_i
-                kernels::axpy(&mut dqkv[qs..qs + dh], ds0, &qkv[ks..ks + dh]);
-                kernels::axpy(&mut dqkv[ks..ks + dh], ds0, &qkv[qs..qs + dh]);
+            softmax_backward_row::<I>(row, dp, scale);
+            // dq_i = dS [k0 | K_band] ; dK += dS^T q_i ; dV += P'^T dO_i
+            weighted_rows::<I, DH>(dh, &dp[1..1 + n], &qkv[lo * 3 * d + ko..], 3 * d, &mut acc);
+            axpy_dh::<I, DH>(dh, &mut acc, dp[0], &qkv[ko..]);
+            kernels::add_to(&mut dqkv[i * 3 * d + qo..i * 3 * d + qo + dh], &acc[..dh]);
+            let qi: &[f32] = &qkv[i * 3 * d + qo..i * 3 * d + qo + dh];
+            axpy_dh::<I, DH>(dh, &mut dqkv[ko..], dp[0], qi);
+            axpy_dh::<I, DH>(dh, &mut dqkv[vo..], pd[0], doi);
+            for k in 0..n {
+                let r = (lo + k) * 3 * d;
+                axpy_dh::<I, DH>(dh, &mut dqkv[r + ko..], dp[1 + k], qi);
+                axpy_dh::<I, DH>(dh, &mut dqkv[r + vo..], pd[1 + k], doi);
             }
         }
     }
 }
 
-/// Scratch floats the cores need per task.
-pub fn scratch_len(max_joints: usize, max_tokens: usize, half: usize) -> usize {
-    let sp = 3 * max_joints * max_joints;
-    let cap = blocks(max_tokens.max(1), half).iter().map(|b| (b.i1 - b.i0) * b.cols()).max().unwrap_or(0);
-    sp.max(3 * cap)
+multiversion! {
+    /// Temporal attention forward for one (sample, joint) sequence of `t` tokens, gathered contiguously:
+    /// `qkv: (t, 3D)` (q not yet scaled); writes `p` (`H * band_len` softmax entries) and `o: (t, D)`.
+    /// `coords = [b, j]` address the dropout masks.
+    pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+        match a.dh {
+            8 => temporal_fwd::<Isa, 8>(a, t, qkv, drop, coords, p, scratch, o),
+            16 => temporal_fwd::<Isa, 16>(a, t, qkv, drop, coords, p, scratch, o),
+            32 => temporal_fwd::<Isa, 32>(a, t, qkv, drop, coords, p, scratch, o),
+            64 => temporal_fwd::<Isa, 64>(a, t, qkv, drop, coords, p, scratch, o),
+            _ => temporal_fwd::<Isa, 0>(a, t, qkv, drop, coords, p, scratch, o),
+        }
+    }
+}
+
+multiversion! {
+    /// Backward of [`temporal_forward`]: from `dout: (t, D)` write `dqkv: (t, 3D)` (gradient of the
+    /// unscaled projections).
+    pub fn temporal_backward(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32]) {
+        match a.dh {
+            8 => temporal_bwd::<Isa, 8>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+            16 => temporal_bwd::<Isa, 16>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+            32 => temporal_bwd::<Isa, 32>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+            64 => temporal_bwd::<Isa, 64>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+            _ => temporal_bwd::<Isa, 0>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -323,25 +532,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn blocks_cover_the_window() {
-        for t in [2usize, 3, 17, 41, 64, 65, 121, 300] {
-            let half = 15;
-            let bl = blocks(t, half);
-            assert_eq!(bl.first().unwrap().i0, 0);
-            assert_eq!(bl.last().unwrap().i1, t);
-            for b in &bl {
-                for i in b.i0..b.i1 {
-                    let (lo, hi) = b.row_cols(i, half, t);
-                    // the allowed tokens are exactly {0} ∪ [i-half, i+half+2) ∩ [0, t)
-                    let mut want: Vec<usize> = (i.saturating_sub(half)..(i + half + 2).min(t)).collect();
-                    if !want.contains(&0) {
-                        want.insert(0, 0);
-                    }
-                    let mut got = vec![0usize];
-                    got.extend((lo..hi).map(|c| b.token(c)));
-                    assert_eq!(got, want, "t {t} i {i}");
-                    assert!(hi <= b.cols());
+    fn the_band_is_the_window() {
+        let half = 15;
+        for t in [2usize, 3, 17, 41, 121] {
+            for i in 0..t {
+                let (lo, hi) = band_of(i, half, t);
+                let mut want: Vec<usize> = (i.saturating_sub(half)..(i + half + 2).min(t)).collect();
+                if !want.contains(&0) {
+                    want.insert(0, 0);
                 }
+                let mut got = vec![0usize];
+                got.extend(lo..hi);
+                assert_eq!(got, want, "t {t} i {i}");
+                assert!(hi - lo <= 2 * half + 2);
             }
         }
     }

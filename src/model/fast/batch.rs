@@ -20,13 +20,17 @@ pub struct SampleDims {
     pub frow0: usize,
     /// First joint row (`joints` rows: rest pose, names).
     pub jrow0: usize,
-    /// First entry of the `joints x joints` topology tables.
-    pub pair0: usize,
+    /// First entry of the sample's one-hot topology table (`joints x (codes + 1) x padded_joints()`).
+    pub oh0: usize,
 }
 
 impl SampleDims {
     pub fn tokens(&self) -> usize {
         self.frames + 1
+    }
+    /// Joints rounded up to 16: the row width of the one-hot topology table and the skeletal softmax rows.
+    pub fn padded_joints(&self) -> usize {
+        self.joints.div_ceil(16) * 16
     }
 }
 
@@ -65,9 +69,11 @@ pub struct Batch {
     /// `(joint_rows, 13)`, `(joint_rows, E)`.
     pub tpos: Vec<f32>,
     pub names: Vec<f32>,
-    /// Σ J_b² entries each: distances clipped to `d_max`, relation codes.
-    pub dist: Vec<u8>,
-    pub rel: Vec<u8>,
+    /// Per sample and query joint i, per code a, per key joint k (padded to 16): 1 where the graph
+    /// distance of (i, k) clipped to `d_max` is a (`a <= d_max`), where their relation is
+    /// `a - d_max - 1` (the next `num_relations` rows), and in the last row where k is padding. The
+    /// skeletal attention's topology bias is this table times the per-token coefficients.
+    pub onehot: Vec<f32>,
     /// `(b, t, j)` of every token row.
     pub coords: Vec<[u32; 3]>,
 }
@@ -87,7 +93,10 @@ impl Batch {
             if let Some(&r) = s.rel.iter().find(|&&r| r as usize >= num_relations) {
                 return Err(crate::Error::invalid(format!("sample {k}: relation code {r} >= {num_relations}")));
             }
-            let dims = SampleDims { joints: nj, frames: nf, crop_start: s.crop_start, row0: b.tokens, frow0: b.frame_rows, jrow0: b.joint_rows, pair0: b.dist.len() };
+            if d_max + 1 + num_relations > 31 {
+                return Err(crate::Error::invalid(format!("d_max {d_max} and {num_relations} relations: the fast path takes at most 31 codes")));
+            }
+            let dims = SampleDims { joints: nj, frames: nf, crop_start: s.crop_start, row0: b.tokens, frow0: b.frame_rows, jrow0: b.joint_rows, oh0: b.onehot.len() };
             for t in 0..=nf {
                 for j in 0..nj {
                     b.coords.push([k as u32, t as u32, j as u32]);
@@ -99,8 +108,21 @@ impl Batch {
             b.x.extend_from_slice(s.x);
             b.tpos.extend_from_slice(s.tpos);
             b.names.extend_from_slice(s.names);
-            b.dist.extend(s.dist.iter().map(|&d| d.min(d_max as u32) as u8));
-            b.rel.extend(s.rel.iter().map(|&r| r as u8));
+            let jp = dims.padded_joints();
+            let (nd, na) = (d_max + 1, d_max + 1 + num_relations);
+            let base = b.onehot.len();
+            b.onehot.resize(base + nj * (na + 1) * jp, 0.0);
+            for i in 0..nj {
+                let t = &mut b.onehot[base + i * (na + 1) * jp..base + (i + 1) * (na + 1) * jp];
+                for k in 0..nj {
+                    let dcode = (s.dist[i * nj + k] as usize).min(d_max);
+                    t[dcode * jp + k] = 1.0;
+                    t[(nd + s.rel[i * nj + k] as usize) * jp + k] = 1.0;
+                }
+                for k in nj..jp {
+                    t[na * jp + k] = 1.0;
+                }
+            }
             b.timesteps.push(s.timestep);
             b.samples.push(dims);
         }
@@ -183,7 +205,7 @@ impl Batch {
         Tensor::from_vec(out, (self.samples.len(), nt, nj, d), device)
     }
 
-    /// The inverse of [`Batch::frames_to_padded`] for a padded `(B, F_max, J_max, 13)` slice.
+    /// The frame rows of a padded `(B, nf, nj, 13)` array (the inverse of [`Batch::frames_to_padded`]).
     pub fn padded_to_frames(&self, padded: &[f32], nf: usize, nj: usize) -> Vec<f32> {
         let fl = self.feature_len;
         let mut out = vec![0f32; self.frame_rows * fl];

@@ -43,10 +43,16 @@ pub fn sum_lanes(x: &[f32]) -> f32 {
         }
     }
     let mut s = 0.0;
-    for v in it.remainder() {
+    for &v in it.remainder() {
         s += v;
     }
-    s + acc.iter().sum::<f32>()
+    for k in 0..8 {
+        acc[k] += acc[k + 8];
+    }
+    for k in 0..4 {
+        acc[k] += acc[k + 4];
+    }
+    s + (acc[0] + acc[2]) + (acc[1] + acc[3])
 }
 
 /// Maximum with 16 lanes.
@@ -60,7 +66,13 @@ pub fn max_lanes(x: &[f32]) -> f32 {
         }
     }
     let mut m = f32::NEG_INFINITY;
-    for &v in it.remainder().iter().chain(acc.iter()) {
+    for &v in it.remainder() {
+        m = if v > m { v } else { m };
+    }
+    for k in 0..8 {
+        acc[k] = if acc[k + 8] > acc[k] { acc[k + 8] } else { acc[k] };
+    }
+    for &v in &acc[..8] {
         m = if v > m { v } else { m };
     }
     m
@@ -68,25 +80,70 @@ pub fn max_lanes(x: &[f32]) -> f32 {
 
 /// Dot product with 16 lanes.
 #[inline(always)]
-pub fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+pub fn dot_lanes<I: Isa>(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0f32; 16];
     let (mut ia, mut ib) = (a.chunks_exact(16), b.chunks_exact(16));
     for (x, y) in (&mut ia).zip(&mut ib) {
         for k in 0..16 {
-            acc[k] += x[k] * y[k];
+            acc[k] = I::madd(x[k], y[k], acc[k]);
         }
     }
     let mut s = 0.0;
-    for (x, y) in ia.remainder().iter().zip(ib.remainder()) {
-        s += x * y;
+    for (&x, &y) in ia.remainder().iter().zip(ib.remainder()) {
+        s = I::madd(x, y, s);
     }
-    s + acc.iter().sum::<f32>()
+    s + sum_lanes(&acc)
 }
 
-/// Define a function compiled twice — with AVX-512 enabled and for the baseline target — that dispatches
-/// at runtime. The body must not use anything that stops inlining (closures passed in, trait objects).
+/// How a kernel variant multiplies and adds: with the fused instruction where the variant is compiled
+/// for it (`a.mul_add(b, c)` would call the slow libm `fmaf` elsewhere).
+pub trait Isa {
+    fn madd(a: f32, b: f32, c: f32) -> f32;
+}
+
+/// Variants compiled with FMA.
+pub struct WithFma;
+/// The baseline variant.
+pub struct NoFma;
+
+impl Isa for WithFma {
+    #[inline(always)]
+    fn madd(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
+
+impl Isa for NoFma {
+    #[inline(always)]
+    fn madd(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+}
+
+/// Whether this CPU runs the AVX2 + FMA versions.
+#[inline]
+pub fn has_avx2_fma() -> bool {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    static STATE: AtomicU8 = AtomicU8::new(0);
+    match STATE.load(Ordering::Relaxed) {
+        1 => false,
+        2 => true,
+        _ => {
+            #[cfg(target_arch = "x86_64")]
+            let yes = std::env::var_os("ANYTOP_NO_AVX2").is_none() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+            #[cfg(not(target_arch = "x86_64"))]
+            let yes = false;
+            STATE.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
+            yes
+        }
+    }
+}
+
+/// Define a function compiled three times — with AVX-512, with AVX2 + FMA, and for the baseline target —
+/// that picks one at runtime. Inside the body, `Isa` names the variant's multiply-add ([`WithFma`] or
+/// [`NoFma`]). The body must not use anything that stops inlining (closures passed in, trait objects).
 macro_rules! multiversion {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
@@ -94,14 +151,33 @@ macro_rules! multiversion {
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn fast($($arg: $ty),*) $(-> $ret)? $body
+                unsafe fn fast($($arg: $ty),*) $(-> $ret)? {
+                    #[allow(dead_code)]
+                    type Isa = $crate::model::fast::kernels::WithFma;
+                    $body
+                }
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    #[allow(dead_code)]
+                    type Isa = $crate::model::fast::kernels::WithFma;
+                    $body
+                }
                 if $crate::model::fast::kernels::has_avx512() {
                     // SAFETY: the CPU supports the enabled features (checked just above).
                     return unsafe { fast($($arg),*) };
                 }
+                if $crate::model::fast::kernels::has_avx2_fma() {
+                    // SAFETY: as above.
+                    return unsafe { avx2($($arg),*) };
+                }
             }
             #[allow(clippy::too_many_arguments)]
-            fn base($($arg: $ty),*) $(-> $ret)? $body
+            fn base($($arg: $ty),*) $(-> $ret)? {
+                #[allow(dead_code)]
+                type Isa = $crate::model::fast::kernels::NoFma;
+                $body
+            }
             base($($arg),*)
         }
     };
@@ -320,7 +396,7 @@ multiversion! {
 multiversion! {
     /// Softmax backward on one row: `ds = p * (dp - sum(p * dp))`, written into `dp`, times `scale`.
     pub fn softmax_backward(p: &[f32], dp: &mut [f32], scale: f32) {
-        let dot = dot_lanes(p, dp);
+        let dot = dot_lanes::<Isa>(p, dp);
         for (d, &a) in dp.iter_mut().zip(p) {
             *d = a * (*d - dot) * scale;
         }
@@ -454,7 +530,7 @@ multiversion! {
     /// `y[c] += a * x[c]`.
     pub fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
         for (y, &x) in y.iter_mut().zip(x) {
-            *y += a * x;
+            *y = Isa::madd(a, x, *y);
         }
     }
 }
@@ -471,7 +547,7 @@ multiversion! {
 multiversion! {
     /// Dot product.
     pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-        dot_lanes(a, b)
+        dot_lanes::<Isa>(a, b)
     }
 }
 

@@ -313,8 +313,8 @@ impl FastModel {
         for s in &batch.samples {
             ws.sp_off.push(sp);
             ws.tm_off.push(tm);
-            sp += s.tokens() * a.heads * s.joints * s.joints;
-            tm += s.joints * a.heads * attention::band_len(s.tokens(), a.half);
+            sp += s.tokens() * a.heads * s.joints * s.padded_joints();
+            tm += s.joints * a.heads * attention::band_len(&a, s.tokens());
         }
         let hna = a.heads * a.na;
         for (li, acts) in ws.layers.iter_mut().take(nlayers).enumerate() {
@@ -557,15 +557,16 @@ impl FastModel {
             let maxj = batch.samples.iter().map(|s| s.joints).max().unwrap_or(1);
             let sp_off = &ws.sp_off;
             groups.par_iter().for_each_init(
-                || vec![0f32; 3 * maxj * maxj],
+                || vec![0f32; attention::scratch_len(&a, maxj, 1)],
                 |scratch, &(b, t)| {
                     let s = &batch.samples[b];
                     let j = s.joints;
                     let r0 = s.row0 + t * j;
-                    let pairs = s.pair0..s.pair0 + j * j;
+                    let jp = s.padded_joints();
+                    let oh = &batch.onehot[s.oh0..s.oh0 + j * attention::onehot_rows(&a) * jp];
                     // SAFETY: each (sample, frame) owns its rows and its softmax block.
-                    let (ot, pt) = unsafe { (o.range(r0 * d, j * d), psp.range(sp_off[b] + t * a.heads * j * j, a.heads * j * j)) };
-                    attention::spatial_forward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], &coef[r0 * hna..(r0 + j) * hna], &batch.dist[pairs.clone()], &batch.rel[pairs], adrop.as_ref(), [b as u32, t as u32], pt, scratch, ot);
+                    let (ot, pt) = unsafe { (o.range(r0 * d, j * d), psp.range(sp_off[b] + t * a.heads * j * jp, a.heads * j * jp)) };
+                    attention::spatial_forward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], &coef[r0 * hna..(r0 + j) * hna], oh, adrop.as_ref(), [b as u32, t as u32], pt, scratch, ot);
                 },
             );
         });
@@ -606,7 +607,7 @@ impl FastModel {
             let maxt = batch.samples.iter().map(|s| s.tokens()).max().unwrap_or(1);
             let tm_off = &ws.tm_off;
             seqs.par_iter().for_each_init(
-                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; attention::scratch_len(1, maxt, a.half)]),
+                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)]),
                 |(lq, lo, scratch), &(b, j)| {
                     let s = &batch.samples[b];
                     let t = s.tokens();
@@ -614,7 +615,7 @@ impl FastModel {
                         let r = s.row0 + tt * s.joints + j;
                         lq[tt * 3 * d..(tt + 1) * 3 * d].copy_from_slice(&qkvt[r * 3 * d..(r + 1) * 3 * d]);
                     }
-                    let bl = attention::band_len(t, a.half);
+                    let bl = attention::band_len(&a, t);
                     // SAFETY: each (sample, joint) owns its softmax block and its rows.
                     let pt = unsafe { ptm.range(tm_off[b] + j * a.heads * bl, a.heads * bl) };
                     attention::temporal_forward(&a, t, lq, adrop.as_ref(), [b as u32, j as u32], pt, scratch, lo);
@@ -910,7 +911,7 @@ impl FastModel {
             let maxt = batch.samples.iter().map(|s| s.tokens()).max().unwrap_or(1);
             let tm_off = &ws.tm_off;
             seqs.par_iter().for_each_init(
-                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; maxt * 3 * d], vec![0f32; attention::scratch_len(1, maxt, a.half)]),
+                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; maxt * 3 * d], vec![0f32; attention::scratch_len(&a, 1, maxt)]),
                 |(lq, ldo, ldq, scratch), &(b, j)| {
                     let s = &batch.samples[b];
                     let t = s.tokens();
@@ -919,7 +920,7 @@ impl FastModel {
                         lq[tt * 3 * d..(tt + 1) * 3 * d].copy_from_slice(&qkvt[r * 3 * d..(r + 1) * 3 * d]);
                         ldo[tt * d..(tt + 1) * d].copy_from_slice(&dot[r * d..(r + 1) * d]);
                     }
-                    let bl = attention::band_len(t, a.half);
+                    let bl = attention::band_len(&a, t);
                     let pt = &acts.p_tm[tm_off[b] + j * a.heads * bl..tm_off[b] + (j + 1) * a.heads * bl];
                     attention::temporal_backward(&a, t, lq, pt, adrop.as_ref(), [b as u32, j as u32], ldo, scratch, ldq);
                     for tt in 0..t {
@@ -968,16 +969,17 @@ impl FastModel {
             let maxj = batch.samples.iter().map(|s| s.joints).max().unwrap_or(1);
             let sp_off = &ws.sp_off;
             groups.par_iter().for_each_init(
-                || vec![0f32; 3 * maxj * maxj],
+                || vec![0f32; attention::scratch_len(&a, maxj, 1)],
                 |scratch, &(b, t)| {
                     let s = &batch.samples[b];
                     let j = s.joints;
                     let r0 = s.row0 + t * j;
-                    let pairs = s.pair0..s.pair0 + j * j;
-                    let p = &acts.p_sp[sp_off[b] + t * a.heads * j * j..sp_off[b] + (t + 1) * a.heads * j * j];
+                    let jp = s.padded_joints();
+                    let oh = &batch.onehot[s.oh0..s.oh0 + j * attention::onehot_rows(&a) * jp];
+                    let p = &acts.p_sp[sp_off[b] + t * a.heads * j * jp..sp_off[b] + (t + 1) * a.heads * j * jp];
                     // SAFETY: each (sample, frame) owns its rows.
                     let (dq, dc) = unsafe { (dqkv.range(r0 * 3 * d, j * 3 * d), dcoef.range(r0 * hna, j * hna)) };
-                    attention::spatial_backward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], p, &batch.dist[pairs.clone()], &batch.rel[pairs], adrop.as_ref(), [b as u32, t as u32], &dout[r0 * d..(r0 + j) * d], scratch, dq, dc);
+                    attention::spatial_backward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], p, oh, adrop.as_ref(), [b as u32, t as u32], &dout[r0 * d..(r0 + j) * d], scratch, dq, dc);
                 },
             );
         });
@@ -1068,7 +1070,7 @@ impl FastModel {
         for s in &batch.samples {
             let (t, j) = (s.tokens() as f64, s.joints as f64);
             cores += t * 2.0 * 2.0 * j * j * d; // QK^T and PV per frame
-            let band = attention::band_len(s.tokens(), a.half) as f64;
+            let band = attention::band_len(&a, s.tokens()) as f64;
             cores += j * 2.0 * 2.0 * band * d;
         }
         let io = n * 2.0 * d * c.feature_len as f64 * 2.0 + batch.joint_rows as f64 * 2.0 * d * c.text_dim as f64;
@@ -1156,6 +1158,9 @@ pub fn sinusoidal(pos: &[f32], dim: usize) -> Vec<f32> {
 fn validate(c: &ModelConfig) -> Result<()> {
     if c.num_heads == 0 || c.latent_dim % c.num_heads != 0 || c.latent_dim % 2 != 0 || c.latent_dim < 4 {
         return Err(Error::invalid(format!("latent_dim {} must be even and divisible by num_heads {}", c.latent_dim, c.num_heads)));
+    }
+    if c.latent_dim / c.num_heads > attention::MAX_HEAD_DIM {
+        return Err(Error::invalid(format!("head width {} is above {}", c.latent_dim / c.num_heads, attention::MAX_HEAD_DIM)));
     }
     if c.num_layers == 0 || c.temporal_window == 0 || c.feature_len == 0 {
         return Err(Error::invalid("num_layers, temporal_window and feature_len must be positive"));

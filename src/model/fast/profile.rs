@@ -4,13 +4,14 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
 
 /// The stages timed.
-pub const STAGES: [&str; 14] = [
+pub const STAGES: [&str; 17] = [
     "inputs", "skeletal q/k/v + topology coef", "skeletal attention core", "skeletal out + norm1 + temporal q/k/v", "temporal attention core", "temporal out + norm2 + FFN + norm3", "output heads",
     "bwd: output heads", "bwd: norm3 + FFN + norm2 + temporal out", "bwd: temporal attention core", "bwd: temporal q/k/v + norm1 + skeletal out", "bwd: skeletal attention core", "bwd: topology coef + skeletal q/k/v", "bwd: inputs + reduction",
+    "train: noising + ragged batch", "train: loss and its gradient", "train: optimizer",
 ];
 
 static ON: AtomicBool = AtomicBool::new(false);
-static NS: [AtomicU64; 14] = [const { AtomicU64::new(0) }; 14];
+static NS: [AtomicU64; 17] = [const { AtomicU64::new(0) }; 17];
 
 /// Start (or stop) accounting and reset the counters.
 pub fn enable(on: bool) {
@@ -26,7 +27,7 @@ pub fn report() -> Vec<(&'static str, f64)> {
 }
 
 #[inline]
-pub(crate) fn timed<R>(stage: usize, f: impl FnOnce() -> R) -> R {
+pub fn timed<R>(stage: usize, f: impl FnOnce() -> R) -> R {
     if !ON.load(Ordering::Relaxed) {
         return f();
     }
