@@ -370,7 +370,10 @@ struct EvalArgs {
     /// Use recorded draws (the reference's rng_draws.json format) instead of --seed.
     #[arg(long)]
     rng_draws: Option<PathBuf>,
-    /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}}).
+    /// Quality figures: coverage threshold as a fraction of the rig's rest-pose height (docs/eval.md).
+    #[arg(long, default_value_t = anytop::eval::quality::DEFAULT_THRESHOLD_REL)]
+    threshold_rel: f64,
+    /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}, quality: {...}}; docs/formats.md).
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -551,11 +554,14 @@ fn eval(a: EvalArgs) -> Result<()> {
     };
     let opts = anytop::eval::EvalOptions { gt: a.gt, gen: a.gen, skeletons, mode, seed: a.seed, repetitions: a.repetitions, draws: a.rng_draws };
     let t = std::time::Instant::now();
-    let r = anytop::eval::evaluate(&opts).context("eval failed")?;
+    let quality = anytop::eval::quality::QualityOptions { threshold_rel: a.threshold_rel };
+    let r = anytop::eval::evaluate_with(&opts, &quality).context("eval failed")?;
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
     print!("{}", anytop::eval::format_table(&r));
+    println!();
+    print!("{}", anytop::eval::format_quality_table(&r));
     println!("({} skeletons, {:.2} s)", r.order.len(), t.elapsed().as_secs_f64());
     if let Some(j) = a.json {
         let text = serde_json::to_string_pretty(&anytop::eval::to_json(&r))?;

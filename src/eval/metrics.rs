@@ -55,7 +55,7 @@ impl Clip {
         Clip { frames, joints: nj, dims, data }
     }
 
-    fn frame(&self, t: usize) -> &[f64] {
+    pub fn frame(&self, t: usize) -> &[f64] {
         let w = self.joints * self.dims;
         &self.data[t * w..(t + 1) * w]
     }
@@ -199,6 +199,43 @@ impl DiagonalCost {
         }
         g[l] / l as f64
     }
+}
+
+/// Best match of every `w`-frame window of the target among the `w`-frame windows of one source clip, from
+/// the `l x lt` frame-cost matrix `c` (source rows, target columns, row-major): for each target start
+/// `i in 0..=lt-w`, `min over k in 0..=l-w of sum_{s<w} c[k+s][i+s]` (`+inf` where the source is shorter than
+/// `w`). Windows of one source clip never straddle into another clip: call it once per clip and take the
+/// element-wise minimum. O(l·lt) with rolling diagonal sums (`R_k[i] = R_{k-1}[i-1] - c[k-1][i-1] +
+/// c[k+w-1][i+w-1]`), row-contiguous, no copy of `c`.
+pub fn best_target_windows(c: &[f64], l: usize, lt: usize, w: usize) -> Vec<f64> {
+    if lt < w || w == 0 {
+        return Vec::new();
+    }
+    let n = lt + 1 - w;
+    if l < w {
+        return vec![f64::INFINITY; n];
+    }
+    let fresh = |k: usize| (0..w).map(|s| c[(k + s) * lt + s]).sum::<f64>();
+    let mut r = vec![0.0; n];
+    for s in 0..w {
+        for (x, v) in r.iter_mut().zip(&c[s * lt + s..s * lt + s + n]) {
+            *x += v;
+        }
+    }
+    let mut best = r.clone();
+    let mut next = vec![0.0; n];
+    for k in 1..=l - w {
+        let (gone, come) = (&c[(k - 1) * lt..(k - 1) * lt + n - 1], &c[(k + w - 1) * lt + w..(k + w - 1) * lt + w + n - 1]);
+        next[0] = fresh(k);
+        for (((x, p), g), a) in next[1..].iter_mut().zip(&r[..n - 1]).zip(gone).zip(come) {
+            *x = p - g + a;
+        }
+        std::mem::swap(&mut r, &mut next);
+        for (b, x) in best.iter_mut().zip(&r) {
+            *b = b.min(*x);
+        }
+    }
+    best
 }
 
 /// Frame-cost matrix `src.frames x tgt.frames`, row-major.

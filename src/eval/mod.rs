@@ -7,12 +7,18 @@
 //! ports of NumPy's legacy `randint` and CPython's `random.sample` seeded with `--seed` (default 10), or
 //! injected from a file of recorded draws. Costs use diagonal prefix sums (O(L·Lt) memory), never the
 //! reference's `L x (L+1) x Lt` tensor; skeletons and samples run in parallel.
+//!
+//! Beside them, [`quality`] computes figures that separate real motion from a held pose (coverage at a
+//! threshold relative to the rig's height, per-clip coverage, energy, root-speed ratio, foot skating) for the
+//! generated clips and for two baselines built from the real clips (`docs/eval.md`).
 
 pub mod metrics;
+pub mod quality;
 pub mod rng;
 
 use crate::error::{Error, Result};
 use metrics::{avg_per_frame_dist, Clip, DiagonalCost, Mode};
+use quality::{Kinematics, QualityOptions, RigHeight, Row, SkeletonQuality};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -74,6 +80,11 @@ pub struct EvalReport {
     pub per_sample: BTreeMap<String, PerSample>,
     pub order: Vec<String>,
     pub warnings: Vec<String>,
+    /// The quality figures per skeleton (`docs/eval.md`).
+    pub quality: BTreeMap<String, SkeletonQuality>,
+    /// Their FINAL rows: per row name, each figure averaged over the skeletons.
+    pub quality_final: BTreeMap<String, Row>,
+    pub quality_options: QualityOptions,
 }
 
 /// Random draws, official order: per GT clip 10 window pairs, per generated clip one pair, then the coverage
@@ -170,9 +181,15 @@ pub struct Group {
     pub name: String,
     pub gt: Vec<(PathBuf, Clip)>,
     pub gen: Vec<(PathBuf, Clip)>,
+    /// Loc positions, speeds and contacts of the same clips, for the quality figures.
+    pub gt_kin: Vec<Kinematics>,
+    pub gen_kin: Vec<Kinematics>,
+    pub rig_height: RigHeight,
 }
 
-fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip)>> {
+type Loaded = (PathBuf, usize, Clip, Kinematics);
+
+fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip, Kinematics)>> {
     let a = crate::io::read_npy_f32(path)?;
     if a.ndim() != 3 || a.shape()[2] != 13 {
         return Err(Error::file(path, format!("expected a (frames, joints, 13) feature array, found shape {:?}", a.shape())));
@@ -186,7 +203,39 @@ fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip)>> {
     if f <= MIN_FRAMES {
         return Ok(None);
     }
-    Ok(Some((j, Clip::from_features(&data, f, j, mode))))
+    Ok(Some((j, Clip::from_features(&data, f, j, mode), Kinematics::from_features(&data, f, j))))
+}
+
+/// The rig height: max - min of the y channel over all joints of a rest pose's `(J, 13)` features
+/// (`tpos_first_frame.npy`).
+fn rest_pose_height(path: &Path, joints: usize) -> Result<f64> {
+    let a = crate::io::read_npy_f32(path)?;
+    if a.shape() != [joints, 13] {
+        return Err(Error::file(path, format!("rest-pose features of shape {:?}, expected ({joints}, 13) like the clips", a.shape())));
+    }
+    let y: Vec<f32> = (0..joints).map(|j| a[[j, 1]]).collect();
+    crate::io::check_finite(path, &y)?;
+    let h = y.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) as f64 - y.iter().fold(f32::INFINITY, |m, &v| m.min(v)) as f64;
+    if h <= 0.0 {
+        return Err(Error::file(path, "the rest pose has zero height (all joints at the same y): no rig height for the quality figures"));
+    }
+    Ok(h)
+}
+
+/// The height of a clip's first frame (fallback when no rest pose is known).
+fn first_frame_height(k: &Kinematics) -> f64 {
+    // loc y is relative to the root height; the root itself is at 0
+    let ys = k.loc.frame(0).chunks_exact(3).map(|p| p[1]).chain(std::iter::once(0.0));
+    let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
+    hi - lo
+}
+
+/// Where a skeleton's rest pose is: the dataset's condition files (certain), or a guess next to a folder of
+/// clips (`<gt>/../skeletons/<name>/`, or `<gt>/..` when the folder holds one skeleton, as the reference's
+/// `<skeleton>/motions` layout).
+struct GtSkeleton {
+    files: Vec<PathBuf>,
+    rest: Option<(PathBuf, bool)>,
 }
 
 fn npy_files(dir: &Path) -> Result<Vec<PathBuf>> {
@@ -204,18 +253,26 @@ fn file_name(p: &Path) -> String {
 }
 
 /// Ground truth by skeleton: a processed dataset (manifest) or a folder grouped by file-name prefix.
-fn gt_files(gt: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
-    let mut out: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+fn gt_files(gt: &Path) -> Result<BTreeMap<String, GtSkeleton>> {
+    let mut out: BTreeMap<String, GtSkeleton> = BTreeMap::new();
     if gt.join(crate::dataset::MANIFEST).exists() {
         let m = crate::dataset::Manifest::read(gt)?;
         for s in m.skeletons.iter().filter(|s| s.augmentation.is_none()) {
-            out.insert(s.name.clone(), s.clips.iter().map(|c| gt.join(&c.file)).collect());
+            let rest = Some((gt.join(&s.dir).join(TPOS_FILE), true));
+            out.insert(s.name.clone(), GtSkeleton { files: s.clips.iter().map(|c| gt.join(&c.file)).collect(), rest });
         }
     } else {
         for f in npy_files(gt)? {
             let name = file_name(&f);
             let prefix = name.split('_').next().unwrap_or(&name).trim_end_matches(".npy").to_string();
-            out.entry(prefix).or_default().push(f);
+            out.entry(prefix).or_insert_with(|| GtSkeleton { files: Vec::new(), rest: None }).files.push(f);
+        }
+        let parent = gt.canonicalize().ok().and_then(|p| p.parent().map(Path::to_path_buf));
+        let single = out.len() == 1;
+        for (name, s) in out.iter_mut() {
+            let Some(parent) = &parent else { break };
+            let candidates = [Some(parent.join("skeletons").join(name).join(TPOS_FILE)), single.then(|| parent.join(TPOS_FILE))];
+            s.rest = candidates.into_iter().flatten().find(|p| p.is_file()).map(|p| (p, false));
         }
     }
     if out.is_empty() {
@@ -223,6 +280,9 @@ fn gt_files(gt: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
     }
     Ok(out)
 }
+
+/// The rest-pose features of a processed skeleton.
+pub const TPOS_FILE: &str = "tpos_first_frame.npy";
 
 /// Load and group everything, in evaluation order.
 pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
@@ -253,23 +313,23 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
             warnings.push(format!("{name}: no generated files, skipped"));
             continue;
         };
-        let gtf = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
-        let load = |files: &[PathBuf]| -> Result<Vec<(PathBuf, usize, Clip)>> {
-            let v: Vec<Option<(PathBuf, usize, Clip)>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode)?.map(|(j, c)| (f.clone(), j, c)))).collect::<Result<Vec<_>>>()?;
+        let gts = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
+        let load = |files: &[PathBuf]| -> Result<Vec<Loaded>> {
+            let v: Vec<Option<Loaded>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode)?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
             Ok(v.into_iter().flatten().collect())
         };
-        let (gtc, genc) = (load(gtf)?, load(g)?);
+        let (gtc, genc) = (load(&gts.files)?, load(g)?);
         if gtc.is_empty() || genc.is_empty() {
             warnings.push(format!("{name}: no clip longer than {MIN_FRAMES} frames, skipped"));
             continue;
         }
         let nj = gtc[0].1;
-        for (p, j, _) in gtc.iter().chain(&genc) {
+        for (p, j, _, _) in gtc.iter().chain(&genc) {
             if *j != nj {
                 return Err(Error::file(p, format!("{j} joints, but {} has {nj} (skeleton '{name}')", gtc[0].0.display())));
             }
         }
-        for (p, _, c) in &genc {
+        for (p, _, c, _) in &genc {
             if c.frames < GLOBAL_TMIN {
                 return Err(Error::file(p, format!("{} frames: generated clips need at least {GLOBAL_TMIN}", c.frames)));
             }
@@ -279,7 +339,26 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
         if genc.iter().any(|x| x.2.frames != 120) || gt_frames * 2 > gen_frames {
             warnings.push(format!("{name}: not the official protocol (20 x 120-frame samples, 2 x GT frames <= generated frames)"));
         }
-        groups.push(Group { name, gt: gtc.into_iter().map(|(p, _, c)| (p, c)).collect(), gen: genc.into_iter().map(|(p, _, c)| (p, c)).collect() });
+        let rig_height = match &gts.rest {
+            Some((p, true)) => RigHeight { value: rest_pose_height(p, nj)?, source: p.display().to_string() },
+            Some((p, false)) => match rest_pose_height(p, nj) {
+                Ok(value) => RigHeight { value, source: p.display().to_string() },
+                Err(e) => {
+                    warnings.push(format!("{name}: {e}; rig height from the first ground-truth frame instead"));
+                    RigHeight { value: first_frame_height(&gtc[0].3), source: format!("first frame of {}", gtc[0].0.display()) }
+                }
+            },
+            None => {
+                warnings.push(format!("{name}: no {TPOS_FILE} found for the rig height (give --gt a processed dataset); using the first frame of {}", file_name(&gtc[0].0)));
+                RigHeight { value: first_frame_height(&gtc[0].3), source: format!("first frame of {}", gtc[0].0.display()) }
+            }
+        };
+        if rig_height.value <= 0.0 {
+            return Err(Error::file(&gtc[0].0, "the first frame has zero height: no rig height for the quality figures"));
+        }
+        let split = |v: Vec<Loaded>| -> (Vec<(PathBuf, Clip)>, Vec<Kinematics>) { v.into_iter().map(|(p, _, c, k)| ((p, c), k)).unzip() };
+        let ((gt, gt_kin), (gen, gen_kin)) = (split(gtc), split(genc));
+        groups.push(Group { name, gt, gen, gt_kin, gen_kin, rig_height });
     }
     if groups.is_empty() {
         return Err(Error::invalid("nothing to evaluate"));
@@ -304,8 +383,27 @@ pub fn draw_group(g: &Group, repetitions: usize, draws: &mut dyn Draws) -> Resul
     Ok(GroupDraws { gt_pairs, gen_pairs, subsets })
 }
 
+/// Every frame cost the paper metrics need: per generated clip, its cost matrix against the concatenated GT
+/// (row-major, generated frames x GT frames).
+pub fn group_costs(g: &Group) -> Vec<Vec<f64>> {
+    let gt: Vec<&Clip> = g.gt.iter().map(|x| &x.1).collect();
+    let gt_cat = Clip::concat(&gt);
+    g.gen.par_iter().map(|c| metrics::cost_matrix(&c.1, &gt_cat)).collect()
+}
+
 /// Evaluate one skeleton with its draws.
 pub fn evaluate_group(g: &Group, d: &GroupDraws) -> Result<PerSample> {
+    evaluate_group_with_costs(g, d, &group_costs(g))
+}
+
+/// The quality figures of one skeleton; `costs` (from [`group_costs`]) are reused in loc mode.
+pub fn quality_group(g: &Group, mode: Mode, costs: Option<&[Vec<f64>]>, q: &QualityOptions) -> SkeletonQuality {
+    let real: Vec<&Kinematics> = g.gt_kin.iter().collect();
+    let gen: Vec<&Kinematics> = g.gen_kin.iter().collect();
+    quality::skeleton_quality(&real, &gen, g.rig_height.clone(), costs.filter(|_| mode == Mode::Loc), q)
+}
+
+fn evaluate_group_with_costs(g: &Group, d: &GroupDraws, costs: &[Vec<f64>]) -> Result<PerSample> {
     let gt: Vec<&Clip> = g.gt.iter().map(|x| &x.1).collect();
     let gen: Vec<&Clip> = g.gen.iter().map(|x| &x.1).collect();
     let mut gt_intra = Vec::new();
@@ -315,21 +413,19 @@ pub fn evaluate_group(g: &Group, d: &GroupDraws) -> Result<PerSample> {
         }
     }
     let (gen_pairs, subsets) = (&d.gen_pairs, &d.subsets);
-    let gt_cat = Clip::concat(&gt);
-    let lt = gt_cat.frames;
+    let lt: usize = gt.iter().map(|c| c.frames).sum();
     let offsets: Vec<usize> = gt.iter().scan(0, |o, c| {
         let v = *o;
         *o += c.frames;
         Some(v)
     }).collect();
-    // Every frame cost the metrics need is in the matrices generated clip x concatenated GT: local diversity
-    // uses them whole, global diversity their column blocks, coverage their transposed blocks.
-    let costs: Vec<Vec<f64>> = gen.par_iter().map(|c| metrics::cost_matrix(c, &gt_cat)).collect();
+    // Every frame cost the metrics need is in the matrices generated clip x concatenated GT (`costs`): local
+    // diversity uses them whole, global diversity their column blocks, coverage their transposed blocks.
     let gt_mean = gt_intra.iter().sum::<f64>() / gt_intra.len().max(1) as f64;
     let per: Vec<(f64, f64, Vec<f64>)> = gen
         .par_iter()
         .zip(gen_pairs)
-        .zip(&costs)
+        .zip(costs)
         .map(|((c, &(a, b)), cm)| {
             let intra = avg_per_frame_dist(&c.slice(a, a + TMIN), &c.slice(b, b + TMIN));
             let local = DiagonalCost::from_costs(cm.clone(), c.frames, lt).perwindow(TMIN);
@@ -394,8 +490,16 @@ pub fn summarise(p: &PerSample) -> Summary {
     s
 }
 
-/// Run the whole evaluation.
+/// Run the whole evaluation, with the quality figures at their default threshold.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    evaluate_with(opts, &QualityOptions::default())
+}
+
+/// Run the whole evaluation: the paper's metrics and the quality figures.
+pub fn evaluate_with(opts: &EvalOptions, q: &QualityOptions) -> Result<EvalReport> {
+    if !(q.threshold_rel.is_finite() && q.threshold_rel > 0.0) {
+        return Err(Error::invalid(format!("the relative coverage threshold (--threshold-rel) must be a positive number, not {}", q.threshold_rel)));
+    }
     let (groups, warnings) = load_groups(opts)?;
     let mut draws: Box<dyn Draws> = match &opts.draws {
         Some(p) => Box::new(RecordedDraws::load(p)?),
@@ -404,13 +508,23 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     // The official code draws per character, in order, from one RNG pair: take all draws first (cheap),
     // then evaluate the skeletons in parallel.
     let all_draws = groups.iter().map(|g| draw_group(g, opts.repetitions, draws.as_mut())).collect::<Result<Vec<_>>>()?;
-    let results = groups.par_iter().zip(&all_draws).map(|(g, d)| evaluate_group(g, d)).collect::<Result<Vec<_>>>()?;
+    let results = groups
+        .par_iter()
+        .zip(&all_draws)
+        .map(|(g, d)| {
+            let costs = group_costs(g);
+            let p = evaluate_group_with_costs(g, d, &costs)?;
+            Ok((p, quality_group(g, opts.mode, Some(&costs), q)))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let mut per_sample = BTreeMap::new();
     let mut metrics = BTreeMap::new();
     let mut order = Vec::new();
-    for (g, p) in groups.iter().zip(results) {
+    let mut qual = BTreeMap::new();
+    for (g, (p, gq)) in groups.iter().zip(results) {
         metrics.insert(g.name.clone(), summarise(&p));
         per_sample.insert(g.name.clone(), p);
+        qual.insert(g.name.clone(), gq);
         order.push(g.name.clone());
     }
     let mut fin = Summary::new();
@@ -420,7 +534,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         fin.insert(k, stat(&means));
     }
     metrics.insert("FINAL".into(), fin);
-    Ok(EvalReport { metrics, per_sample, order, warnings })
+    let quality_final = quality::final_rows(&qual);
+    Ok(EvalReport { metrics, per_sample, order, warnings, quality: qual, quality_final, quality_options: q.clone() })
 }
 
 /// The readable table `anytop eval` prints.
@@ -443,7 +558,21 @@ pub fn format_table(r: &EvalReport) -> String {
     s
 }
 
-/// JSON as the official `metrics_*.json`: `{skeleton or FINAL: {metric: {mean, std}}}`.
+/// The quality table (after the paper's in `anytop eval`).
+pub fn format_quality_table(r: &EvalReport) -> String {
+    quality::format_quality(&r.order, &r.quality, &r.quality_final, r.quality_options.threshold_rel)
+}
+
+/// JSON as the official `metrics_*.json`: `{skeleton or FINAL: {metric: {mean, std}}}`, plus the quality
+/// figures under `"quality"`: `{threshold_rel, window, skeletons: {name: {rig_height, threshold_rel,
+/// threshold, generated, floor, ceiling, real}}, FINAL: {row: figures}}` (`docs/formats.md`).
 pub fn to_json(r: &EvalReport) -> serde_json::Value {
-    serde_json::to_value(&r.metrics).expect("json")
+    let mut v = serde_json::to_value(&r.metrics).expect("json");
+    v["quality"] = serde_json::json!({
+        "threshold_rel": r.quality_options.threshold_rel,
+        "window": TMIN,
+        "skeletons": r.quality,
+        "FINAL": r.quality_final,
+    });
+    v
 }

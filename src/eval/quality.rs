@@ -1,0 +1,444 @@
+//! Quality figures beside the paper's metrics (issue 11, part 1): figures that separate motion that moves
+//! like the data from a held pose. Exact formulas in `docs/eval.md`.
+//!
+//! - **coverage @ rel**: share of the real clips' 15-frame windows that some 15-frame window of the generated
+//!   clips (all pooled, never straddling two clips) matches with a mean per-joint distance below
+//!   `threshold_rel x rig height` (loc-mode positions: root dropped, y relative to the root height);
+//! - **per-clip coverage**: share of real clips with at least half of their windows covered;
+//! - **energy** / **root-speed ratio**: mean root-relative joint speed (root horizontal speed) of the clips
+//!   over that of the real clips;
+//! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
+//! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
+//!   real clips tiled end to end, cut to the generated lengths (ceiling).
+
+use super::metrics::{self, Clip, Mode};
+use super::TMIN;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Default `--threshold-rel`: 4 % of the rig's rest-pose height.
+pub const DEFAULT_THRESHOLD_REL: f64 = 0.04;
+/// A joint is in contact where its contact channel (12) exceeds this.
+pub const CONTACT_THRESHOLD: f32 = 0.5;
+/// A real clip counts as reached when at least this share of its windows is covered.
+pub const CLIP_COVERED_SHARE: f64 = 0.5;
+
+/// Options of the quality figures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QualityOptions {
+    /// Coverage threshold as a fraction of the rig's rest-pose height.
+    pub threshold_rel: f64,
+}
+
+impl Default for QualityOptions {
+    fn default() -> Self {
+        QualityOptions { threshold_rel: DEFAULT_THRESHOLD_REL }
+    }
+}
+
+/// What the figures need of one clip, whatever the paper metrics' mode.
+#[derive(Clone, Debug)]
+pub struct Kinematics {
+    /// Loc-mode positions: root dropped, `(x, y - root_y, z)` from channels 0:3, f64.
+    pub loc: Clip,
+    /// Per frame: root horizontal speed `|(ch 9, ch 11)|` of joint 0.
+    pub root_speed: Vec<f64>,
+    /// Per frame: sum over the joints with contact (ch 12) > 0.5 of their horizontal speed `|(ch 9, ch 11)|`.
+    pub contact_speed: Vec<f64>,
+    /// Per frame: number of joints in contact.
+    pub contacts: Vec<u32>,
+    /// Per frame: true where the frame does not follow the previous one in time (a seam between two real
+    /// clips in the ceiling's pieces); the transition into it is not counted as motion.
+    pub seam: Vec<bool>,
+}
+
+impl Kinematics {
+    /// From `(F, J, 13)` features (f32, row-major).
+    pub fn from_features(f: &[f32], frames: usize, joints: usize) -> Kinematics {
+        let horizontal = |b: usize| ((f[b + 9] as f64).powi(2) + (f[b + 11] as f64).powi(2)).sqrt();
+        let mut root_speed = Vec::with_capacity(frames);
+        let mut contact_speed = Vec::with_capacity(frames);
+        let mut contacts = Vec::with_capacity(frames);
+        for t in 0..frames {
+            root_speed.push(horizontal(t * joints * 13));
+            let (mut s, mut n) = (0.0, 0);
+            for j in 0..joints {
+                let b = (t * joints + j) * 13;
+                if f[b + 12] > CONTACT_THRESHOLD {
+                    s += horizontal(b);
+                    n += 1;
+                }
+            }
+            contact_speed.push(s);
+            contacts.push(n);
+        }
+        Kinematics { loc: Clip::from_features(f, frames, joints, Mode::Loc), root_speed, contact_speed, contacts, seam: vec![false; frames] }
+    }
+
+    fn frames(&self) -> usize {
+        self.loc.frames
+    }
+
+    /// Frames `idx` (any order, repeats allowed) as a new clip; a frame that does not follow its predecessor
+    /// in `self` starts a seam.
+    fn gather(&self, idx: impl Iterator<Item = usize>) -> Kinematics {
+        let w = self.loc.joints * self.loc.dims;
+        let (mut data, mut root_speed, mut contact_speed, mut contacts, mut seam) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut prev: Option<usize> = None;
+        for t in idx {
+            data.extend_from_slice(&self.loc.data[t * w..(t + 1) * w]);
+            root_speed.push(self.root_speed[t]);
+            contact_speed.push(self.contact_speed[t]);
+            contacts.push(self.contacts[t]);
+            seam.push(prev.is_some_and(|p| self.seam[t] || p + 1 != t));
+            prev = Some(t);
+        }
+        let loc = Clip { frames: root_speed.len(), joints: self.loc.joints, dims: self.loc.dims, data };
+        Kinematics { loc, root_speed, contact_speed, contacts, seam }
+    }
+
+    /// Clips end to end, with a seam at the start of each but the first.
+    fn concat(clips: &[&Kinematics]) -> Kinematics {
+        let locs: Vec<&Clip> = clips.iter().map(|k| &k.loc).collect();
+        let seam = clips.iter().enumerate().flat_map(|(i, k)| k.seam.iter().enumerate().map(move |(t, &s)| s || (t == 0 && i > 0))).collect();
+        Kinematics {
+            loc: Clip::concat(&locs),
+            root_speed: clips.iter().flat_map(|k| k.root_speed.iter().copied()).collect(),
+            contact_speed: clips.iter().flat_map(|k| k.contact_speed.iter().copied()).collect(),
+            contacts: clips.iter().flat_map(|k| k.contacts.iter().copied()).collect(),
+            seam,
+        }
+    }
+}
+
+/// Sums over a set of clips, before normalisation.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    /// Σ over clips and transitions t -> t+1 inside a clip (not into a seam) of the mean over non-root
+    /// joints of |Δ loc|.
+    joint: f64,
+    transitions: usize,
+    /// Σ over frames of the root horizontal speed.
+    root: f64,
+    frames: usize,
+    /// Σ over (frame, joint) in contact of the horizontal speed, and their number.
+    skate: f64,
+    contacts: usize,
+    clips: usize,
+}
+
+fn sums(set: &[&Kinematics]) -> Sums {
+    let mut s = Sums { clips: set.len(), ..Default::default() };
+    for k in set {
+        let c = &k.loc;
+        for t in (0..c.frames.saturating_sub(1)).filter(|&t| !k.seam[t + 1]) {
+            let (a, b) = (c.frame(t), c.frame(t + 1));
+            let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
+            s.joint += d / c.joints as f64;
+            s.transitions += 1;
+        }
+        s.root += k.root_speed.iter().sum::<f64>();
+        s.frames += c.frames;
+        s.skate += k.contact_speed.iter().sum::<f64>();
+        s.contacts += k.contacts.iter().map(|&n| n as usize).sum::<usize>();
+    }
+    s
+}
+
+/// The rig's rest-pose height and where it comes from.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RigHeight {
+    /// max - min of the y channel (1) over all joints of the rest pose's features, in the clips' units.
+    pub value: f64,
+    /// The file it was read from (`.../tpos_first_frame.npy`), or `first frame of <GT clip>`.
+    pub source: String,
+}
+
+/// One row of figures (a set of clips compared with the real clips).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Row {
+    /// % of the real clips' windows covered (`null` for the real row).
+    pub coverage_rel: Option<f64>,
+    /// % of the real clips with at least half of their windows covered (`null` for the real row).
+    pub per_clip_coverage: Option<f64>,
+    /// Mean root-relative joint speed, rig heights per frame.
+    pub joint_speed: Option<f64>,
+    /// Mean root horizontal speed (velocity channels), rig heights per frame.
+    pub root_speed: Option<f64>,
+    /// joint_speed / the real clips' joint_speed.
+    pub energy: Option<f64>,
+    /// root_speed / the real clips' root_speed.
+    pub root_speed_ratio: Option<f64>,
+    /// Mean horizontal speed of joints in contact, rig heights per frame (`null`: no joint ever in contact).
+    pub skating: Option<f64>,
+    /// Real windows covered / evaluated, real clips reached / evaluated.
+    pub covered_windows: usize,
+    pub windows: usize,
+    pub covered_clips: usize,
+    pub real_clips: usize,
+    /// This row's clips, frames and (frame, joint) pairs in contact.
+    pub clips: usize,
+    pub frames: usize,
+    pub contacts: usize,
+}
+
+/// The figures of one skeleton.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SkeletonQuality {
+    pub rig_height: RigHeight,
+    pub threshold_rel: f64,
+    /// threshold_rel x rig height, in the clips' units (mean per-joint distance).
+    pub threshold: f64,
+    pub generated: Row,
+    /// The first real frame held, one held clip per generated clip, of its length.
+    pub floor: Row,
+    /// The real clips tiled end to end, cut into clips of the generated lengths.
+    pub ceiling: Row,
+    /// The real clips themselves (the reference of the ratios).
+    pub real: Row,
+}
+
+impl SkeletonQuality {
+    /// `(name, row)` in print order.
+    pub fn rows(&self) -> [(&'static str, &Row); 4] {
+        [("generated", &self.generated), ("floor", &self.floor), ("ceiling", &self.ceiling), ("real", &self.real)]
+    }
+}
+
+/// Coverage of the real windows from `best[i]` = the smallest window-cost sum at start `i` of the real clips
+/// concatenated (windows straddling two real clips are not evaluated).
+fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f64) {
+    let mut o = 0;
+    for r in real {
+        let f = r.frames();
+        let n = (f + 1).saturating_sub(TMIN);
+        let hits = (o..o + n).filter(|&i| best[i] / (TMIN as f64) < threshold).count();
+        row.covered_windows += hits;
+        row.windows += n;
+        row.real_clips += 1;
+        if n > 0 && hits as f64 >= CLIP_COVERED_SHARE * n as f64 {
+            row.covered_clips += 1;
+        }
+        o += f;
+    }
+    row.coverage_rel = Some(100.0 * row.covered_windows as f64 / row.windows.max(1) as f64);
+    row.per_clip_coverage = Some(100.0 * row.covered_clips as f64 / row.real_clips.max(1) as f64);
+}
+
+fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+        _ => None,
+    }
+}
+
+/// Speeds and skating of a set (`s`), normalised by the rig height `h`, with ratios to the real set.
+fn fill_motion(row: &mut Row, s: &Sums, real: &Sums, h: f64) {
+    let per = |x: f64, n: usize| (n > 0).then(|| x / n as f64 / h);
+    row.joint_speed = per(s.joint, s.transitions);
+    row.root_speed = per(s.root, s.frames);
+    row.energy = ratio(row.joint_speed, per(real.joint, real.transitions));
+    row.root_speed_ratio = ratio(row.root_speed, per(real.root, real.frames));
+    row.skating = per(s.skate, s.contacts);
+    row.clips = s.clips;
+    row.frames = s.frames;
+    row.contacts = s.contacts;
+}
+
+/// Element-wise minimum of the best window sums of each candidate clip against the real clips concatenated.
+fn best_of(cands: &[&Kinematics], real_cat: &Clip) -> Vec<f64> {
+    let lt = real_cat.frames;
+    cands
+        .par_iter()
+        .map(|c| metrics::best_target_windows(&metrics::cost_matrix(&c.loc, real_cat), c.frames(), lt, TMIN))
+        .reduce_with(min_elementwise)
+        .unwrap_or_else(|| vec![f64::INFINITY; (lt + 1).saturating_sub(TMIN)])
+}
+
+fn min_elementwise(mut a: Vec<f64>, b: Vec<f64>) -> Vec<f64> {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x = x.min(y);
+    }
+    a
+}
+
+/// The ceiling's clips as `(start, len)` in the real clips concatenated in order: consecutive pieces whose
+/// lengths cycle through the generated clips' lengths; the last piece holds what is left. Every real frame is
+/// in exactly one piece.
+fn ceiling_pieces(total: usize, gen_lengths: &[usize]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut p = 0;
+    while p < total && !gen_lengths.is_empty() {
+        let len = gen_lengths[out.len() % gen_lengths.len()].max(1).min(total - p);
+        out.push((p, len));
+        p += len;
+    }
+    out
+}
+
+/// `best` (as [`best_of`]) for the ceiling's pieces, cheaply: a real window inside one piece is matched by
+/// itself at cost 0 exactly; only the windows across a cut between two pieces are searched, against every
+/// piece window (the frames around each cut against all pieces: O(cuts x 28 x real frames) frame costs instead
+/// of O(real frames²)). Windows across two real clips are left at `+inf` (never evaluated).
+fn ceiling_best(real_cat: &Clip, real: &[&Kinematics], pieces: &[(usize, usize)]) -> Vec<f64> {
+    let lt = real_cat.frames;
+    let mut best = vec![f64::INFINITY; (lt + 1).saturating_sub(TMIN)];
+    for &(p, len) in pieces {
+        for b in best.iter_mut().skip(p).take((len + 1).saturating_sub(TMIN)) {
+            *b = 0.0;
+        }
+    }
+    let mut blocks = Vec::new(); // (first frame, end frame) of the real frames the windows across a cut use
+    let mut o = 0;
+    for r in real {
+        let end = o + r.frames();
+        for &(c, _) in pieces.iter().skip(1).filter(|&&(c, _)| c > o && c < end) {
+            let (lo, hi) = (c.saturating_sub(TMIN - 1).max(o), (c + TMIN - 1).min(end));
+            if hi - lo >= TMIN {
+                blocks.push((lo, hi));
+            }
+        }
+        o = end;
+    }
+    let cands: Vec<Clip> = pieces.iter().map(|&(p, len)| real_cat.slice(p, p + len)).collect();
+    let found: Vec<(usize, Vec<f64>)> = blocks
+        .par_iter()
+        .map(|&(lo, hi)| {
+            let block = real_cat.slice(lo, hi);
+            let b = cands.iter().map(|c| metrics::best_target_windows(&metrics::cost_matrix(c, &block), c.frames, hi - lo, TMIN)).reduce(min_elementwise).unwrap_or_default();
+            (lo, b)
+        })
+        .collect();
+    for (lo, b) in found {
+        for (i, v) in b.into_iter().enumerate() {
+            best[lo + i] = best[lo + i].min(v);
+        }
+    }
+    best
+}
+
+/// The figures of one skeleton. `gen_loc_costs`: the paper's loc-mode cost matrices (generated clip x real
+/// clips concatenated, row-major), reused when the paper metrics ran in loc mode.
+pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: RigHeight, gen_loc_costs: Option<&[Vec<f64>]>, opts: &QualityOptions) -> SkeletonQuality {
+    let h = rig_height.value;
+    let threshold = opts.threshold_rel * h;
+    let real_cat = Kinematics::concat(real);
+    let lt = real_cat.frames();
+    let real_sums = sums(real);
+
+    // generated
+    let mut generated = Row::default();
+    let best = match gen_loc_costs {
+        Some(costs) => costs
+            .par_iter()
+            .zip(gen)
+            .map(|(c, k)| metrics::best_target_windows(c, k.frames(), lt, TMIN))
+            .reduce_with(min_elementwise)
+            .unwrap_or_else(|| vec![f64::INFINITY; (lt + 1).saturating_sub(TMIN)]),
+        None => best_of(gen, &real_cat.loc),
+    };
+    fill_coverage(&mut generated, &best, real, threshold);
+    fill_motion(&mut generated, &sums(gen), &real_sums, h);
+
+    // floor: the first real frame held, zero velocity, its contacts kept. Every held clip is the same
+    // constant pose, so one held clip of TMIN frames gives the same window costs as all of them.
+    let mut floor = Row::default();
+    let first = &real[0];
+    let held = first.gather((0..TMIN).map(|_| 0));
+    fill_coverage(&mut floor, &best_of(&[&held], &real_cat.loc), real, threshold);
+    let gen_frames: usize = gen.iter().map(|k| k.frames()).sum();
+    let floor_sums = Sums {
+        joint: 0.0,
+        transitions: gen.iter().map(|k| k.frames().saturating_sub(1)).sum(),
+        root: 0.0,
+        frames: gen_frames,
+        skate: 0.0,
+        contacts: first.contacts[0] as usize * gen_frames,
+        clips: gen.len(),
+    };
+    fill_motion(&mut floor, &floor_sums, &real_sums, h);
+
+    // ceiling
+    let mut ceiling = Row::default();
+    let ranges = ceiling_pieces(lt, &gen.iter().map(|k| k.frames()).collect::<Vec<_>>());
+    fill_coverage(&mut ceiling, &ceiling_best(&real_cat.loc, real, &ranges), real, threshold);
+    let pieces: Vec<Kinematics> = ranges.iter().map(|&(p, len)| real_cat.gather(p..p + len)).collect();
+    fill_motion(&mut ceiling, &sums(&pieces.iter().collect::<Vec<_>>()), &real_sums, h);
+
+    let mut real_row = Row::default();
+    fill_motion(&mut real_row, &real_sums, &real_sums, h);
+
+    SkeletonQuality { rig_height, threshold_rel: opts.threshold_rel, threshold, generated, floor, ceiling, real: real_row }
+}
+
+/// FINAL: per row, each figure averaged over the skeletons where it is defined; counts summed.
+pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<String, Row> {
+    let mut out = BTreeMap::new();
+    for which in ["generated", "floor", "ceiling", "real"] {
+        let rows: Vec<&Row> = skeletons.values().map(|q| q.rows().into_iter().find(|r| r.0 == which).map(|r| r.1).expect("row")).collect();
+        let mean = |f: fn(&Row) -> Option<f64>| {
+            let v: Vec<f64> = rows.iter().filter_map(|r| f(r)).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let sum = |f: fn(&Row) -> usize| rows.iter().map(|r| f(r)).sum::<usize>();
+        out.insert(
+            which.to_string(),
+            Row {
+                coverage_rel: mean(|r| r.coverage_rel),
+                per_clip_coverage: mean(|r| r.per_clip_coverage),
+                joint_speed: mean(|r| r.joint_speed),
+                root_speed: mean(|r| r.root_speed),
+                energy: mean(|r| r.energy),
+                root_speed_ratio: mean(|r| r.root_speed_ratio),
+                skating: mean(|r| r.skating),
+                covered_windows: sum(|r| r.covered_windows),
+                windows: sum(|r| r.windows),
+                covered_clips: sum(|r| r.covered_clips),
+                real_clips: sum(|r| r.real_clips),
+                clips: sum(|r| r.clips),
+                frames: sum(|r| r.frames),
+                contacts: sum(|r| r.contacts),
+            },
+        );
+    }
+    out
+}
+
+/// The quality table `anytop eval` prints after the paper's.
+pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, fin: &BTreeMap<String, Row>, threshold_rel: f64) -> String {
+    let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
+    let mut s =
+        format!("quality: {TMIN}-frame windows of the real clips, coverage threshold {:.1} % of the rig's rest-pose height; speeds and skating in rig heights per frame\n", 100.0 * threshold_rel);
+    s += &format!(
+        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "root ratio", "joint spd", "root spd", "skating"
+    );
+    let line = |name: &str, which: &str, h: Option<f64>, r: &Row| {
+        format!(
+            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+            name,
+            which,
+            f(h, 4),
+            f(r.coverage_rel, 2),
+            f(r.per_clip_coverage, 1),
+            f(r.energy, 3),
+            f(r.root_speed_ratio, 3),
+            f(r.joint_speed, 5),
+            f(r.root_speed, 5),
+            f(r.skating, 5)
+        )
+    };
+    for name in order {
+        let Some(k) = q.get(name) else { continue };
+        for (i, (which, r)) in k.rows().into_iter().enumerate() {
+            s += &line(if i == 0 { name } else { "" }, which, (i == 0).then_some(k.rig_height.value), r);
+        }
+    }
+    if q.len() > 1 {
+        for (i, which) in ["generated", "floor", "ceiling", "real"].into_iter().enumerate() {
+            s += &line(if i == 0 { "FINAL" } else { "" }, which, None, &fin[which]);
+        }
+    }
+    s
+}

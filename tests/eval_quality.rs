@@ -1,0 +1,347 @@
+//! `eval`'s quality figures (coverage at a rig-relative threshold, per-clip coverage, energy, root-speed
+//! ratio, skating, floor and ceiling rows) on generated data: the real corpus against itself, a held pose,
+//! hand-built clips with known speeds, and bad inputs.
+
+use anytop::eval::quality::QualityOptions;
+use anytop::eval::{evaluate, evaluate_with, metrics::Mode, EvalOptions};
+use ndarray::{s, Array2, Array3};
+use std::path::{Path, PathBuf};
+
+fn opts(gt: &Path, gen: &Path) -> EvalOptions {
+    EvalOptions { gt: gt.into(), gen: gen.into(), skeletons: None, mode: Mode::Loc, seed: 10, repetitions: 10, draws: None }
+}
+
+fn write(dir: &Path, name: &str, a: &Array3<f32>) {
+    std::fs::create_dir_all(dir).unwrap();
+    anytop::io::write_npy(&dir.join(name), a).unwrap();
+}
+
+/// The generated biped as a processed dataset: (dataset dir, its biped clips).
+fn biped_dataset(dir: &Path) -> (PathBuf, Vec<Array3<f32>>) {
+    let bvh = dir.join("bvh");
+    anytop::synth::write_corpus(&bvh).unwrap();
+    let ds = dir.join("ds");
+    anytop::dataset::preprocess(&anytop::dataset::PreprocessOptions::new(vec![bvh], ds.clone())).unwrap();
+    let d = anytop::dataset::Dataset::load(&ds).unwrap();
+    assert_eq!(d.manifest.skeletons[0].name, "biped");
+    (ds, d.motions[0].clone()) // Idle 89, Run 89, Walk 119, WalkTurn 149 frames
+}
+
+fn close(a: f64, b: f64, tol: f64, what: &str) {
+    assert!((a - b).abs() <= tol, "{what}: {a} vs {b}");
+}
+
+#[test]
+fn real_clips_against_themselves_and_a_held_pose() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    let same = tmp.path().join("same");
+    for (k, c) in clips.iter().enumerate() {
+        write(&same, &format!("biped_gen_{k}.npy"), c);
+    }
+    let r = evaluate(&opts(&ds, &same)).unwrap();
+    let q = &r.quality["biped"];
+    assert!(q.rig_height.source.ends_with("tpos_first_frame.npy"), "{}", q.rig_height.source);
+    assert!(q.rig_height.value > 0.5, "rig height {}", q.rig_height.value);
+    close(q.threshold, 0.04 * q.rig_height.value, 1e-12, "threshold");
+    let g = &q.generated;
+    assert_eq!(g.coverage_rel, Some(100.0));
+    assert_eq!(g.per_clip_coverage, Some(100.0));
+    assert_eq!((g.windows, g.real_clips), (clips.iter().map(|c| c.shape()[0] - 14).sum(), 4));
+    close(g.energy.unwrap(), 1.0, 1e-12, "energy");
+    close(g.root_speed_ratio.unwrap(), 1.0, 1e-12, "root-speed ratio");
+    assert!(g.contacts > 0);
+    close(g.skating.unwrap(), q.real.skating.unwrap(), 1e-12, "skating");
+    assert!(g.joint_speed.unwrap() > 0.0 && g.root_speed.unwrap() > 0.0);
+    // the baselines: the held pose has no motion, the tiled real clips all of it
+    assert_eq!((q.floor.energy, q.floor.root_speed_ratio), (Some(0.0), Some(0.0)));
+    assert!(q.floor.coverage_rel.unwrap() < q.ceiling.coverage_rel.unwrap());
+    assert_eq!(q.ceiling.frames, clips.iter().map(|c| c.shape()[0]).sum::<usize>());
+    close(q.ceiling.root_speed_ratio.unwrap(), 1.0, 1e-12, "ceiling root-speed ratio");
+    close(q.ceiling.energy.unwrap(), 1.0, 0.05, "ceiling energy");
+    assert!(q.ceiling.coverage_rel.unwrap() > 80.0);
+    // the paper's metrics are untouched by the new figures
+    assert!((r.metrics["biped"]["coverage"].mean - 100.0).abs() < 1e-9);
+    // the tables and the JSON
+    let t = anytop::eval::format_quality_table(&r);
+    for w in ["generated", "floor", "ceiling", "real", "cov@rel %", "4.0 %"] {
+        assert!(t.contains(w), "{w} missing from\n{t}");
+    }
+    let j = anytop::eval::to_json(&r);
+    assert_eq!(j["quality"]["threshold_rel"], 0.04);
+    assert_eq!(j["quality"]["skeletons"]["biped"]["generated"]["coverage_rel"], 100.0);
+    assert!(j["quality"]["skeletons"]["biped"]["real"]["coverage_rel"].is_null());
+    assert!(j["quality"]["FINAL"]["floor"]["energy"].is_number());
+    assert!(j["biped"]["coverage"]["mean"].is_number(), "the official layout is kept");
+
+    // a held pose: the first real frame for 120 frames, no velocity
+    let first = &clips[0];
+    let held = Array3::from_shape_fn((120, first.shape()[1], 13), |(_, j, c)| if (9..12).contains(&c) { 0.0 } else { first[[0, j, c]] });
+    let still = tmp.path().join("still");
+    for k in 0..4 {
+        write(&still, &format!("biped_{k}.npy"), &held);
+    }
+    let r = evaluate(&opts(&ds, &still)).unwrap();
+    let q = &r.quality["biped"];
+    assert_eq!((q.generated.energy, q.generated.root_speed_ratio), (Some(0.0), Some(0.0)));
+    assert_eq!(q.generated.coverage_rel, q.floor.coverage_rel, "a held first frame is the floor");
+    assert_eq!(q.generated.per_clip_coverage, q.floor.per_clip_coverage);
+    assert!(q.generated.coverage_rel.unwrap() < 100.0);
+    // a stricter threshold covers less, a looser one at least as much
+    let strict = evaluate_with(&opts(&ds, &still), &QualityOptions { threshold_rel: 0.01 }).unwrap();
+    let loose = evaluate_with(&opts(&ds, &still), &QualityOptions { threshold_rel: 0.2 }).unwrap();
+    let cov = |r: &anytop::eval::EvalReport| r.quality["biped"].generated.coverage_rel.unwrap();
+    assert!(cov(&strict) <= cov(&r) && cov(&r) <= cov(&loose), "{} {} {}", cov(&strict), cov(&r), cov(&loose));
+    assert!(cov(&strict) < cov(&loose));
+}
+
+#[test]
+fn the_ceiling_row_equals_the_tiled_real_clips_given_as_generated_clips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    // the real clips end to end, cut into 120-frame pieces (the last one shorter), written as generated clips
+    let tiled = ndarray::concatenate(ndarray::Axis(0), &clips.iter().map(|c| c.view()).collect::<Vec<_>>()).unwrap();
+    let gen = tmp.path().join("tiled");
+    let total = tiled.shape()[0];
+    for (k, p) in (0..total).step_by(120).enumerate() {
+        write(&gen, &format!("biped_{k:02}.npy"), &tiled.slice(s![p..(p + 120).min(total), .., ..]).to_owned());
+    }
+    assert!(total % 120 >= 30, "the last piece must be long enough to be a generated clip");
+    for rel in [0.002, 0.01, 0.04] {
+        let r = evaluate_with(&opts(&ds, &gen), &QualityOptions { threshold_rel: rel }).unwrap();
+        let q = &r.quality["biped"];
+        assert_eq!(q.ceiling.clips, q.generated.clips);
+        assert_eq!(q.ceiling.frames, q.generated.frames);
+        assert_eq!((q.ceiling.covered_windows, q.ceiling.windows), (q.generated.covered_windows, q.generated.windows), "threshold {rel}");
+        assert_eq!(q.ceiling.covered_clips, q.generated.covered_clips);
+        close(q.ceiling.root_speed_ratio.unwrap(), q.generated.root_speed_ratio.unwrap(), 1e-12, "root-speed ratio");
+        close(q.ceiling.skating.unwrap(), q.generated.skating.unwrap(), 1e-12, "skating");
+        // the generated files carry the jumps between real clips, the ceiling does not count them as motion
+        assert!(q.generated.energy.unwrap() > q.ceiling.energy.unwrap());
+        if rel == 0.002 {
+            // windows across the cuts at 120, 240, 360 are only covered where similar motion exists elsewhere
+            assert!(q.ceiling.coverage_rel.unwrap() < 100.0, "{:?}", q.ceiling.coverage_rel);
+        }
+    }
+}
+
+/// A 3-joint rig (root, two joints) as `(F, 3, 13)` features: `pos(t, j)` gives non-root positions (x, y, z)
+/// (y absolute, root at height 1), `vel(t, j)` the velocity channels, `contact(t, j)` the contact channel.
+fn rig_clip(frames: usize, pos: impl Fn(usize, usize) -> [f32; 3], vel: impl Fn(usize, usize) -> [f32; 3], contact: impl Fn(usize, usize) -> f32) -> Array3<f32> {
+    let mut a = Array3::<f32>::zeros((frames, 3, 13));
+    for t in 0..frames {
+        a[[t, 0, 1]] = 1.0;
+        for j in 0..3 {
+            if j > 0 {
+                let p = pos(t, j);
+                for c in 0..3 {
+                    a[[t, j, c]] = p[c];
+                }
+            }
+            let v = vel(t, j);
+            for c in 0..3 {
+                a[[t, j, 9 + c]] = v[c];
+            }
+            a[[t, j, 12]] = contact(t, j);
+        }
+        // identity 6D rotations
+        for j in 0..3 {
+            a[[t, j, 3]] = 1.0;
+            a[[t, j, 7]] = 1.0;
+        }
+    }
+    a
+}
+
+/// The reference's per-skeleton layout: `<dir>/rig/motions/*.npy` beside `<dir>/rig/tpos_first_frame.npy`,
+/// a rest pose 2 units high (y from 0 to 2).
+fn rig_folder(dir: &Path) -> PathBuf {
+    let root = dir.join("rig");
+    let motions = root.join("motions");
+    std::fs::create_dir_all(&motions).unwrap();
+    let mut tpos = Array2::<f32>::zeros((3, 13));
+    tpos[[0, 1]] = 1.0;
+    tpos[[1, 1]] = 2.0;
+    tpos[[2, 1]] = 0.0;
+    anytop::io::write_npy(&root.join("tpos_first_frame.npy"), &tpos).unwrap();
+    motions
+}
+
+#[test]
+fn known_speeds_and_a_sliding_foot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let gt = rig_folder(tmp.path());
+    // real: joint 1 moves 0.01 per frame along x, joint 2 stands; root velocity (0.3, 0.4) horizontal; joint 2
+    // in contact the whole clip with a horizontal drift of 0.1 per frame; joint 1's velocity is ignored (no
+    // contact)
+    let real = rig_clip(
+        60,
+        |t, j| if j == 1 { [0.01 * t as f32, 1.5, 0.0] } else { [0.2, 0.0, 0.0] },
+        |_, j| match j {
+            0 => [0.3, 0.0, 0.4],
+            1 => [5.0, 0.0, 5.0],
+            _ => [0.06, 0.5, 0.08],
+        },
+        |_, j| if j == 2 { 1.0 } else { 0.0 },
+    );
+    write(&gt, "rig_real_1.npy", &real);
+    // generated: twice the joint speed and root speed; the foot slides at 0.5 per frame for half the clip and
+    // is lifted (contact 0) while moving fast for the other half
+    let gen_clip = rig_clip(
+        60,
+        |t, j| if j == 1 { [0.02 * t as f32, 1.5, 0.0] } else { [0.2, 0.0, 0.0] },
+        |t, j| match j {
+            0 => [0.6, 0.0, 0.8],
+            1 => [9.0, 0.0, 0.0],
+            _ if t < 30 => [0.3, 0.0, 0.4],
+            _ => [3.0, 0.0, 4.0],
+        },
+        |t, j| if j == 2 && t < 30 { 0.9 } else { 0.2 },
+    );
+    let gen = tmp.path().join("gen");
+    write(&gen, "rig_sample00.npy", &gen_clip);
+    let r = evaluate(&opts(&gt, &gen)).unwrap();
+    let q = &r.quality["rig"];
+    assert!(q.rig_height.source.ends_with("tpos_first_frame.npy"), "{}", q.rig_height.source);
+    close(q.rig_height.value, 2.0, 0.0, "rig height");
+    // joint speed: mean over the two non-root joints, in rig heights per frame
+    close(q.real.joint_speed.unwrap(), 0.01 / 2.0 / 2.0, 1e-7, "real joint speed");
+    close(q.generated.joint_speed.unwrap(), 0.02 / 2.0 / 2.0, 1e-7, "generated joint speed");
+    close(q.generated.energy.unwrap(), 2.0, 1e-5, "energy");
+    close(q.real.root_speed.unwrap(), 0.5 / 2.0, 1e-7, "real root speed");
+    close(q.generated.root_speed_ratio.unwrap(), 2.0, 1e-6, "root-speed ratio");
+    // skating: |(0.06, 0.08)| = 0.1 and |(0.3, 0.4)| = 0.5 units per frame, over a rig height of 2
+    close(q.real.skating.unwrap(), 0.05, 1e-7, "real skating");
+    close(q.generated.skating.unwrap(), 0.25, 1e-7, "generated skating");
+    assert_eq!((q.real.contacts, q.generated.contacts), (60, 30));
+    // the floor holds joint 2 in contact without moving
+    assert_eq!(q.floor.skating, Some(0.0));
+    assert_eq!(q.floor.contacts, 60);
+    // the ceiling is the real clip itself
+    close(q.ceiling.skating.unwrap(), 0.05, 1e-7, "ceiling skating");
+    close(q.ceiling.energy.unwrap(), 1.0, 1e-12, "ceiling energy");
+    assert_eq!(q.ceiling.coverage_rel, Some(100.0));
+
+    // no joint ever in contact: skating is undefined, not zero
+    let gen2 = tmp.path().join("gen2");
+    write(&gen2, "rig_sample00.npy", &rig_clip(60, |t, _| [0.0, 1.0 + 0.01 * t as f32, 0.0], |_, _| [0.0; 3], |_, _| 0.0));
+    let r = evaluate(&opts(&gt, &gen2)).unwrap();
+    assert_eq!(r.quality["rig"].generated.skating, None);
+    assert_eq!(r.quality["rig"].generated.root_speed_ratio, Some(0.0));
+    assert!(anytop::eval::to_json(&r)["quality"]["skeletons"]["rig"]["generated"]["skating"].is_null());
+}
+
+/// A 3-joint pose sequence moving in the horizontal plane, lifted by `lift`: two such sequences are at least
+/// `|lift difference|` apart at every joint, exactly that where they are aligned.
+fn wander(frames: usize, phase: f32, lift: f32) -> Array3<f32> {
+    rig_clip(
+        frames,
+        move |t, j| {
+            let u = t as f32 * 0.3 + phase;
+            [(u + j as f32).sin() * 0.5, 1.0 + lift, (u * 1.3 + j as f32).sin() * 0.4]
+        },
+        |_, _| [0.0; 3],
+        |_, _| 0.0,
+    )
+}
+
+#[test]
+fn coverage_threshold_is_relative_to_the_rig_height_and_windows_never_straddle_generated_clips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let gt = rig_folder(tmp.path());
+    let real = wander(40, 0.0, 0.0);
+    write(&gt, "rig_a_1.npy", &real);
+    // every generated joint 0.1 units higher: mean per-joint distance 0.1 = 5 % of the 2-unit rig
+    let gen = tmp.path().join("gen");
+    write(&gen, "rig_sample00.npy", &wander(40, 0.0, 0.1));
+    let cov = |rel: f64| evaluate_with(&opts(&gt, &gen), &QualityOptions { threshold_rel: rel }).unwrap().quality["rig"].generated.coverage_rel.unwrap();
+    assert_eq!(cov(0.051), 100.0);
+    assert_eq!(cov(0.049), 0.0);
+
+    // a real clip that is A then B, B far away; the generated clips are A and B separately: the real windows
+    // across the A|B junction (starts 16..=29) find no generated window (they would if generated windows could
+    // straddle the two generated clips)
+    let tmp2 = tempfile::tempdir().unwrap();
+    let gt2 = rig_folder(tmp2.path());
+    let (a, b) = (wander(30, 0.0, 0.0), wander(30, 2.0, 10.0));
+    let ab = ndarray::concatenate(ndarray::Axis(0), &[a.view(), b.view()]).unwrap();
+    write(&gt2, "rig_ab_1.npy", &ab);
+    let gen2 = tmp2.path().join("gen");
+    write(&gen2, "rig_sample00.npy", &a);
+    write(&gen2, "rig_sample01.npy", &b);
+    let r = evaluate(&opts(&gt2, &gen2)).unwrap();
+    let g = &r.quality["rig"].generated;
+    assert_eq!((g.covered_windows, g.windows), (32, 46));
+    assert_eq!((g.covered_clips, g.real_clips), (1, 1));
+    // the ceiling cuts the real clip into pieces of the generated lengths (30 + 30): the same windows are lost
+    let c = &r.quality["rig"].ceiling;
+    assert_eq!((c.covered_windows, c.windows, c.clips), (32, 46, 2));
+    // the same in rot mode (the figures always use positions)
+    let mut o = opts(&gt2, &gen2);
+    o.mode = Mode::Rot;
+    let rr = evaluate(&o).unwrap();
+    assert_eq!(rr.quality["rig"], r.quality["rig"]);
+}
+
+#[test]
+fn best_target_windows_matches_brute_force() {
+    use anytop::eval::metrics::best_target_windows;
+    let (l, lt, w) = (23, 31, 5);
+    let mut x = 12345u64;
+    let c: Vec<f64> = (0..l * lt)
+        .map(|_| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        })
+        .collect();
+    let best = best_target_windows(&c, l, lt, w);
+    assert_eq!(best.len(), lt - w + 1);
+    for (i, b) in best.iter().enumerate() {
+        let brute = (0..=l - w).map(|k| (0..w).map(|s| c[(k + s) * lt + i + s]).sum::<f64>()).fold(f64::INFINITY, f64::min);
+        assert!((b - brute).abs() < 1e-12, "start {i}: {b} vs {brute}");
+    }
+    // a source shorter than the window matches nothing
+    assert!(best_target_windows(&c[..3 * lt], 3, lt, w).iter().all(|v| v.is_infinite()));
+}
+
+#[test]
+fn rig_height_sources_and_bad_inputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    let gen = tmp.path().join("gen");
+    write(&gen, "biped_0.npy", &clips[2]);
+    // a bad relative threshold
+    for bad in [0.0, -0.1, f64::NAN, f64::INFINITY] {
+        let e = evaluate_with(&opts(&ds, &gen), &QualityOptions { threshold_rel: bad }).err().unwrap().to_string();
+        assert!(e.contains("relative coverage threshold"), "{e}");
+    }
+    // a dataset whose rest pose does not fit its clips: the file is named
+    let m = anytop::dataset::Manifest::read(&ds).unwrap();
+    let tpos = ds.join(&m.skeletons[0].dir).join("tpos_first_frame.npy");
+    let good = std::fs::read(&tpos).unwrap();
+    anytop::io::write_npy(&tpos, &Array2::<f32>::zeros((3, 13))).unwrap();
+    let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
+    assert!(e.contains("tpos_first_frame.npy") && e.contains(&format!("expected ({}, 13)", clips[0].shape()[1])), "{e}");
+    // flat rest pose
+    let j = clips[0].shape()[1];
+    anytop::io::write_npy(&tpos, &Array2::<f32>::zeros((j, 13))).unwrap();
+    let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
+    assert!(e.contains("tpos_first_frame.npy") && e.contains("zero height"), "{e}");
+    std::fs::write(&tpos, good).unwrap();
+    // a plain folder of clips without a rest pose: a warning, and the first real frame's height
+    let flat = tmp.path().join("flat");
+    write(&flat, "biped_a.npy", &clips[0]);
+    write(&flat, "biped_b.npy", &clips[2]);
+    let r = evaluate(&opts(&flat, &gen)).unwrap();
+    assert!(r.warnings.iter().any(|w| w.contains("tpos_first_frame.npy") && w.contains("first frame of biped_a.npy")), "{:?}", r.warnings);
+    assert!(r.quality["biped"].rig_height.source.starts_with("first frame of"));
+    assert!(r.quality["biped"].rig_height.value > 0.5);
+    // a guessed rest pose beside the folder that does not fit: a warning, not an error
+    anytop::io::write_npy(&tmp.path().join("tpos_first_frame.npy"), &Array2::<f32>::zeros((2, 13))).unwrap();
+    let r = evaluate(&opts(&flat, &gen)).unwrap();
+    assert!(r.warnings.iter().any(|w| w.contains("tpos_first_frame.npy") && w.contains("first ground-truth frame")), "{:?}", r.warnings);
+    // the paper metrics' checks still come first and still name the file
+    write(&gen, "biped_0.npy", &clips[2].slice(s![.., ..10, ..]).to_owned());
+    let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
+    assert!(e.contains("biped_0.npy") && e.contains("10 joints"), "{e}");
+}
