@@ -312,25 +312,40 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
             files[ri].display()
         ));
     }
-    // face joints
-    let face: FaceJoints = if let Some(fj) = opts.face_joints.as_ref().or(recipe.face_joints.as_ref()) {
+    let source_fps = first.fps;
+    let fps = opts.fps.unwrap_or(source_fps);
+    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-3 * fps { a.resample(src, fps) } else { a.clone() };
+    let rest_raw = resample(&loaded[ri].anim, loaded[ri].fps);
+    let p0 = rest_raw.slice(0, 1).global_positions();
+    // face joints: given (flag, recipe), else found by name, mirrored names or the rest pose's symmetry
+    let given_face = opts.face_joints.as_ref().or(recipe.face_joints.as_ref());
+    let face: FaceJoints = if let Some(fj) = given_face {
         let mut out = [0; 4];
         for (k, n) in fj.iter().enumerate() {
             out[k] = joint_index(&names, n, "face", &files[ri])?;
         }
         out
     } else {
-        skeleton::detect_face_joints(&names, &parents).ok_or_else(|| {
+        let found = skeleton::find_face_joints(&names, &parents, &p0, &rest_raw.positions[..nj]).map_err(|why| {
             Error::file(
                 &files[ri],
                 format!(
-                    "skeleton '{}': cannot detect the face joints (right/left hip or thigh, right/left shoulder or front leg) by name; \
+                    "skeleton '{}': cannot detect the face joints (right hip, left hip, right shoulder, left shoulder): {why}; \
                      pass --face-joints RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER or add a recipe entry",
                     input.name
                 ),
             )
-        })?
+        })?;
+        if found.rule != skeleton::FaceRule::Names {
+            warnings.push(format!("{}: face joints {:?} found by {}", input.name, found.joints.map(|j| &names[j]), found.rule.as_str()));
+        }
+        if let Some(note) = &found.note {
+            warnings.push(format!("{}: {note}", input.name));
+        }
+        found.joints
     };
+    // foot joints: given (recipe), else by name; with automatic face joints also the limb ends on the ground.
+    // Rigs with given face joints keep the reference's name rule alone (the reference-parity datasets).
     let foot: Vec<usize> = match &recipe.foot_joints {
         Some(list) => {
             let mut roots = Vec::new();
@@ -342,16 +357,22 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
             all.dedup();
             all
         }
-        None => skeleton::foot_joints(&names, &parents),
+        None if given_face.is_some() => skeleton::foot_joints(&names, &parents),
+        None => {
+            let (found, rule) = skeleton::find_foot_joints(&names, &parents, &p0, &rest_raw.positions[..nj]);
+            if rule == skeleton::FootRule::Ground {
+                warnings.push(format!(
+                    "{}: no foot joints by name; using the limb ends on the ground (rest or bind pose): {:?}",
+                    input.name,
+                    found.iter().map(|&j| &names[j]).collect::<Vec<_>>()
+                ));
+            }
+            found
+        }
     };
     if foot.is_empty() {
-        warnings.push(format!("{}: no foot joints (names with toe/foot/phalanx/hoof/ashi): foot contact is always 0", input.name));
+        warnings.push(format!("{}: no foot joints (names with toe/foot/phalanx/hoof/ashi, or limb ends on the ground): foot contact is always 0", input.name));
     }
-    let source_fps = first.fps;
-    let fps = opts.fps.unwrap_or(source_fps);
-    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-3 * fps { a.resample(src, fps) } else { a.clone() };
-    let rest_raw = resample(&loaded[ri].anim, loaded[ri].fps);
-    let p0 = rest_raw.slice(0, 1).global_positions();
     let across = crate::math::add(crate::math::sub(p0[face[0]], p0[face[1]]), crate::math::sub(p0[face[2]], p0[face[3]]));
     let fwd = crate::math::cross([0.0, 1.0, 0.0], across);
     if crate::math::norm(fwd) < 1e-9 {

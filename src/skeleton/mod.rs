@@ -1,12 +1,14 @@
 //! The skeleton: joint names, parents and rest offsets, and everything derived from the hierarchy alone —
 //! validation (single root, acyclic), depth-first order, joint relations and graph distances (the
-//! topology conditions of the model, `anytop-reference.md` §2.6), kinematic chains (§2.7), foot joints,
-//! face-joint detection and joint-name cleanup (§3.8).
+//! topology conditions of the model, `anytop-reference.md` §2.6), kinematic chains (§2.7), joint-name cleanup
+//! (§3.8), and the foot and face joints of any rig (by name, by mirrored names, or from the rest pose).
 
 mod names;
+mod symmetry;
 mod topology;
 
-pub use names::{clean_joint_name, detect_face_joints, foot_joints};
+pub use names::{clean_joint_name, detect_face_joints, foot_joints, mirrored_name_pairs};
+pub use symmetry::{find_face_joints, find_foot_joints, FaceRule, FootRule, FoundFace};
 pub use topology::{graph_distances, joint_relations, kinematic_chains, ChainPolicy, Relation};
 
 use crate::error::{Error, Result};

@@ -1,6 +1,6 @@
 //! Joint names: the reference's cleanup into readable text (for the joint-name encoder), foot joints by name,
-//! and detection of the four face joints (right hip, left hip, right shoulder, left shoulder) that define
-//! a character's facing direction.
+//! detection of the four face joints (right hip, left hip, right shoulder, left shoulder) that define a
+//! character's facing direction by name, and joint pairs whose names differ only by a left/right marker.
 
 use super::children_of;
 
@@ -89,40 +89,80 @@ pub fn foot_joints(names: &[String], parents: &[i64]) -> Vec<usize> {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-enum Side {
+pub(crate) enum Side {
     Right,
     Left,
 }
 
-/// Lower-case words of a joint name (split on separators, case changes and digits), without rig prefixes.
-fn words(name: &str) -> Vec<String> {
-    let base = name.rsplit(':').next().unwrap_or(name); // `mixamorig:LeftArm`
+/// Lower-case tokens of a joint name, without a `namespace:` prefix (`mixamorig:LeftArm`): letter runs split at
+/// separators, digits and case changes (`FrontLKnee` → `front l knee`, `HeadTop_End` → `head top end`), digit
+/// runs as tokens of their own (`Leg_L_11` → `leg l 11`), and a glued `left`/`right` split off a longer
+/// lower-case word (`leftarm` → `left arm`).
+pub(crate) fn tokens(name: &str) -> Vec<String> {
+    let base = name.rsplit(':').next().unwrap_or(name);
+    let chars: Vec<char> = base.chars().collect();
     let mut out = Vec::new();
     let mut cur = String::new();
-    let mut prev_lower = false;
-    for c in base.chars() {
-        if !c.is_ascii_alphabetic() {
-            if !cur.is_empty() {
-                out.push(std::mem::take(&mut cur));
-            }
-            prev_lower = false;
+    let flush = |cur: &mut String, out: &mut Vec<String>| {
+        if !cur.is_empty() {
+            out.push(std::mem::take(cur));
+        }
+    };
+    for (i, &c) in chars.iter().enumerate() {
+        let digit = c.is_ascii_digit();
+        if !(c.is_ascii_alphabetic() || digit) {
+            flush(&mut cur, &mut out);
             continue;
         }
-        if c.is_ascii_uppercase() && prev_lower && !cur.is_empty() {
-            out.push(std::mem::take(&mut cur));
+        if let Some(&prev) = i.checked_sub(1).and_then(|k| chars.get(k)) {
+            let next_lower = chars.get(i + 1).is_some_and(|n| n.is_ascii_lowercase());
+            let boundary =
+                prev.is_ascii_digit() != digit || (c.is_ascii_uppercase() && (prev.is_ascii_lowercase() || (prev.is_ascii_uppercase() && next_lower)));
+            if boundary {
+                flush(&mut cur, &mut out);
+            }
         }
-        prev_lower = c.is_ascii_lowercase();
         cur.push(c.to_ascii_lowercase());
     }
-    if !cur.is_empty() {
-        out.push(cur);
+    flush(&mut cur, &mut out);
+    let mut split = Vec::with_capacity(out.len());
+    for t in out {
+        let glued = ["left", "right"].iter().find_map(|s| {
+            if t.len() > s.len() + 1 && t.starts_with(s) {
+                Some((s.to_string(), t[s.len()..].to_string()))
+            } else if t.len() > s.len() + 1 && t.ends_with(s) {
+                Some((t[..t.len() - s.len()].to_string(), s.to_string()))
+            } else {
+                None
+            }
+        });
+        match glued {
+            Some((a, b)) => {
+                split.push(a);
+                split.push(b);
+            }
+            None => split.push(t),
+        }
     }
-    out
+    split
+}
+
+/// Lower-case words of a joint name: its [`tokens`] without the digit runs.
+fn words(name: &str) -> Vec<String> {
+    tokens(name).into_iter().filter(|t| !t.starts_with(|c: char| c.is_ascii_digit())).collect()
+}
+
+pub(crate) fn side_token(w: &str) -> Option<Side> {
+    match w {
+        "r" | "right" | "rt" => Some(Side::Right),
+        "l" | "left" | "lt" => Some(Side::Left),
+        _ => None,
+    }
 }
 
 fn side_of(words: &[String]) -> Option<Side> {
-    let r = words.iter().any(|w| w == "r" || w == "right" || w == "rt");
-    let l = words.iter().any(|w| w == "l" || w == "left" || w == "lt");
+    let r = words.iter().any(|w| side_token(w) == Some(Side::Right));
+    let l = words.iter().any(|w| side_token(w) == Some(Side::Left));
     match (r, l) {
         (true, false) => Some(Side::Right),
         (false, true) => Some(Side::Left),
@@ -223,6 +263,7 @@ fn best_pair(names: &[String], parents: &[i64], rank: fn(&[String]) -> Option<u8
 /// leg; shoulders: upper arm / shoulder / front leg / humerus / clavicle / wing, each with a right/left
 /// marker (`R`, `Right`, `.R`, `_r`, ...). If only one pair is found (a bird without legs, a snake with
 /// arms...), it is used for both, which gives the same facing direction. `None` when nothing matches.
+/// This is rule 1 of [`find_face_joints`](super::find_face_joints), which preprocessing uses.
 pub fn detect_face_joints(names: &[String], parents: &[i64]) -> Option<[usize; 4]> {
     let hips = best_pair(names, parents, hip_rank);
     let shoulders = best_pair(names, parents, shoulder_rank);
@@ -231,6 +272,97 @@ pub fn detect_face_joints(names: &[String], parents: &[i64]) -> Option<[usize; 4
         (Some(h), None) => Some([h.0, h.1, h.0, h.1]),
         (None, Some(s)) => Some([s.0, s.1, s.0, s.1]),
         (None, None) => None,
+    }
+}
+
+/// Joint pairs whose names differ only by a left/right marker, `(right, left)`, in joint order of the right one:
+/// the same [`tokens`] with one side token swapped in any position (`FrontLKnee`/`FrontRKnee`,
+/// `Bip01_L_Thigh`, `LeftUpLeg`, `upper_arm.L`, `mixamorig:LeftUpLeg`, `Leg_L_11`), or, for names the tokens
+/// do not split (four characters or more), the same name but one `l`/`r` at its start or end or beside a
+/// separator (`lthigh`/`rthigh`).
+pub fn mirrored_name_pairs(names: &[String]) -> Vec<(usize, usize)> {
+    use std::collections::BTreeMap;
+    let mut by_key: BTreeMap<String, (Vec<usize>, Vec<usize>)> = BTreeMap::new();
+    for (j, n) in names.iter().enumerate() {
+        let t = tokens(n);
+        let sides: Vec<Side> = t.iter().filter_map(|w| side_token(w)).collect();
+        let Some(&side) = sides.first() else { continue };
+        if sides.iter().any(|&s| s != side) {
+            continue;
+        }
+        let key: Vec<&str> = t.iter().map(|w| if side_token(w).is_some() { "*" } else { w.as_str() }).collect();
+        let e = by_key.entry(key.join(" ")).or_default();
+        if side == Side::Right {
+            e.0.push(j);
+        } else {
+            e.1.push(j);
+        }
+    }
+    let mut paired = vec![false; names.len()];
+    let mut out = Vec::new();
+    for (r, l) in by_key.values() {
+        for (&a, &b) in r.iter().zip(l) {
+            paired[a] = true;
+            paired[b] = true;
+            out.push((a, b));
+        }
+    }
+    // glued single letters: `lthigh` / `rthigh`
+    let base = |n: &str| n.rsplit(':').next().unwrap_or(n).chars().collect::<Vec<char>>();
+    let bases: Vec<Vec<char>> = names.iter().map(|n| base(n)).collect();
+    for a in 0..names.len() {
+        for b in 0..names.len() {
+            if paired[a] || paired[b] || a == b || bases[a].len() != bases[b].len() || bases[a].len() < 4 {
+                continue;
+            }
+            let diff: Vec<usize> = (0..bases[a].len()).filter(|&i| bases[a][i] != bases[b][i]).collect();
+            let &[i] = diff.as_slice() else { continue };
+            let (x, y) = (bases[a][i], bases[b][i]);
+            let same_case = x.is_ascii_uppercase() == y.is_ascii_uppercase();
+            if !(same_case && x.eq_ignore_ascii_case(&'r') && y.eq_ignore_ascii_case(&'l')) {
+                continue;
+            }
+            let edge = |k: Option<usize>| k.and_then(|k| bases[a].get(k)).is_none_or(|c| !c.is_ascii_alphanumeric());
+            if edge(i.checked_sub(1)) || edge(Some(i + 1)) {
+                paired[a] = true;
+                paired[b] = true;
+                out.push((a, b));
+            }
+        }
+    }
+    out.sort_unstable();
+    out
+}
+
+/// Where a limb sits along the body by its name: `1` front (`front`, `fore`, arm, shoulder, wing, ...), `-1`
+/// back (`back`, `hind`, `rear`, thigh, hip, ...), `0` unknown. Position words beat limb words, so that
+/// `BackShoulder` (the Quaternius hind hip) is a back limb.
+pub(crate) fn limb_hint(name: &str) -> i8 {
+    let w = words(name);
+    let any = |keys: &[&str]| w.iter().any(|x| keys.contains(&x.as_str()));
+    if any(&["front", "fore", "frontal", "anterior"]) {
+        1
+    } else if any(&["back", "hind", "rear", "posterior"]) {
+        -1
+    } else if any(&["arm", "upperarm", "forearm", "shoulder", "clavicle", "collar", "humerus", "wing", "hand", "elbow", "finger", "foreleg", "pectoral"]) {
+        1
+    } else if any(&["thigh", "hip", "upleg", "femur", "pelvis", "hindleg"]) {
+        -1
+    } else {
+        0
+    }
+}
+
+/// `1` for a joint named like a head end (head, neck, jaw, skull, beak, ...), `-1` like a tail, else `0`.
+pub(crate) fn head_tail_hint(name: &str) -> i8 {
+    let w = words(name);
+    let any = |keys: &[&str]| w.iter().any(|x| keys.contains(&x.as_str()));
+    if any(&["head", "neck", "jaw", "skull", "beak", "snout", "muzzle", "nose", "mouth", "face", "eye", "horn", "trunk", "kubi", "atama", "ago"]) {
+        1
+    } else if any(&["tail", "tai", "sippo", "tailtip"]) {
+        -1
+    } else {
+        0
     }
 }
 
@@ -259,5 +391,49 @@ mod tests {
         let bird = s(&["Body", "Humerus_R", "Humerus_L"]);
         assert_eq!(detect_face_joints(&bird, &[-1, 0, 0]), Some([1, 2, 1, 2]));
         assert_eq!(detect_face_joints(&s(&["Root", "A", "B"]), &[-1, 0, 1]), None);
+    }
+
+    #[test]
+    fn tokens_split_sides_anywhere() {
+        assert_eq!(tokens("FrontLKnee"), ["front", "l", "knee"]);
+        assert_eq!(tokens("mixamorig:LeftUpLeg"), ["left", "up", "leg"]);
+        assert_eq!(tokens("DEF_BN_Leg_L_11"), ["def", "bn", "leg", "l", "11"]);
+        assert_eq!(tokens("upper_arm.L"), ["upper", "arm", "l"]);
+        assert_eq!(tokens("LHipJoint"), ["l", "hip", "joint"]);
+        assert_eq!(tokens("HeadTop_End"), ["head", "top", "end"]);
+        assert_eq!(tokens("FFB.R"), ["ffb", "r"]);
+        assert_eq!(tokens("rightarm"), ["right", "arm"]);
+    }
+
+    #[test]
+    fn mirrored_names_in_any_position() {
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let names = s(&[
+            "Root",
+            "FrontLKnee",
+            "FrontRKnee",
+            "Bip01_L_Thigh",
+            "Bip01_R_Thigh",
+            "upper_arm.L",
+            "upper_arm.R",
+            "mixamorig:LeftUpLeg",
+            "mixamorig:RightUpLeg",
+            "toe_l",
+            "toe_r",
+            "lthigh",
+            "rthigh",
+            "Leg_L_11",
+            "Leg_R_11",
+            "Leg_L_12",
+            "Leg_R_12",
+            "Tail",
+            "Ear",
+            "Eal",
+        ]);
+        assert_eq!(
+            mirrored_name_pairs(&names),
+            vec![(2, 1), (4, 3), (6, 5), (8, 7), (10, 9), (12, 11), (14, 13), (16, 15)],
+            "(right, left); Ear / Eal is too short to tell"
+        );
     }
 }
