@@ -145,6 +145,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             original_units: skeleton != "biped",
             progress: false,
             device: Device::Cpu,
+            clean_feet: true,
         };
         let rep = anytop::sample::sample(&so).unwrap();
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();

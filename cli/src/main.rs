@@ -32,7 +32,7 @@ enum Command {
     Inpaint(InpaintArgs),
     /// Skinned glTF/GLB files -> one BVH per animation clip (<rig>__<clip>.bvh).
     Import(ImportArgs),
-    /// Draw a BVH or a feature clip as an animated stick-figure GIF.
+    /// Draw a BVH or a feature clip as an animated stick-figure GIF (several side by side with --compare).
     Render(RenderArgs),
     /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
     Eval(EvalArgs),
@@ -128,7 +128,8 @@ struct SampleArgs {
     /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// A skeleton of the checkpoint (by name) or a BVH file of any rig.
+    /// A skeleton of the checkpoint (by name), or a BVH or glTF / GLB file of any rig (a glTF rig also gets
+    /// <stem>_animated.glb: its file with the clip added as an animation).
     #[arg(long)]
     skeleton: String,
     /// Frames per sample.
@@ -157,6 +158,13 @@ struct SampleArgs {
     /// Also write <stem>_on_rig.bvh: the clip on the given BVH rig's own header, units and facing.
     #[arg(long)]
     original_units: bool,
+    /// Pin the feet where the generated contact channel marks them planted (IK on the legs, short blends),
+    /// before writing (the default).
+    #[arg(long, overrides_with = "no_clean_feet")]
+    clean_feet: bool,
+    /// Write the clips as generated, feet unpinned.
+    #[arg(long, overrides_with = "clean_feet")]
+    no_clean_feet: bool,
     #[arg(long)]
     cuda: bool,
     #[arg(long)]
@@ -323,11 +331,19 @@ struct ImportArgs {
 
 #[derive(clap::Args)]
 struct RenderArgs {
-    /// A .bvh, or an (F, J, 13) .npy feature clip (then --skeleton is needed).
+    /// A .bvh, or an (F, J, 13) .npy feature clip (then --skeleton is needed, unless it lies in a dataset's
+    /// motions/ folder).
     input: PathBuf,
     /// Output GIF.
     #[arg(long, short)]
     out: PathBuf,
+    /// More clips drawn beside the first, in one GIF at the same camera scale (e.g. a real clip to judge a
+    /// generated one against).
+    #[arg(long, num_args = 1..)]
+    compare: Vec<PathBuf>,
+    /// Panel labels, in order (default with --compare: the file names).
+    #[arg(long, num_args = 1..)]
+    label: Vec<String>,
     /// Skeleton of a .npy clip: a BVH of the rig, or a dataset's / run's skeletons/<name> folder.
     #[arg(long)]
     skeleton: Option<PathBuf>,
@@ -526,12 +542,16 @@ fn sample(a: SampleArgs) -> Result<()> {
         original_units: a.original_units,
         progress: !a.quiet,
         device: device(a.cuda)?,
+        clean_feet: a.clean_feet || !a.no_clean_feet,
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
     println!("statistics: {}", r.stats_source);
+    for n in &r.notes {
+        println!("{n}");
+    }
     for f in &r.files {
         println!("{}", f.display());
     }
@@ -654,7 +674,11 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
 
 fn render(a: RenderArgs) -> Result<()> {
     let opts = anytop::render::RenderOptions { width: a.width, height: a.height, azimuth: a.azimuth, elevation: a.elevation, ..Default::default() };
-    anytop::render::render_file(&a.input, a.skeleton.as_deref(), a.fps, &opts, &a.out).context("render failed")?;
+    let inputs: Vec<PathBuf> = std::iter::once(a.input).chain(a.compare).collect();
+    let warnings = anytop::render::render_files(&inputs, a.skeleton.as_deref(), a.fps, &a.label, &opts, &a.out).context("render failed")?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
     println!("{}", a.out.display());
     Ok(())
 }

@@ -8,8 +8,21 @@ use std::path::Path;
 pub fn read_bvh(path: impl AsRef<Path>) -> Result<Bvh> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if bytes.starts_with(b"glTF") || bytes.iter().take(4096).any(|&b| b == 0) {
+        let what = if bytes.starts_with(b"glTF") { "a binary glTF (.glb): `anytop import` converts it to BVH" } else { "binary data" };
+        return Err(Error::file(path, format!("not a BVH file ({what})")));
+    }
     let text = String::from_utf8_lossy(&bytes);
     parse_bvh(&text, path)
+}
+
+/// At most 40 characters of `s`, control characters escaped: what an error message quotes of a token.
+fn excerpt(s: &str) -> String {
+    let mut out: String = s.chars().take(40).flat_map(|c| if c.is_control() { c.escape_debug().collect::<Vec<_>>() } else { vec![c] }).collect();
+    if s.chars().count() > 40 {
+        out.push_str("...");
+    }
+    out
 }
 
 struct Tokens<'a> {
@@ -49,7 +62,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     let mut t = Tokens { toks, pos: 0, last_line: 1 };
     match t.next() {
         Some((_, h)) if h.eq_ignore_ascii_case("HIERARCHY") => {}
-        Some((l, h)) => return Err(err(l, format!("expected HIERARCHY, found '{h}'"))),
+        Some((l, h)) => return Err(err(l, format!("expected HIERARCHY, found '{}'", excerpt(h)))),
         None => return Err(err(1, "empty file: expected HIERARCHY".into())),
     }
     let mut joints: Vec<BvhJoint> = Vec::new();
@@ -103,7 +116,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
                 // `End Site [#name: X]`
                 match t.next() {
                     Some((_, s)) if s.eq_ignore_ascii_case("SITE") => {}
-                    Some((l, s)) => return Err(err(l, format!("expected 'Site' after 'End', found '{s}'"))),
+                    Some((l, s)) => return Err(err(l, format!("expected 'Site' after 'End', found '{}'", excerpt(s)))),
                     None => return Err(err(line, "truncated hierarchy after 'End'".into())),
                 }
                 let Some(&parent) = stack.last() else { return Err(err(line, "End Site outside any joint".into())) };
@@ -131,7 +144,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
                 let offset = expect_offset(&mut t, &err)?;
                 match t.next() {
                     Some((_, "}")) => {}
-                    Some((l, s)) => return Err(err(l, format!("expected '}}' closing End Site, found '{s}'"))),
+                    Some((l, s)) => return Err(err(l, format!("expected '}}' closing End Site, found '{}'", excerpt(s)))),
                     None => return Err(err(t.last_line, "truncated hierarchy: End Site not closed".into())),
                 }
                 joints.push(BvhJoint { name, parent: Some(parent), offset, channels: vec![], end_site: true, first_channel: channel_count });
@@ -142,8 +155,8 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
                 }
             }
             "{" => return Err(err(line, "unexpected '{'".into())),
-            "OFFSET" | "CHANNELS" => return Err(err(line, format!("{tok} outside a joint header (or repeated)"))),
-            _ => return Err(err(line, format!("unexpected token '{tok}' in HIERARCHY"))),
+            "OFFSET" | "CHANNELS" => return Err(err(line, format!("{} outside a joint header (or repeated)", excerpt(tok)))),
+            _ => return Err(err(line, format!("unexpected token '{}' in HIERARCHY", excerpt(tok)))),
         }
     }
     if let Some(&open) = stack.last() {
@@ -170,15 +183,15 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     };
     let (fl, frames_line) = next_nonempty(&mut li).ok_or_else(|| err(ml + 1, "truncated MOTION: 'Frames:' missing".into()))?;
     let num_frames = header_value(frames_line, "frames:")
-        .ok_or_else(|| err(fl, format!("expected 'Frames: N', found '{frames_line}'")))?
+        .ok_or_else(|| err(fl, format!("expected 'Frames: N', found '{}'", excerpt(frames_line))))?
         .parse::<usize>()
-        .map_err(|_| err(fl, format!("'Frames:' is not a non-negative integer: '{frames_line}'")))?;
+        .map_err(|_| err(fl, format!("'Frames:' is not a non-negative integer: '{}'", excerpt(frames_line))))?;
     let (tl, time_line) = next_nonempty(&mut li).ok_or_else(|| err(fl, "truncated MOTION: 'Frame Time:' missing".into()))?;
     let compact: String = time_line.split_whitespace().collect::<Vec<_>>().join(" ");
-    let ft_text = header_value(&compact, "frame time:").ok_or_else(|| err(tl, format!("expected 'Frame Time: t', found '{time_line}'")))?;
-    let frame_time: f64 = ft_text.parse().map_err(|_| err(tl, format!("'Frame Time:' is not a number: '{ft_text}'")))?;
+    let ft_text = header_value(&compact, "frame time:").ok_or_else(|| err(tl, format!("expected 'Frame Time: t', found '{}'", excerpt(time_line))))?;
+    let frame_time: f64 = ft_text.parse().map_err(|_| err(tl, format!("'Frame Time:' is not a number: '{}'", excerpt(ft_text))))?;
     if !(frame_time.is_finite() && frame_time > 0.0) {
-        return Err(err(tl, format!("'Frame Time:' must be a positive number, found {ft_text}")));
+        return Err(err(tl, format!("'Frame Time:' must be a positive number, found {}", excerpt(ft_text))));
     }
     if num_frames == 0 {
         return Err(err(fl, "zero frames: the file has no motion".into()));
@@ -200,9 +213,9 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
         }
         let before = motion.len();
         for tok in l.split_whitespace() {
-            let v: f64 = tok.parse().map_err(|_| err(lno, format!("motion value '{tok}' is not a number")))?;
+            let v: f64 = tok.parse().map_err(|_| err(lno, format!("motion value '{}' is not a number", excerpt(tok))))?;
             if !v.is_finite() {
-                return Err(err(lno, format!("motion value '{tok}' is not finite")));
+                return Err(err(lno, format!("motion value '{}' is not finite", excerpt(tok))));
             }
             motion.push(v);
         }
@@ -232,7 +245,7 @@ fn header_value<'a>(line: &'a str, key: &str) -> Option<&'a str> {
 fn expect_open<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Result<()> {
     match t.next() {
         Some((_, "{")) => Ok(()),
-        Some((l, s)) => Err(err(l, format!("expected '{{', found '{s}'"))),
+        Some((l, s)) => Err(err(l, format!("expected '{{', found '{}'", excerpt(s)))),
         None => Err(err(t.last_line, "truncated hierarchy: '{' missing".into())),
     }
 }
@@ -240,9 +253,9 @@ fn expect_open<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Result
 fn number<E: Fn(usize, String) -> Error>(t: &mut Tokens, what: &str, err: &E) -> Result<f64> {
     match t.next() {
         Some((l, s)) => {
-            let v: f64 = s.parse().map_err(|_| err(l, format!("{what}: '{s}' is not a number")))?;
+            let v: f64 = s.parse().map_err(|_| err(l, format!("{what}: '{}' is not a number", excerpt(s))))?;
             if !v.is_finite() {
-                return Err(err(l, format!("{what}: '{s}' is not finite")));
+                return Err(err(l, format!("{what}: '{}' is not finite", excerpt(s))));
             }
             Ok(v)
         }
@@ -253,7 +266,7 @@ fn number<E: Fn(usize, String) -> Error>(t: &mut Tokens, what: &str, err: &E) ->
 fn expect_offset<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Result<[f64; 3]> {
     match t.next() {
         Some((_, s)) if s.eq_ignore_ascii_case("OFFSET") => {}
-        Some((l, s)) => return Err(err(l, format!("expected OFFSET, found '{s}'"))),
+        Some((l, s)) => return Err(err(l, format!("expected OFFSET, found '{}'", excerpt(s)))),
         None => return Err(err(t.last_line, "truncated hierarchy: OFFSET missing".into())),
     }
     Ok([number(t, "OFFSET x", err)?, number(t, "OFFSET y", err)?, number(t, "OFFSET z", err)?])
@@ -261,16 +274,16 @@ fn expect_offset<E: Fn(usize, String) -> Error>(t: &mut Tokens, err: &E) -> Resu
 
 fn parse_channels<E: Fn(usize, String) -> Error>(t: &mut Tokens, line: usize, err: &E) -> Result<Vec<Channel>> {
     let (l, n) = t.next().ok_or_else(|| err(line, "truncated hierarchy: channel count missing".into()))?;
-    let n: usize = n.parse().map_err(|_| err(l, format!("channel count '{n}' is not an integer")))?;
+    let n: usize = n.parse().map_err(|_| err(l, format!("channel count '{}' is not an integer", excerpt(n))))?;
     if n > 6 {
         return Err(err(l, format!("{n} channels: at most 6 (3 positions, 3 rotations) are supported")));
     }
     let mut out = Vec::with_capacity(n);
     for _ in 0..n {
         let (l2, s) = t.next().ok_or_else(|| err(l, "truncated hierarchy: channel names missing".into()))?;
-        let c = Channel::parse(s).ok_or_else(|| err(l2, format!("unknown channel '{s}' (expected e.g. Xposition, Zrotation)")))?;
+        let c = Channel::parse(s).ok_or_else(|| err(l2, format!("unknown channel '{}' (expected e.g. Xposition, Zrotation)", excerpt(s))))?;
         if out.contains(&c) {
-            return Err(err(l2, format!("channel '{s}' listed twice")));
+            return Err(err(l2, format!("channel '{}' listed twice", excerpt(s))));
         }
         out.push(c);
     }

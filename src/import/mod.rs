@@ -13,6 +13,8 @@ use crate::error::{Error, Result};
 use crate::math::{Quat, Vec3};
 use std::path::{Path, PathBuf};
 
+pub mod export;
+
 /// Options of `anytop import`.
 #[derive(Clone, Debug)]
 pub struct ImportOptions {
@@ -125,6 +127,18 @@ pub struct Imported {
     pub clips: Vec<(String, Bvh)>,
     pub dropped_helpers: Vec<String>,
     pub warnings: Vec<String>,
+    /// Where the BVH joints come from in the glTF file (for writing clips back onto it).
+    pub rig: ImportedRig,
+}
+
+/// The glTF side of the imported skeleton: for each BVH joint (End Sites excluded, in BVH order) its node
+/// and its bind-pose world matrix (row-major 4x4, the file's units), and the position scale used.
+#[derive(Clone, Debug)]
+pub struct ImportedRig {
+    pub names: Vec<String>,
+    pub nodes: Vec<usize>,
+    pub bind: Vec<[[f64; 4]; 4]>,
+    pub scale: f64,
 }
 
 fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
@@ -138,7 +152,7 @@ fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
                 return Err(Error::file(path, "embedded base64 buffers are not supported: export as .glb or with a separate .bin"))
             }
             gltf::buffer::Source::Uri(uri) => {
-                let p = path.parent().unwrap_or(Path::new(".")).join(uri);
+                let p = uri_path(path, uri);
                 std::fs::read(&p).map_err(|e| Error::io(&p, e))?
             }
         };
@@ -148,6 +162,26 @@ fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
         buffers.push(data);
     }
     Ok((g.document, buffers))
+}
+
+/// The file a relative glTF URI names (percent-escapes decoded), beside `gltf_file`.
+fn uri_path(gltf_file: &Path, uri: &str) -> PathBuf {
+    let b = uri.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        if b[i] == b'%' && i + 2 < b.len() {
+            if let (Some(h), Some(l)) = (hex(b[i + 1]), hex(b[i + 2])) {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(b[i]);
+        i += 1;
+    }
+    gltf_file.parent().unwrap_or(Path::new(".")).join(String::from_utf8_lossy(&out).as_ref())
 }
 
 /// Read a skinned glTF/GLB.
@@ -448,7 +482,8 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
         }
         clips.push((clip_name, bvh));
     }
-    Ok(Imported { name, clips, dropped_helpers, warnings })
+    let rig = ImportedRig { names: names.clone(), nodes: node_out.clone(), bind: bind_out.clone(), scale: s };
+    Ok(Imported { name, clips, dropped_helpers, warnings, rig })
 }
 
 fn read_tracks<'a>(a: &gltf::Animation<'a>, get: &(impl Fn(gltf::Buffer<'a>) -> Option<&'a [u8]> + Clone)) -> Vec<Track> {

@@ -154,3 +154,45 @@ fn update_subtree(anim: &Animation, j: usize, dirty: &mut [bool], grot: &mut [Qu
 fn mean_error(a: &[Vec3], b: &[Vec3]) -> f64 {
     a.iter().zip(b).map(|(x, y)| norm(sub(*x, *y))).sum::<f64>() / a.len() as f64
 }
+
+/// FABRIK on one chain of points (`points[0]` fixed, `points[n-1]` the effector): moves the points towards
+/// `target` keeping every segment's length; a target out of reach stretches the chain towards it. Starting
+/// from the current points keeps the chain's bend (a knee stays a knee). Returns the effector's distance to
+/// the target.
+pub fn fabrik(points: &mut [Vec3], target: Vec3, iterations: usize, tolerance: f64) -> f64 {
+    let n = points.len();
+    if n < 2 {
+        return points.first().map(|p| norm(sub(*p, target))).unwrap_or(0.0);
+    }
+    let lengths: Vec<f64> = points.windows(2).map(|w| norm(sub(w[1], w[0]))).collect();
+    let toward = |from: Vec3, to: Vec3, len: f64| -> Vec3 {
+        let d = sub(to, from);
+        let l = norm(d);
+        if l < 1e-12 {
+            from
+        } else {
+            crate::math::add(from, scale(d, len / l))
+        }
+    };
+    let base = points[0];
+    if norm(sub(target, base)) >= lengths.iter().sum::<f64>() {
+        for i in 0..n - 1 {
+            points[i + 1] = toward(points[i], target, lengths[i]);
+        }
+        return norm(sub(points[n - 1], target));
+    }
+    for _ in 0..iterations {
+        if norm(sub(points[n - 1], target)) <= tolerance {
+            break;
+        }
+        points[n - 1] = target;
+        for i in (0..n - 1).rev() {
+            points[i] = toward(points[i + 1], points[i], lengths[i]);
+        }
+        points[0] = base;
+        for i in 0..n - 1 {
+            points[i + 1] = toward(points[i], points[i + 1], lengths[i]);
+        }
+    }
+    norm(sub(points[n - 1], target))
+}

@@ -2,6 +2,7 @@
 //! per-joint encoding of the reference (`(F-1, J, 13)`) and its inverse, and per-skeleton statistics.
 
 mod animation;
+pub mod feet;
 pub mod ik;
 pub mod process;
 pub mod recover;

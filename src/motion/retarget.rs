@@ -40,6 +40,14 @@ impl OriginalRig {
                 "preprocessing restructured this rig (a redundant root was merged), so the clip cannot be written on its original hierarchy",
             ));
         }
+        Ok(OriginalRig::from_bvh(bvh, face, placement))
+    }
+
+    /// As [`OriginalRig::load`] from a parsed rest-pose BVH, without the hierarchy check: [`OriginalRig::write`]
+    /// needs the processed skeleton to be the file's, [`OriginalRig::user_globals`] does not.
+    pub fn from_bvh(bvh: Bvh, face: &FaceJoints, placement: Placement) -> OriginalRig {
+        let pose = bvh.to_local_pose();
+        let anim = Animation::from_local_pose(&pose);
         // the features' rotations are relative to the processed rest pose: the IK refit of this frame on the
         // file's OFFSETs, placed (its global rotations include the facing rotation q)
         // (over all frames of the file, as preprocessing does: the IK stops on the mean error of all frames)
@@ -55,7 +63,21 @@ impl OriginalRig {
                 k += 1;
             }
         }
-        Ok(OriginalRig { bvh, placement, facing, map, rest_global: rest.global })
+        OriginalRig { bvh, placement, facing, map, rest_global: rest.global }
+    }
+
+    /// The generated animation (processed skeleton, normalised space) as global rotations and positions of
+    /// the processed joints on the user's rig (`F x J` each): rotations `q⁻¹ G_n R` relative to the file's
+    /// zero pose, positions (FK of the animation) in the file's units and facing.
+    pub fn user_globals(&self, anim: &Animation) -> Result<(Vec<Quat>, Vec<Vec3>)> {
+        let nj = anim.num_joints();
+        if nj != self.rest_global.len() {
+            return Err(Error::invalid("the generated clip and the original rig have different joint counts"));
+        }
+        let (gr, gp) = anim.global();
+        let qi = self.facing.inverse();
+        let rot = gr.iter().enumerate().map(|(i, g)| (qi * *g * self.rest_global[i % nj]).normalized()).collect();
+        Ok((rot, gp.into_iter().map(|p| self.to_raw(p)).collect()))
     }
 
     /// A point of the normalised space in the rig's own units and facing.

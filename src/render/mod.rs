@@ -182,11 +182,16 @@ impl Camera {
     }
 }
 
-fn grid_lines(lo: [f64; 3], hi: [f64; 3]) -> Vec<(Vec3, Vec3)> {
+/// The grid step for a clip of this extent: 1, 2 or 5 times a power of ten, about a sixth of its size.
+fn grid_step(lo: [f64; 3], hi: [f64; 3]) -> f64 {
     let size = (hi[0] - lo[0]).max(hi[2] - lo[2]).max(hi[1] - lo[1]).max(1e-6);
     let raw = size / 6.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|&s| s >= raw).unwrap_or(10.0 * mag);
+    [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|&s| s >= raw).unwrap_or(10.0 * mag)
+}
+
+fn grid_lines(lo: [f64; 3], hi: [f64; 3], step: f64) -> Vec<(Vec3, Vec3)> {
+    let size = (hi[0] - lo[0]).max(hi[2] - lo[2]).max(hi[1] - lo[1]).max(1e-6);
     let pad = size * 0.15;
     let (x0, x1) = (((lo[0] - pad) / step).floor() * step, ((hi[0] + pad) / step).ceil() * step);
     let (z0, z1) = (((lo[2] - pad) / step).floor() * step, ((hi[2] + pad) / step).ceil() * step);
@@ -237,75 +242,250 @@ impl Canvas {
 /// Render every (kept) frame as palette indices `width x height`, row-major; returns the frames and the
 /// GIF delay per frame in 1/100 s.
 pub fn render_frames(clip: &StickClip, opts: &RenderOptions) -> Result<(Vec<Vec<u8>>, u16)> {
-    let nj = clip.parents.len();
-    if clip.num_frames == 0 || nj == 0 {
-        return Err(Error::invalid("nothing to render: the clip has no frames or no joints"));
+    render_panels(&[clip], &[], opts)
+}
+
+/// Several clips side by side, one `width x height` panel each (the frames are `n·width` wide), all drawn
+/// at the same camera scale (pixels per unit: the largest that fits every clip), each panel centred on its
+/// own clip and labelled with `labels[i]` (if given). They play in step at the first clip's frame rate; a
+/// shorter clip holds its last frame. One clip gives the same frames as [`render_frames`].
+pub fn render_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptions) -> Result<(Vec<Vec<u8>>, u16)> {
+    if clips.is_empty() {
+        return Err(Error::invalid("nothing to render: no clips"));
     }
-    if clip.positions.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
-        return Err(Error::invalid("the clip has non-finite joint positions"));
-    }
-    let (lo, hi) = clip.extent();
-    let grid = grid_lines(lo, hi);
-    let (a, e) = (opts.azimuth.to_radians(), opts.elevation.to_radians());
-    let mut cam = Camera { ca: a.cos(), sa: a.sin(), ce: e.cos(), se: e.sin(), scale: 1.0, cu: 0.0, cv: 0.0, w: opts.width as f64, h: opts.height as f64 };
-    // frame the whole clip and the grid's inner part
-    let (mut ulo, mut uhi, mut vlo, mut vhi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for p in clip.positions.iter().copied().chain([lo, hi, [lo[0], lo[1], hi[2]], [hi[0], lo[1], lo[2]]]) {
-        let (u, v, _) = cam.raw(p);
-        ulo = ulo.min(u);
-        uhi = uhi.max(u);
-        vlo = vlo.min(v);
-        vhi = vhi.max(v);
-    }
-    cam.scale = 0.88 * (cam.w / (uhi - ulo).max(1e-9)).min(cam.h / (vhi - vlo).max(1e-9));
-    cam.cu = (ulo + uhi) / 2.0;
-    cam.cv = (vlo + vhi) / 2.0;
-    let stride = (clip.fps / opts.max_fps).ceil().max(1.0) as usize;
-    let delay = ((100.0 * stride as f64 / clip.fps.max(1e-3)).round() as u16).max(2);
-    let thick = (opts.height as f64 / 150.0).max(1.0);
-    let mut bg = Canvas { w: opts.width as usize, h: opts.height as usize, px: vec![BACKGROUND; opts.width as usize * opts.height as usize] };
-    for (p, q) in &grid {
-        let (a, b) = (cam.project(*p), cam.project(*q));
-        bg.line((a.0, a.1), (b.0, b.1), 0.5, GRID);
-    }
-    let mut frames = Vec::new();
-    for f in (0..clip.num_frames).step_by(stride) {
-        let mut cv = Canvas { w: bg.w, h: bg.h, px: bg.px.clone() };
-        let pts: Vec<(f64, f64, f64)> = (0..nj).map(|j| cam.project(clip.positions[f * nj + j])).collect();
-        // far bones first
-        let mut bones: Vec<usize> = (1..nj).filter(|&j| clip.parents[j] >= 0).collect();
-        bones.sort_by(|&i, &j| {
-            let di = pts[i].2 + pts[clip.parents[i] as usize].2;
-            let dj = pts[j].2 + pts[clip.parents[j] as usize].2;
-            di.partial_cmp(&dj).unwrap_or(std::cmp::Ordering::Equal)
-        });
-        for j in bones {
-            let p = clip.parents[j] as usize;
-            let c = FIRST_CHAIN + (clip.bone_colour[j] % CHAIN_COLOURS.len()) as u8;
-            cv.line((pts[p].0, pts[p].1), (pts[j].0, pts[j].1), thick, c);
+    for clip in clips {
+        let nj = clip.parents.len();
+        if clip.num_frames == 0 || nj == 0 {
+            return Err(Error::invalid("nothing to render: the clip has no frames or no joints"));
         }
-        for (j, pt) in pts.iter().enumerate() {
-            let contact = clip.contacts.as_ref().map(|c| c[f * nj + j]).unwrap_or(false);
-            if contact {
-                cv.dot(pt.0, pt.1, thick * 2.2, CONTACT);
-            } else {
-                cv.dot(pt.0, pt.1, thick * 0.9, JOINT);
+        if clip.positions.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(Error::invalid("the clip has non-finite joint positions"));
+        }
+        if !(clip.fps.is_finite() && clip.fps > 0.0) {
+            return Err(Error::invalid(format!("frame rate {} is not a positive number", clip.fps)));
+        }
+    }
+    let (w, h) = (opts.width as usize, opts.height as usize);
+    let total_w = w * clips.len();
+    if total_w > u16::MAX as usize {
+        return Err(Error::invalid(format!("{} panels of {w} pixels are wider than a GIF can be", clips.len())));
+    }
+    let (a, e) = (opts.azimuth.to_radians(), opts.elevation.to_radians());
+    let extents: Vec<([f64; 3], [f64; 3])> = clips.iter().map(|c| c.extent()).collect();
+    // one grid step for all panels (the largest clip's), one scale (the smallest that frames each clip)
+    let step = extents.iter().map(|(lo, hi)| grid_step(*lo, *hi)).fold(0.0, f64::max);
+    let mut cams = Vec::new();
+    for (clip, (lo, hi)) in clips.iter().zip(&extents) {
+        let mut cam = Camera { ca: a.cos(), sa: a.sin(), ce: e.cos(), se: e.sin(), scale: 1.0, cu: 0.0, cv: 0.0, w: w as f64, h: h as f64 };
+        // frame the whole clip and the grid's inner part
+        let (mut ulo, mut uhi, mut vlo, mut vhi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for p in clip.positions.iter().copied().chain([*lo, *hi, [lo[0], lo[1], hi[2]], [hi[0], lo[1], lo[2]]]) {
+            let (u, v, _) = cam.raw(p);
+            ulo = ulo.min(u);
+            uhi = uhi.max(u);
+            vlo = vlo.min(v);
+            vhi = vhi.max(v);
+        }
+        cam.scale = 0.88 * (cam.w / (uhi - ulo).max(1e-9)).min(cam.h / (vhi - vlo).max(1e-9));
+        cam.cu = (ulo + uhi) / 2.0;
+        cam.cv = (vlo + vhi) / 2.0;
+        cams.push(cam);
+    }
+    let scale = cams.iter().map(|c| c.scale).fold(f64::INFINITY, f64::min);
+    cams.iter_mut().for_each(|c| c.scale = scale);
+    let fps0 = clips[0].fps;
+    let stride = (fps0 / opts.max_fps).ceil().max(1.0) as usize;
+    let delay = ((100.0 * stride as f64 / fps0.max(1e-3)).round() as u16).max(2);
+    let thick = (opts.height as f64 / 150.0).max(1.0);
+    let mut bg = Canvas { w: total_w, h, px: vec![BACKGROUND; total_w * h] };
+    for (i, (cam, (lo, hi))) in cams.iter().zip(&extents).enumerate() {
+        let mut panel = Canvas { w, h, px: vec![BACKGROUND; w * h] };
+        let step = if clips.len() == 1 { grid_step(*lo, *hi) } else { step };
+        for (p, q) in &grid_lines(*lo, *hi, step) {
+            let (a, b) = (cam.project(*p), cam.project(*q));
+            panel.line((a.0, a.1), (b.0, b.1), 0.5, GRID);
+        }
+        if let Some(label) = labels.get(i) {
+            let k = if h >= 400 { 2 } else { 1 };
+            text(&mut panel, label, 4 * k, 4 * k, k, JOINT);
+        }
+        if i > 0 {
+            for y in 0..h {
+                panel.px[y * w] = GRID;
             }
+        }
+        for y in 0..h {
+            bg.px[y * total_w + i * w..y * total_w + (i + 1) * w].copy_from_slice(&panel.px[y * w..(y + 1) * w]);
+        }
+    }
+    // GIF frame k shows time k·stride / fps0 of every clip
+    let count = clips.iter().map(|c| ((c.num_frames as f64 - 1.0) / c.fps * fps0 / stride as f64 + 1e-9).floor() as usize + 1).max().unwrap_or(1);
+    let mut frames = Vec::with_capacity(count);
+    for k in 0..count {
+        let t = (k * stride) as f64 / fps0;
+        let mut cv = Canvas { w: total_w, h, px: bg.px.clone() };
+        for (i, (clip, cam)) in clips.iter().zip(&cams).enumerate() {
+            let f = if i == 0 { k * stride } else { (t * clip.fps).round() as usize }.min(clip.num_frames - 1);
+            draw_pose(&mut cv, i * w, clip, cam, f, thick);
         }
         frames.push(cv.px);
     }
     Ok((frames, delay))
 }
 
+/// Draw frame `f` of `clip` into the panel of `cv` starting at column `x0`.
+fn draw_pose(cv: &mut Canvas, x0: usize, clip: &StickClip, cam: &Camera, f: usize, thick: f64) {
+    let nj = clip.parents.len();
+    let w = cam.w;
+    let pts: Vec<(f64, f64, f64)> = (0..nj).map(|j| cam.project(clip.positions[f * nj + j])).collect();
+    let mut panel = PanelView { cv, x0, w: w as usize };
+    // far bones first
+    let mut bones: Vec<usize> = (1..nj).filter(|&j| clip.parents[j] >= 0).collect();
+    bones.sort_by(|&i, &j| {
+        let di = pts[i].2 + pts[clip.parents[i] as usize].2;
+        let dj = pts[j].2 + pts[clip.parents[j] as usize].2;
+        di.partial_cmp(&dj).unwrap_or(std::cmp::Ordering::Equal)
+    });
+    for j in bones {
+        let p = clip.parents[j] as usize;
+        let c = FIRST_CHAIN + (clip.bone_colour[j] % CHAIN_COLOURS.len()) as u8;
+        panel.line((pts[p].0, pts[p].1), (pts[j].0, pts[j].1), thick, c);
+    }
+    for (j, pt) in pts.iter().enumerate() {
+        let contact = clip.contacts.as_ref().map(|c| c[f * nj + j]).unwrap_or(false);
+        if contact {
+            panel.dot(pt.0, pt.1, thick * 2.2, CONTACT);
+        } else {
+            panel.dot(pt.0, pt.1, thick * 0.9, JOINT);
+        }
+    }
+}
+
+/// A panel of a wider canvas: drawing is clipped to its columns.
+struct PanelView<'a> {
+    cv: &'a mut Canvas,
+    x0: usize,
+    w: usize,
+}
+
+impl PanelView<'_> {
+    fn dot(&mut self, x: f64, y: f64, r: f64, c: u8) {
+        let (x0, x1) = ((x - r).floor().max(0.0) as i64, (x + r).ceil().min(self.w as f64 - 1.0) as i64);
+        let (y0, y1) = ((y - r).floor().max(0.0) as i64, (y + r).ceil().min(self.cv.h as f64 - 1.0) as i64);
+        for yy in y0..=y1 {
+            for xx in x0..=x1 {
+                let (dx, dy) = (xx as f64 - x, yy as f64 - y);
+                if dx * dx + dy * dy <= r * r {
+                    self.cv.px[yy as usize * self.cv.w + self.x0 + xx as usize] = c;
+                }
+            }
+        }
+    }
+    fn line(&mut self, a: (f64, f64), b: (f64, f64), r: f64, c: u8) {
+        let len = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+        let n = (len * 2.0).ceil().max(1.0) as usize;
+        for i in 0..=n {
+            let t = i as f64 / n as f64;
+            self.dot(a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, r, c);
+        }
+    }
+}
+
+/// 5x7 glyphs (rows top to bottom, bit 4 = leftmost column) for labels; lower case is drawn as upper case.
+fn glyph(c: char) -> [u8; 7] {
+    match c.to_ascii_uppercase() {
+        'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
+        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
+        'D' => [0x1E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x1E],
+        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
+        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
+        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
+        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
+        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
+        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
+        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
+        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
+        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
+        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
+        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
+        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
+        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
+        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
+        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
+        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
+        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
+        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
+        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+        '_' => [0, 0, 0, 0, 0, 0, 0x1F],
+        '-' => [0, 0, 0, 0x1F, 0, 0, 0],
+        '+' => [0, 0x04, 0x04, 0x1F, 0x04, 0x04, 0],
+        '=' => [0, 0, 0x1F, 0, 0x1F, 0, 0],
+        '.' => [0, 0, 0, 0, 0, 0x0C, 0x0C],
+        ',' => [0, 0, 0, 0, 0x0C, 0x04, 0x08],
+        ':' => [0, 0x0C, 0x0C, 0, 0x0C, 0x0C, 0],
+        '/' => [0x01, 0x01, 0x02, 0x04, 0x08, 0x10, 0x10],
+        '(' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
+        ')' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
+        '%' => [0x18, 0x19, 0x02, 0x04, 0x08, 0x13, 0x03],
+        ' ' => [0; 7],
+        _ => [0x0E, 0x11, 0x01, 0x02, 0x04, 0, 0x04],
+    }
+}
+
+/// Draw `s` at (x, y) (top-left), `k` pixels per font pixel, as far as it fits.
+fn text(cv: &mut Canvas, s: &str, x: usize, y: usize, k: usize, c: u8) {
+    for (i, ch) in s.chars().enumerate() {
+        let g = glyph(ch);
+        let gx = x + i * 6 * k;
+        if gx + 5 * k > cv.w {
+            break;
+        }
+        for (row, bits) in g.iter().enumerate() {
+            for col in 0..5 {
+                if bits & (0x10 >> col) != 0 {
+                    for dy in 0..k {
+                        for dx in 0..k {
+                            let (px, py) = (gx + col * k + dx, y + row * k + dy);
+                            if py < cv.h {
+                                cv.px[py * cv.w + px] = c;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Render `clip` to an animated GIF at `path` (written to a temporary file, then renamed).
 pub fn write_gif(clip: &StickClip, opts: &RenderOptions, path: &Path) -> Result<()> {
-    let (frames, delay) = render_frames(clip, opts)?;
+    write_gif_panels(&[clip], &[], opts, path)
+}
+
+/// [`render_panels`] to an animated GIF at `path` (written to a temporary file, then renamed).
+pub fn write_gif_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptions, path: &Path) -> Result<()> {
+    let (frames, delay) = render_panels(clips, labels, opts)?;
+    let width = opts.width * clips.len() as u16;
     let mut bytes = Vec::new();
     {
-        let mut enc = gif::Encoder::new(&mut bytes, opts.width, opts.height, &palette()).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
+        let mut enc = gif::Encoder::new(&mut bytes, width, opts.height, &palette()).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
         enc.set_repeat(gif::Repeat::Infinite).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
         for px in frames {
-            let mut fr = gif::Frame::from_indexed_pixels(opts.width, opts.height, px, None);
+            let mut fr = gif::Frame::from_indexed_pixels(width, opts.height, px, None);
             fr.delay = delay;
             enc.write_frame(&fr).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
         }
@@ -316,27 +496,92 @@ pub fn write_gif(clip: &StickClip, opts: &RenderOptions, path: &Path) -> Result<
 /// `anytop render`: a BVH, or `(F, J, 13)` features with the skeleton's parents (from a BVH of the rig or a
 /// skeleton directory of a dataset / run).
 pub fn render_file(input: &Path, skeleton: Option<&Path>, fps: Option<f64>, opts: &RenderOptions, out: &Path) -> Result<()> {
+    render_files(&[input.to_path_buf()], skeleton, fps, &[], opts, out).map(|_| ())
+}
+
+/// `anytop render IN --compare OTHER...`: the clips side by side in one GIF ([`render_panels`]), labelled
+/// with `labels` or, with several clips, their file names. A `.npy` clip takes its skeleton from `skeleton`,
+/// else from the dataset it lies in (`DATASET/motions/<clip>.npy`). Returns warnings (clips of very
+/// different sizes: different units?).
+pub fn render_files(
+    inputs: &[std::path::PathBuf],
+    skeleton: Option<&Path>,
+    fps: Option<f64>,
+    labels: &[String],
+    opts: &RenderOptions,
+    out: &Path,
+) -> Result<Vec<String>> {
+    if inputs.is_empty() {
+        return Err(Error::invalid("nothing to render: no input"));
+    }
+    let mut clips = Vec::new();
+    for input in inputs {
+        let mut clip = load_clip(input, skeleton)?;
+        if let Some(f) = fps {
+            clip.fps = f;
+        }
+        clips.push(clip);
+    }
+    let mut names: Vec<String> = labels.to_vec();
+    if names.is_empty() && inputs.len() > 1 {
+        names = inputs.iter().map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+    }
+    let mut warnings = Vec::new();
+    let sizes: Vec<f64> = clips
+        .iter()
+        .map(|c| {
+            let (lo, hi) = c.extent();
+            (hi[1] - lo[1]).max(1e-12)
+        })
+        .collect();
+    let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
+    if smax > 4.0 * smin {
+        warnings.push(format!("the clips' heights differ {:.1}x (different units?); the panels share one scale", smax / smin));
+    }
+    let refs: Vec<&StickClip> = clips.iter().collect();
+    write_gif_panels(&refs, &names, opts, out).map_err(|e| e.in_file(&inputs[0]))?;
+    Ok(warnings)
+}
+
+/// One input of `render`: a BVH, or a `.npy` feature clip with its skeleton.
+fn load_clip(input: &Path, skeleton: Option<&Path>) -> Result<StickClip> {
     let is_bvh = input.extension().map(|e| e.eq_ignore_ascii_case("bvh")).unwrap_or(false);
-    let mut clip = if is_bvh {
-        StickClip::from_bvh(&crate::bvh::read_bvh(input)?)
-    } else {
-        let sk = skeleton.ok_or_else(|| Error::file(input, "a .npy clip needs --skeleton (a BVH of the rig, or a dataset's skeletons/<name> folder)"))?;
-        let (parents, sk_fps) = if sk.is_dir() {
-            let c = crate::dataset::SkeletonCond::read(sk)?;
-            (c.parents, 30.0)
-        } else {
+    if is_bvh {
+        return Ok(StickClip::from_bvh(&crate::bvh::read_bvh(input)?));
+    }
+    let (parents, sk_fps) = match skeleton {
+        Some(sk) if sk.is_dir() => (crate::dataset::SkeletonCond::read(sk)?.parents, 30.0),
+        Some(sk) => {
             let b = crate::bvh::read_bvh(sk)?;
             let pose = b.to_local_pose();
             // the processed skeleton drops a redundant root, as preprocessing does
             (crate::motion::Animation::from_local_pose(&pose).parents, b.fps())
-        };
-        let a = crate::io::read_npy_f32(input)?;
-        crate::io::check_shape(input, a.shape(), &[None, Some(parents.len()), Some(13)], "motion features")?;
-        crate::io::check_finite(input, a.as_slice().unwrap_or(&[]))?;
-        StickClip::from_features(&a.into_dimensionality().expect("checked"), &parents, sk_fps).map_err(|e| e.in_file(input))?
+        }
+        None => dataset_skeleton(input).ok_or_else(|| {
+            Error::file(
+                input,
+                "a .npy clip needs --skeleton (a BVH of the rig, or a dataset's skeletons/<name> folder) unless it lies in a dataset's motions/ folder",
+            )
+        })??,
     };
-    if let Some(f) = fps {
-        clip.fps = f;
+    let a = crate::io::read_npy_f32(input)?;
+    crate::io::check_shape(input, a.shape(), &[None, Some(parents.len()), Some(13)], "motion features")?;
+    crate::io::check_finite(input, a.as_slice().unwrap_or(&[]))?;
+    StickClip::from_features(&a.into_dimensionality().expect("checked"), &parents, sk_fps).map_err(|e| e.in_file(input))
+}
+
+/// The skeleton (parents, fps) of `DATASET/motions/<clip>.npy` from the dataset's manifest.
+fn dataset_skeleton(input: &Path) -> Option<Result<(Vec<i64>, f64)>> {
+    let motions = input.parent()?;
+    let data = motions.parent()?;
+    if motions.file_name()? != "motions" || !data.join("dataset.json").is_file() {
+        return None;
     }
-    write_gif(&clip, opts, out).map_err(|e| e.in_file(input))
+    let file = format!("motions/{}", input.file_name()?.to_string_lossy());
+    let m = match crate::dataset::Manifest::read(data) {
+        Ok(m) => m,
+        Err(e) => return Some(Err(e)),
+    };
+    let s = m.skeletons.iter().find(|s| s.clips.iter().any(|c| c.file == file))?;
+    Some(crate::dataset::SkeletonCond::read(&data.join(&s.dir)).map(|c| (c.parents, s.fps)))
 }

@@ -41,6 +41,9 @@ pub struct SampleOptions {
     pub original_units: bool,
     pub progress: bool,
     pub device: Device,
+    /// Pin the feet where the generated contact channel says they are planted ([`crate::motion::feet`])
+    /// before writing.
+    pub clean_feet: bool,
 }
 
 /// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
@@ -106,6 +109,8 @@ pub struct Target {
     pub warnings: Vec<String>,
     /// For a rig given as a BVH: its rest-pose file and placement (to write clips on the original rig).
     pub origin: Option<(PathBuf, crate::motion::Placement)>,
+    /// For a rig given as a glTF / GLB file: the file and its joints (to write `<stem>_animated.glb`).
+    pub gltf: Option<std::sync::Arc<crate::import::export::GltfRig>>,
 }
 
 fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
@@ -146,6 +151,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
     let mut clips = Vec::new();
     let mut origin = None;
+    let mut gltf = None;
     let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
         let (c, n) = ck.skeleton(&spec.skeleton)?;
         let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
@@ -156,7 +162,17 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let fps = manifest.skeletons.iter().find(|s| s.name == spec.skeleton).map(|s| s.fps).unwrap_or(ck.config.fps);
         let n = name_embeddings(&c, &ck.config.text_encoder)?;
         (c, n, format!("dataset {}", data.display()), vec![], fps)
+    } else if path.exists() && !path.is_dir() && is_gltf(path) {
+        let (p, rig) = process_gltf(path, spec)?;
+        let names = name_embeddings(&p.cond, &ck.config.text_encoder)?;
+        gltf = Some(std::sync::Arc::new(rig));
+        clips = p.clips;
+        let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
+        (p.cond, names, format!("its own motion ({frames} frames of {} clips)", p.entry.clips.len()), p.warnings, p.entry.fps)
     } else if path.exists() && !path.is_dir() {
+        if !is_bvh_text(path) {
+            return Err(Error::file(path, "--skeleton is neither a BVH file (no HIERARCHY) nor a .glb / .gltf file"));
+        }
         let mut po = PreprocessOptions::new(vec![], PathBuf::new());
         po.face_joints = spec.face_joints.clone();
         po.rest_pose = spec.rest_pose.clone();
@@ -172,7 +188,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
-            "--skeleton '{}' is neither a skeleton of this checkpoint ({}){} nor an existing BVH file",
+            "--skeleton '{}' is neither a skeleton of this checkpoint ({}){} nor an existing BVH / glTF file",
             spec.skeleton,
             ck.config.skeletons.join(", "),
             spec.data.as_ref().map(|d| format!(", nor of the dataset {}", d.display())).unwrap_or_default()
@@ -202,7 +218,83 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
-    Ok((Target { cond, names, stats_source: source, warnings, fps, origin }, clips))
+    Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// A `.glb` / `.gltf` file (by extension, or a binary glTF header).
+pub fn is_gltf(path: &Path) -> bool {
+    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    if matches!(ext.as_deref(), Some("glb") | Some("gltf")) {
+        return true;
+    }
+    let mut head = [0u8; 4];
+    std::fs::File::open(path).and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head)).is_ok() && &head == b"glTF"
+}
+
+/// Whether a file starts like BVH text (after blanks, `HIERARCHY`); checked before parsing so that a binary
+/// file gets a short error.
+fn is_bvh_text(path: &Path) -> bool {
+    let mut head = vec![0u8; 64];
+    let Ok(n) = std::fs::File::open(path).and_then(|mut f| std::io::Read::read(&mut f, &mut head)) else { return true };
+    let text = String::from_utf8_lossy(&head[..n]);
+    let t = text.trim_start_matches('\u{feff}').trim_start();
+    t.len() < 9 || t.as_bytes()[..9].eq_ignore_ascii_case(b"HIERARCHY")
+}
+
+/// Removes a temporary folder when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(what: &str) -> Result<TempDir> {
+        static COUNTER: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!("anytop-{what}-{}-{n}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        Ok(TempDir(dir))
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A glTF rig: imported (`anytop import`'s defaults), its clips processed as the BVH files `import` writes
+/// would be, and the file's joints kept for writing clips back into it.
+fn process_gltf(path: &Path, spec: &SkeletonSpec) -> Result<(crate::dataset::preprocess::Processed, crate::import::export::GltfRig)> {
+    let im = crate::import::import_gltf(path, &crate::import::ImportOptions::default())?;
+    let name = im.name.split("__").next().unwrap_or(&im.name).to_string();
+    let tmp = TempDir::new("gltf")?;
+    let mut files = Vec::new();
+    for (k, (clip, bvh)) in im.clips.iter().enumerate() {
+        let safe: String = clip.chars().map(|c| if c.is_alphanumeric() || c == '_' || c == '-' { c } else { '_' }).collect();
+        let f = tmp.0.join(format!("{name}__{safe}.bvh"));
+        // two clips with the same cleaned name: keep both
+        let f = if files.contains(&f) { tmp.0.join(format!("{name}__{safe}_{k}.bvh")) } else { f };
+        crate::bvh::write_bvh(bvh, &f)?;
+        files.push(f);
+    }
+    let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+    po.face_joints = spec.face_joints.clone();
+    po.rest_pose = spec.rest_pose.clone();
+    po.allow_no_motion = true;
+    // messages name the user's file and clip, not the temporary BVH
+    let described: Vec<(String, String)> =
+        files.iter().zip(&im.clips).map(|(f, (clip, _))| (f.display().to_string(), format!("{} (clip '{clip}')", path.display()))).collect();
+    let in_tmp = |s: &str| described.iter().fold(s.to_string(), |s, (f, d)| s.replace(f, d));
+    let mut p = crate::dataset::preprocess::process_files(&name, &files, &po).map_err(|e| Error::invalid(in_tmp(&e.to_string())))?;
+    p.warnings = p.warnings.iter().map(|w| in_tmp(w)).collect();
+    p.warnings.extend(im.warnings.iter().map(|w| format!("{}: {w}", path.display())));
+    let rest = crate::bvh::read_bvh(&p.entry.rest_pose)?;
+    let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
+    let rig = crate::import::export::GltfRig::new(path, &im.rig, rest, &p.cond.joint_names, &p.cond.face_joints, placement)?;
+    p.entry.rest_pose = in_tmp(&p.entry.rest_pose);
+    for c in p.entry.clips.iter_mut() {
+        c.source = in_tmp(&c.source);
+    }
+    Ok((p, rig))
 }
 
 /// A motion given to `dift`, `segment` or `inpaint`: de-normalised features and the skeleton they belong to.
@@ -238,7 +330,7 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
     let is_bvh = |p: &Path| p.extension().map(|e| e.eq_ignore_ascii_case("bvh")).unwrap_or(false);
     let mut spec = spec.clone();
     if spec.skeleton.is_empty() {
-        spec.skeleton = if is_bvh(first) {
+        spec.skeleton = if is_bvh(first) || is_gltf(first) {
             first.to_string_lossy().into_owned()
         } else {
             infer_skeleton(ck, first, spec.data.as_deref()).ok_or_else(|| {
@@ -248,18 +340,41 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
     }
     let (target, own) = resolve_skeleton(ck, &spec)?;
     let nj = target.cond.num_joints();
+    // a glTF rig's BVH clips are relative to its rest pose (the imported rest clip)
+    let gltf_rest = match &target.gltf {
+        Some(g) if spec.rest_pose.is_none() && inputs.iter().any(|p| is_bvh(p)) => {
+            let tmp = TempDir::new("rest")?;
+            let f = tmp.0.join(format!("{}__rest.bvh", target.cond.name));
+            crate::bvh::write_bvh(&g.rig.bvh, &f)?;
+            Some((tmp, f))
+        }
+        _ => None,
+    };
     let mut parts = Vec::new();
     for (k, p) in inputs.iter().enumerate() {
         if !p.exists() {
             return Err(Error::file(p, "no such file"));
         }
-        let clip = if is_bvh(p) {
-            if k == 0 && Path::new(&spec.skeleton) == p.as_path() && !own.is_empty() {
+        let own_clips = k == 0 && Path::new(&spec.skeleton) == p.as_path() && !own.is_empty();
+        let clip = if is_gltf(p) && !is_bvh(p) {
+            if !own_clips {
+                return Err(Error::file(
+                    p,
+                    "a glTF input must be the rig itself (its own clips, concatenated): pass the other clips as BVH (anytop import) or .npy",
+                ));
+            }
+            own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
+        } else if is_bvh(p) {
+            if own_clips {
                 own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
             } else {
                 let mut po = PreprocessOptions::new(vec![], PathBuf::new());
                 po.face_joints = spec.face_joints.clone();
-                po.rest_pose = spec.rest_pose.clone().or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
+                po.rest_pose = spec
+                    .rest_pose
+                    .clone()
+                    .or_else(|| gltf_rest.as_ref().map(|(_, f)| f.clone()))
+                    .or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
                 let pr = crate::dataset::preprocess::process_files(&target.cond.name, &[p.clone()], &po)?;
                 pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
             }
@@ -425,9 +540,10 @@ pub fn generate_with(
     Ok(outs)
 }
 
-/// Write de-normalised features as `<dir>/<stem>.npy` and a BVH (IK from the joint positions, as the
-/// reference exports) at the target's frame rate; returns both paths.
-pub fn write_clip(target: &Target, clip: &Array3<f32>, dir: &Path, stem: &str) -> Result<[PathBuf; 2]> {
+/// Write de-normalised features as `<dir>/<stem>.npy` and a BVH (rest-relative rotations on the rest
+/// offsets) at the target's frame rate, and for a glTF rig `<stem>_animated.glb` (the user's file with the
+/// clip added as an animation); returns the paths.
+pub fn write_clip(target: &Target, clip: &Array3<f32>, dir: &Path, stem: &str) -> Result<Vec<PathBuf>> {
     let c = &target.cond;
     // f32 data written with f32 precision (shortest decimal of the f32), still read back exactly
     let clean = |v: f32| -> f64 { v.to_string().parse().unwrap_or(v as f64) };
@@ -439,7 +555,14 @@ pub fn write_clip(target: &Target, clip: &Array3<f32>, dir: &Path, stem: &str) -
     bvh.motion.iter_mut().for_each(|v| *v = clean(*v as f32));
     let path = dir.join(format!("{stem}.bvh"));
     crate::bvh::write_bvh(&bvh, &path)?;
-    Ok([npy, path])
+    let mut files = vec![npy, path];
+    if let Some(rig) = &target.gltf {
+        let anim = crate::motion::recover::animation_from_features(&feats, &c.joint_names, &c.parents, &offsets)?;
+        let glb = dir.join(format!("{stem}_animated.glb"));
+        rig.write_animated(&anim, target.fps, stem, &glb)?;
+        files.push(glb);
+    }
+    Ok(files)
 }
 
 /// Result of one `sample` call.
@@ -447,6 +570,8 @@ pub struct SampleReport {
     pub files: Vec<PathBuf>,
     pub stats_source: String,
     pub warnings: Vec<String>,
+    /// What was done besides generating (the foot clean-up's figures).
+    pub notes: Vec<String>,
 }
 
 /// `anytop sample`: generate and write `.npy` + `.bvh` per sample.
@@ -456,11 +581,22 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     }
     let ck = Checkpoint::load(&opts.model, &opts.device)?;
     let target = resolve_target(&ck, opts)?;
-    let clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    let mut clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    let mut notes = Vec::new();
+    let mut warnings = target.warnings.clone();
+    if opts.clean_feet {
+        let (cleaned, note) = clean_clips(&target, &clips)?;
+        clips = cleaned;
+        notes.push(note);
+    }
     let rig = match (&target.origin, opts.original_units) {
         (_, false) => None,
         (Some((rest, placement)), true) => Some(crate::motion::retarget::OriginalRig::load(rest, &target.cond.joint_names, &target.cond.face_joints, *placement)?),
-        (None, true) => return Err(Error::invalid("--original-units needs --skeleton to be a BVH file of the rig")),
+        (None, true) if target.gltf.is_some() => {
+            warnings.push("--original-units: for a glTF rig the clip on the original rig is <stem>_animated.glb".into());
+            None
+        }
+        (None, true) => return Err(Error::invalid("--original-units needs --skeleton to be a BVH or glTF file of the rig")),
     };
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     let mut files = Vec::new();
@@ -484,5 +620,49 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
             files.push(gif);
         }
     }
-    Ok(SampleReport { files, stats_source: target.stats_source, warnings: target.warnings })
+    Ok(SampleReport { files, stats_source: target.stats_source, warnings, notes })
+}
+
+/// The foot clean-up of every sample, and a line with its figures: skating (the mean horizontal speed of
+/// the joints in contact, `eval`'s formula) before and after, in rig heights per frame.
+fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32>>, String)> {
+    let c = &target.cond;
+    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+    let opts = crate::motion::feet::FootCleanup::default();
+    let ys = c.tpos_first_frame.column(1);
+    let height = (ys.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) - ys.iter().fold(f32::INFINITY, |m, &v| m.min(v))).max(1e-6) as f64;
+    let skating = |clips: &[Array3<f32>]| -> Option<f64> {
+        let (mut speed, mut n) = (0.0, 0usize);
+        for a in clips {
+            let (f, j, _) = a.dim();
+            let k = crate::eval::quality::Kinematics::from_features(a.as_slice().unwrap_or(&[]), f, j);
+            speed += k.contact_speed.iter().sum::<f64>();
+            n += k.contacts.iter().map(|&x| x as usize).sum::<usize>();
+        }
+        (n > 0).then(|| speed / n as f64 / height)
+    };
+    let mut out = Vec::with_capacity(clips.len());
+    let (mut segments, mut drift, mut unpinnable) = (0, 0.0f64, 0);
+    for clip in clips {
+        let clip = clip.as_standard_layout().to_owned();
+        let (cleaned, rep) = crate::motion::feet::clean_feet(&clip, &c.joint_names, &c.parents, &offsets, &c.foot_joints, &opts)?;
+        segments += rep.segments.len();
+        unpinnable += rep.unpinnable.len();
+        drift = drift.max(rep.max_drift);
+        out.push(cleaned);
+    }
+    let fmt = |v: Option<f64>| v.map(|x| format!("{x:.5}")).unwrap_or_else(|| "-".into());
+    let mut note = format!(
+        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height); skating {} -> {} rig heights/frame",
+        100.0 * drift / height,
+        fmt(skating(clips)),
+        fmt(skating(&out))
+    );
+    if unpinnable > 0 {
+        note += &format!(" ({unpinnable} feet left alone: no single-child leg chain above them)");
+    }
+    if c.foot_joints.is_empty() {
+        note = "foot clean-up: the skeleton has no foot joints, nothing to pin".into();
+    }
+    Ok((out, note))
 }

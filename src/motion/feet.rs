@@ -1,0 +1,434 @@
+//! Foot-contact clean-up of generated clips: the contact channel (feature 12) marks the frames where a foot
+//! is planted; each run of such frames is pinned at the foot's average position by an IK solve on the leg
+//! chain above it, with short blends into and out of the pin, never pushing a joint below the ground.
+//!
+//! - **Feet.** A foot is a topmost foot joint (`cond.foot_joints`: e.g. a hoof, whose End Site is a foot
+//!   joint too) with everything below it. It is in contact in a frame when any of its foot joints is
+//!   (channel 12 > 0.5); runs of contact frames with gaps of at most [`FootCleanup::bridge_gap`] frames
+//!   bridged.
+//! - **Plants.** A run is pinned as one *plant* while the foot stays within [`FootCleanup::wander`] × the
+//!   rig's rest height of its mean position and the pin stays within the leg's reach; a run over which the
+//!   foot travels further (the model says "contact" while the foot moves) is split into plants with a
+//!   [`FootCleanup::blend`]-frame step from one pin to the next. A plant holds the foot at its mean
+//!   position and its mean orientation (so the joints below it, a toe or a hoof tip, stay put too), raised
+//!   to the lowest height the foot may have in every frame of the plant (see the ground rule).
+//! - **Blends.** Before and after a plant the target is `p + w (pin − p)` (and the orientation likewise),
+//!   `w` easing from 0 to 1 over [`FootCleanup::blend`] frames; between two plants of one foot the weights
+//!   sum to 1, a direct step from pin to pin.
+//! - **Solve.** The leg chain is the joints above the foot with a single child each, at most
+//!   [`FootCleanup::chain_bones`] of them, below the root. [`super::ik::fabrik`] places the chain on the
+//!   target (bone lengths kept, the chain's top fixed) and the foot's subtree follows rigidly; the
+//!   project's basic IK ([`super::ik::basic_ik`]) turns these positions into rotations. Only the chains'
+//!   and feet's rotations are taken from it.
+//! - **Ground.** No joint the clean-up moves ends lower than `min(0, its own height in that frame)`: a
+//!   frame whose solve breaks that is solved again with the foot raised.
+//! - **Features.** The rotation slots of the moved joints change, and the moved joints' position and
+//!   velocity channels become those of the cleaned pose, blended with the clip's own with the same `w`:
+//!   frames away from the contacts keep their features bit for bit.
+
+use super::{ik, recover, Animation, FEATURE_LEN};
+use crate::error::{Error, Result};
+use crate::math::{add, norm, scale, sub, Quat, Vec3};
+use ndarray::Array3;
+
+/// Settings of the clean-up.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FootCleanup {
+    /// Frames of blend before and after each plant.
+    pub blend: usize,
+    /// Bones of the leg chain moved by the IK (hip, knee, ankle: 3).
+    pub chain_bones: usize,
+    /// Gaps of at most this many frames between two contacts of a foot are bridged.
+    pub bridge_gap: usize,
+    /// Plants shorter than this are left alone.
+    pub min_frames: usize,
+    /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean.
+    pub wander: f64,
+    /// Iterations of the basic IK that turns the pinned positions into rotations.
+    pub ik_iterations: usize,
+}
+
+impl Default for FootCleanup {
+    fn default() -> Self {
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, ik_iterations: 4 }
+    }
+}
+
+/// One plant of a foot: frames `[start, end)`, the foot (its topmost joint `joint`) held at `pin`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Segment {
+    pub joint: usize,
+    pub start: usize,
+    pub end: usize,
+    pub pin: Vec3,
+    /// Largest distance of a foot joint of this foot from its mean position over the plant, after the
+    /// clean-up (0: planted).
+    pub drift: f64,
+}
+
+/// What the clean-up did.
+#[derive(Clone, Debug, Default)]
+pub struct FootReport {
+    pub segments: Vec<Segment>,
+    /// Largest [`Segment::drift`], in the clip's units.
+    pub max_drift: f64,
+    /// Largest distance of a planted foot from its target (out of reach despite the plant rule), in the
+    /// clip's units.
+    pub max_pin_error: f64,
+    /// Largest distance between the positions the chains were solved for and the cleaned pose's (how well
+    /// the basic IK turned them into rotations), in the clip's units.
+    pub ik_error: f64,
+    /// Feet left alone: no single-child joint above them to move.
+    pub unpinnable: Vec<usize>,
+    /// (frame, joint) pairs whose features changed, `F x J`.
+    pub changed: Vec<bool>,
+    /// Contact frames of the feet, and how many of them are in a plant.
+    pub contact_frames: usize,
+    pub planted_frames: usize,
+}
+
+/// Runs of contact frames `(start, end)` of the joints `joints` taken together (any of them with channel 12
+/// > 0.5), gaps of at most `bridge_gap` frames bridged.
+pub fn contact_runs(feats: &Array3<f32>, joints: &[usize], bridge_gap: usize) -> Vec<(usize, usize)> {
+    let nf = feats.shape()[0];
+    let contact = |f: usize| joints.iter().any(|&j| feats[[f, j, 12]] > 0.5);
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    let mut f = 0;
+    while f < nf {
+        if contact(f) {
+            let s = f;
+            while f < nf && contact(f) {
+                f += 1;
+            }
+            match runs.last_mut() {
+                Some(last) if s - last.1 <= bridge_gap => last.1 = f,
+                _ => runs.push((s, f)),
+            }
+        } else {
+            f += 1;
+        }
+    }
+    runs
+}
+
+/// Height of the rest pose (max − min joint height of the rest offsets' FK; the root entry is its position).
+pub fn rest_height(parents: &[i64], offsets: &[Vec3]) -> f64 {
+    let mut p: Vec<Vec3> = Vec::with_capacity(offsets.len());
+    for (j, o) in offsets.iter().enumerate() {
+        let q = if parents[j] < 0 { [0.0; 3] } else { p.get(parents[j] as usize).copied().unwrap_or([0.0; 3]) };
+        p.push(add(q, *o));
+    }
+    let ys = p.iter().map(|v| v[1]);
+    (ys.clone().fold(f64::NEG_INFINITY, f64::max) - ys.fold(f64::INFINITY, f64::min)).max(1e-9)
+}
+
+fn smooth(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+fn mean_position(pos: &[Vec3], nj: usize, j: usize, a: usize, b: usize) -> Vec3 {
+    let sum = (a..b).fold([0.0; 3], |m, f| add(m, pos[f * nj + j]));
+    scale(sum, 1.0 / (b - a).max(1) as f64)
+}
+
+/// `a` flipped onto `b`'s hemisphere.
+fn aligned(a: Quat, b: Quat) -> Quat {
+    if a.w * b.w + a.x * b.x + a.y * b.y + a.z * b.z < 0.0 {
+        -a
+    } else {
+        a
+    }
+}
+
+fn qscale(q: Quat, s: f64) -> Quat {
+    Quat::new(q.w * s, q.x * s, q.y * s, q.z * s)
+}
+
+/// A foot: its topmost joint, the leg chain above it (top first) and the chain's length.
+struct Foot {
+    joint: usize,
+    chain: Vec<usize>,
+    reach: f64,
+}
+
+/// A plant's pin: weight, position and orientation.
+type Pin = (f64, Vec3, Quat);
+
+/// Clean the feet of one clip: `feats` `(F, J, 13)` de-normalised features, the skeleton's joint names,
+/// parents and rest offsets (`cond.offsets`), `foot` its foot joints (`cond.foot_joints`).
+pub fn clean_feet(
+    feats: &Array3<f32>,
+    names: &[String],
+    parents: &[i64],
+    offsets: &[Vec3],
+    foot: &[usize],
+    opts: &FootCleanup,
+) -> Result<(Array3<f32>, FootReport)> {
+    let (nf, nj, nc) = feats.dim();
+    if nc != FEATURE_LEN || nj != parents.len() || nj != offsets.len() || nj != names.len() {
+        return Err(Error::invalid(format!("foot clean-up: features {:?} do not fit the {}-joint skeleton", feats.shape(), parents.len())));
+    }
+    if let Some(&j) = foot.iter().find(|&&j| j >= nj) {
+        return Err(Error::invalid(format!("foot clean-up: foot joint {j} is not in the {nj}-joint skeleton")));
+    }
+    let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
+    let mut anim = recover::animation_from_features(&flat, names, parents, offsets)?;
+    anim.check_order()?;
+    let (heading, root) = recover::root_trajectory(&flat, nj)?;
+    let orig_rot = anim.rotations.clone();
+    let (orig_grot, orig) = anim.global();
+    let children = crate::skeleton::children_of(parents);
+    let subtrees: Vec<Vec<usize>> = (0..nj).map(|j| crate::skeleton::subtree(parents, j)).collect();
+    let is_foot: Vec<bool> = (0..nj).map(|j| foot.contains(&j)).collect();
+    let height = rest_height(parents, offsets);
+    let mut report = FootReport { changed: vec![false; nf * nj], ..Default::default() };
+
+    // the feet: topmost foot joints (not the root) and their leg chains
+    let mut feet = Vec::new();
+    for j in 1..nj {
+        let mut a = parents[j];
+        while a >= 0 && !is_foot[a as usize] {
+            a = parents[a as usize];
+        }
+        if !is_foot[j] || a >= 0 {
+            continue;
+        }
+        let mut chain = Vec::new();
+        let mut k = parents[j];
+        while k > 0 && chain.len() < opts.chain_bones && children[k as usize].len() == 1 {
+            chain.push(k as usize);
+            k = parents[k as usize];
+        }
+        chain.reverse();
+        if chain.is_empty() {
+            report.unpinnable.push(j);
+            continue;
+        }
+        let pts: Vec<usize> = chain.iter().copied().chain(std::iter::once(j)).collect();
+        let reach = pts.windows(2).map(|w| norm(sub(orig[w[1]], orig[w[0]]))).sum();
+        feet.push(Foot { joint: j, chain, reach });
+    }
+
+    // the plants, and per (frame, foot) the pins around it
+    let mut near: Vec<Vec<Pin>> = vec![Vec::new(); nf * nj];
+    for ft in &feet {
+        let j = ft.joint;
+        let members: Vec<usize> = subtrees[j].iter().copied().filter(|&d| is_foot[d]).collect();
+        let runs = contact_runs(feats, &members, opts.bridge_gap);
+        report.contact_frames += runs.iter().map(|(s, e)| e - s).sum::<usize>();
+        // the pin of frames [a, b): the mean position and orientation, raised so that no joint of the foot
+        // is lower than it may be in any of the frames
+        let pin_of = |a: usize, b: usize| -> (Vec3, Quat) {
+            let mut pin = mean_position(&orig, nj, j, a, b);
+            let q0 = orig_grot[a * nj + j];
+            let orient = (a..b).map(|f| aligned(orig_grot[f * nj + j], q0)).fold(Quat::new(0.0, 0.0, 0.0, 0.0), |m, q| m + q).normalized();
+            for &d in &subtrees[j] {
+                let floor = (a..b).map(|f| orig[f * nj + d][1].min(0.0)).fold(f64::NEG_INFINITY, f64::max);
+                for f in a..b {
+                    let held = (orient * orig_grot[f * nj + j].inverse()).rotate(sub(orig[f * nj + d], orig[f * nj + j]));
+                    pin[1] = pin[1].max(floor - held[1]);
+                }
+            }
+            (pin, orient)
+        };
+        // from each start, the longest stretch the foot stays near its mean, the pin within reach
+        let fits = |a: usize, b: usize| {
+            let m = mean_position(&orig, nj, j, a, b);
+            if !(a..b).all(|f| norm(sub(orig[f * nj + j], m)) <= opts.wander * height) {
+                return false;
+            }
+            let (pin, _) = pin_of(a, b);
+            (a..b).all(|f| norm(sub(orig[f * nj + ft.chain[0]], pin)) <= 0.999 * ft.reach)
+        };
+        for (s, e) in runs {
+            let mut a = s;
+            while a < e {
+                let mut b = a;
+                while b < e && fits(a, b + 1) {
+                    b += 1;
+                }
+                if b - a < opts.min_frames.max(1) {
+                    a += 1;
+                    continue;
+                }
+                let (pin, orient) = pin_of(a, b);
+                for f in a..b {
+                    near[f * nj + j].push((1.0, pin, orient));
+                }
+                for d in 1..=opts.blend {
+                    let w = smooth(1.0 - d as f64 / (opts.blend + 1) as f64);
+                    for f in [a.checked_sub(d), Some(b - 1 + d).filter(|&f| f < nf)].into_iter().flatten() {
+                        near[f * nj + j].push((w, pin, orient));
+                    }
+                }
+                report.planted_frames += b - a;
+                report.segments.push(Segment { joint: j, start: a, end: b, pin, drift: 0.0 });
+                a = b + opts.blend;
+            }
+        }
+    }
+
+    // per frame: solve the feet, again with a foot raised where a joint would go under the ground
+    let mut targets = orig.clone();
+    let mut w_pos = vec![0.0f64; nf * nj];
+    let mut rot_changed = vec![false; nf * nj];
+    let mut inside = vec![None; nf * nj];
+    let eps = 1e-9 * height;
+    for f in 0..nf {
+        let b = f * nj;
+        let mut raise = vec![0.0f64; nj];
+        for pass in 0..4 {
+            let fs = solve_frame(b, &feet, &near, &subtrees, &orig, &orig_grot, &raise);
+            let mut again = false;
+            for (k, ft) in feet.iter().enumerate() {
+                let Some((_, _, _, moved)) = &fs.pins[k] else { continue };
+                let v = moved.iter().map(|&d| orig[b + d][1].min(0.0) - fs.targets[d][1]).fold(0.0, f64::max);
+                if v > eps {
+                    raise[ft.joint] += v + eps;
+                    again = true;
+                }
+            }
+            if again && pass < 3 {
+                continue;
+            }
+            for (k, ft) in feet.iter().enumerate() {
+                let Some((w, target, miss, moved)) = &fs.pins[k] else { continue };
+                for &d in moved {
+                    w_pos[b + d] = w_pos[b + d].max(*w);
+                }
+                for &c in ft.chain.iter().chain(std::iter::once(&ft.joint)) {
+                    rot_changed[b + c] = true;
+                }
+                if *w >= 1.0 {
+                    inside[b + ft.joint] = Some(*target);
+                    report.max_pin_error = report.max_pin_error.max(*miss);
+                }
+            }
+            targets[b..b + nj].copy_from_slice(&fs.targets);
+            break;
+        }
+    }
+
+    // rotations from the pinned positions (the project's IK), kept only where a chain moved
+    if rot_changed.iter().any(|&c| c) {
+        ik::basic_ik(&mut anim, &targets, opts.ik_iterations, 0.0);
+    }
+    for ((r, o), c) in anim.rotations.iter_mut().zip(&orig_rot).zip(&rot_changed) {
+        if !c {
+            *r = *o;
+        }
+    }
+    let (_, new_pos) = anim.global();
+    for (i, w) in w_pos.iter().enumerate() {
+        if *w > 0.0 {
+            report.ik_error = report.ik_error.max(norm(sub(new_pos[i], targets[i])));
+        }
+    }
+    for (i, t) in inside.iter().enumerate() {
+        if let Some(t) = t {
+            report.max_pin_error = report.max_pin_error.max(norm(sub(new_pos[i], *t)));
+        }
+    }
+    for s in report.segments.iter_mut() {
+        for &d in subtrees[s.joint].iter().filter(|&&d| is_foot[d]) {
+            let mean = mean_position(&new_pos, nj, d, s.start, s.end);
+            s.drift = (s.start..s.end).map(|f| norm(sub(new_pos[f * nj + d], mean))).fold(s.drift, f64::max);
+        }
+        report.max_drift = report.max_drift.max(s.drift);
+    }
+
+    // features: rotation slots of the moved joints' children, blended position and velocity channels
+    let mut out = feats.clone();
+    let rel = |f: usize, p: Vec3| -> Vec3 { heading[f].rotate([p[0] - root[f][0], p[1], p[2] - root[f][2]]) };
+    for f in 0..nf {
+        for k in 0..nj {
+            let i = f * nj + k;
+            if rot_changed[i] {
+                let d6 = anim.rotations[i].to_cont6d();
+                for &c in &children[k] {
+                    for (a, v) in d6.iter().enumerate() {
+                        out[[f, c, 3 + a]] = *v as f32;
+                    }
+                    report.changed[f * nj + c] = true;
+                }
+            }
+            let w = w_pos[i];
+            if w > 0.0 {
+                let ch = rel(f, new_pos[i]);
+                for a in 0..3 {
+                    let old = feats[[f, k, a]] as f64;
+                    out[[f, k, a]] = (old + w * (ch[a] - old)) as f32;
+                }
+                report.changed[i] = true;
+            }
+            let wv = w.max(if f + 1 < nf { w_pos[i + nj] } else { 0.0 });
+            if wv > 0.0 && nf >= 2 {
+                let v = if f + 1 < nf { heading[f + 1].rotate(sub(new_pos[i + nj], new_pos[i])) } else { heading[f].rotate(sub(new_pos[i], new_pos[i - nj])) };
+                for a in 0..3 {
+                    let old = feats[[f, k, 9 + a]] as f64;
+                    out[[f, k, 9 + a]] = (old + wv * (v[a] - old)) as f32;
+                }
+                report.changed[i] = true;
+            }
+        }
+    }
+    Ok((out, report))
+}
+
+/// One frame's solve: the target positions (`J`) and per foot, if pinned in this frame, its weight, target,
+/// the distance left to it and the joints it moved.
+struct FrameSolve {
+    targets: Vec<Vec3>,
+    #[allow(clippy::type_complexity)]
+    pins: Vec<Option<(f64, Vec3, f64, Vec<usize>)>>,
+}
+
+fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize>], orig: &[Vec3], orig_grot: &[Quat], raise: &[f64]) -> FrameSolve {
+    let nj = subtrees.len();
+    let mut fs = FrameSolve { targets: orig[b..b + nj].to_vec(), pins: vec![None; feet.len()] };
+    for (k, ft) in feet.iter().enumerate() {
+        let j = ft.joint;
+        let pins = &near[b + j];
+        if pins.is_empty() {
+            continue;
+        }
+        let (p, q) = (orig[b + j], orig_grot[b + j]);
+        let (w, mut target, orient) = match pins.iter().find(|(w, _, _)| *w >= 1.0) {
+            Some((_, pin, o)) => (1.0, *pin, *o),
+            None => {
+                let total: f64 = pins.iter().map(|(w, _, _)| w).sum();
+                let k = if total > 1.0 { 1.0 / total } else { 1.0 };
+                let (mut t, mut o) = (p, qscale(q, 1.0 - total.min(1.0)));
+                for (w, pin, r) in pins {
+                    t = add(t, scale(sub(*pin, p), w * k));
+                    o = o + qscale(aligned(*r, q), w * k);
+                }
+                (total.min(1.0), t, o.normalized())
+            }
+        };
+        target[1] += raise[j];
+        let mut pts: Vec<Vec3> = ft.chain.iter().chain(std::iter::once(&j)).map(|&c| fs.targets[c]).collect();
+        let tol = 1e-9 * (1.0 + norm(sub(pts[0], target)));
+        let miss = ik::fabrik(&mut pts, target, 100, tol);
+        for (&c, x) in ft.chain.iter().zip(&pts).skip(1) {
+            fs.targets[c] = *x;
+        }
+        // the foot's subtree follows rigidly, turned to the plant's orientation
+        let reached = pts[pts.len() - 1];
+        let turn = orient * q.inverse();
+        for &d in &subtrees[j] {
+            fs.targets[d] = add(reached, turn.rotate(sub(orig[b + d], p)));
+        }
+        let moved = ft.chain.iter().skip(1).chain(subtrees[j].iter()).copied().collect();
+        fs.pins[k] = Some((w, target, miss, moved));
+    }
+    fs
+}
+
+/// The clip's joint positions as the BVH shows them (FK of the rotations on the rest offsets), `F x J`.
+pub fn fk_positions(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3]) -> Result<Vec<Vec3>> {
+    let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
+    let anim: Animation = recover::animation_from_features(&flat, names, parents, offsets)?;
+    Ok(anim.global_positions())
+}

@@ -1,0 +1,239 @@
+//! Foot-contact clean-up (`motion::feet`, `sample --clean-feet`) on generated clips with known contacts: the
+//! synthetic biped walk and quadruped clips (`anytop synth`), made to skate, with contact windows set by hand.
+
+use anytop::motion::feet::{clean_feet, fk_positions, rest_height, FootCleanup};
+use ndarray::Array3;
+use std::path::PathBuf;
+
+struct Rig {
+    names: Vec<String>,
+    parents: Vec<i64>,
+    offsets: Vec<[f64; 3]>,
+    foot: Vec<usize>,
+    clip: Array3<f32>,
+}
+
+/// A processed synthetic clip (`<rig>__<clip>.bvh` of the generated corpus).
+fn rig(file: &str) -> Rig {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bvh");
+    let files = anytop::synth::write_corpus(&dir).unwrap();
+    let unseen = tmp.path().join("quadruped__Walk.bvh");
+    anytop::bvh::write_bvh(&anytop::synth::unseen_rig_clip(), &unseen).unwrap();
+    let rig = file.split("__").next().unwrap();
+    let mut mine: Vec<PathBuf> =
+        files.into_iter().chain([unseen]).filter(|f| f.file_name().unwrap().to_string_lossy().starts_with(&format!("{rig}__"))).collect();
+    mine.sort();
+    let po = anytop::dataset::PreprocessOptions::new(vec![], PathBuf::new());
+    let p = anytop::dataset::preprocess::process_files(rig, &mine, &po).unwrap();
+    let k = p.entry.clips.iter().position(|c| c.source.ends_with(file)).unwrap_or_else(|| panic!("{file} not among {:?}", p.entry.clips));
+    let c = p.cond;
+    Rig {
+        names: c.joint_names.clone(),
+        parents: c.parents.clone(),
+        offsets: c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect(),
+        foot: c.foot_joints.clone(),
+        clip: p.clips[k].clone(),
+    }
+}
+
+fn skating(clip: &Array3<f32>, h: f64) -> f64 {
+    let (f, j, _) = clip.dim();
+    let k = anytop::eval::quality::Kinematics::from_features(clip.as_standard_layout().as_slice().unwrap(), f, j);
+    k.contact_speed.iter().sum::<f64>() / k.contacts.iter().sum::<u32>().max(1) as f64 / h
+}
+
+/// The foot groups' top joints (foot joints without a foot ancestor).
+fn tops(r: &Rig) -> Vec<usize> {
+    r.foot
+        .iter()
+        .copied()
+        .filter(|&j| {
+            let mut a = r.parents[j];
+            while a >= 0 {
+                if r.foot.contains(&(a as usize)) {
+                    return false;
+                }
+                a = r.parents[a as usize];
+            }
+            true
+        })
+        .collect()
+}
+
+/// Make the clip skate (the body drifts sideways, the feet with it: `drift` rig heights per frame), bend
+/// every leg (hip / knee / foot by ±20°, so that a pin has room to move), recompute the non-root position
+/// and velocity channels from the resulting pose (the clip is self-consistent), and set the contacts: foot
+/// group `g` in contact on the windows `windows[g % len]`, nowhere else.
+fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
+    use anytop::math::Quat;
+    let nf = r.clip.shape()[0];
+    let nj = r.names.len();
+    let h = rest_height(&r.parents, &r.offsets) as f32;
+    for f in 0..nf {
+        r.clip[[f, 0, 9]] += drift * h * ((f as f32) * 0.05).cos();
+        r.clip[[f, 0, 11]] += 0.7 * drift * h;
+    }
+    let children = anytop::skeleton::children_of(&r.parents);
+    let tops = tops(r);
+    for &t in &tops {
+        let k1 = r.parents[t];
+        let k0 = if k1 > 0 { r.parents[k1 as usize] } else { -1 };
+        for (j, deg) in [(k0, -20.0f64), (k1, 40.0), (t as i64, -20.0)] {
+            if j <= 0 {
+                continue;
+            }
+            let bend = Quat::from_angle_axis(deg.to_radians(), [1.0, 0.0, 0.0]);
+            for &c in &children[j as usize] {
+                for f in 0..nf {
+                    let d: Vec<f64> = (3..9).map(|k| r.clip[[f, c, k]] as f64).collect();
+                    let q = Quat::from_cont6d([d[0], d[1], d[2], d[3], d[4], d[5]]) * bend;
+                    for (k, v) in q.to_cont6d().iter().enumerate() {
+                        r.clip[[f, c, 3 + k]] = *v as f32;
+                    }
+                }
+            }
+        }
+    }
+    // position and velocity channels of the bent, drifting pose
+    let flat: Vec<f64> = r.clip.iter().map(|&v| v as f64).collect();
+    let (heading, root) = anytop::motion::recover::root_trajectory(&flat, nj).unwrap();
+    let p = fk_positions(&r.clip, &r.names, &r.parents, &r.offsets).unwrap();
+    for f in 0..nf {
+        for j in 1..nj {
+            let x = p[f * nj + j];
+            let rel = heading[f].rotate([x[0] - root[f][0], x[1], x[2] - root[f][2]]);
+            let g = if f + 1 < nf { f + 1 } else { f };
+            let v = heading[g].rotate(anytop::math::sub(p[g * nj + j], p[(g.max(1) - 1) * nj + j]));
+            for k in 0..3 {
+                r.clip[[f, j, k]] = rel[k] as f32;
+                r.clip[[f, j, 9 + k]] = v[k] as f32;
+            }
+        }
+        for j in 0..nj {
+            r.clip[[f, j, 12]] = 0.0;
+        }
+    }
+    for (g, &t) in tops.iter().enumerate() {
+        for &(s, e) in &windows[g % windows.len()] {
+            for f in s..e.min(nf) {
+                for d in anytop::skeleton::subtree(&r.parents, t).into_iter().filter(|d| r.foot.contains(d)) {
+                    r.clip[[f, d, 12]] = 1.0;
+                }
+            }
+        }
+    }
+}
+
+/// The checks of the issue: every plant holds its foot within 1 % of the rig height, no joint ends below
+/// min(0, its height before), and frames away from every contact (more than the blend) are unchanged.
+fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
+    let h = rest_height(&r.parents, &r.offsets);
+    let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, opts).unwrap();
+    let nf = r.clip.shape()[0];
+    let nj = r.names.len();
+    assert!(!rep.segments.is_empty(), "nothing planted");
+    assert!(rep.planted_frames * 2 >= rep.contact_frames, "only {} of {} contact frames planted", rep.planted_frames, rep.contact_frames);
+    let before = fk_positions(&r.clip, &r.names, &r.parents, &r.offsets).unwrap();
+    let after = fk_positions(&out, &r.names, &r.parents, &r.offsets).unwrap();
+    for s in &rep.segments {
+        for d in anytop::skeleton::subtree(&r.parents, s.joint).into_iter().filter(|d| r.foot.contains(d)) {
+            let m = (s.start..s.end).fold([0.0; 3], |m, f| anytop::math::add(m, after[f * nj + d]));
+            let m = anytop::math::scale(m, 1.0 / (s.end - s.start) as f64);
+            for f in s.start..s.end {
+                let e = anytop::math::norm(anytop::math::sub(after[f * nj + d], m));
+                assert!(e <= 0.01 * h, "{} frame {f} (plant {}..{}) moves {:.4} rig heights from its pin", r.names[d], s.start, s.end, e / h);
+            }
+        }
+    }
+    for i in 0..nf * nj {
+        let floor = before[i][1].min(0.0) - 1e-6 * h;
+        assert!(after[i][1] >= floor, "{} frame {} pushed below the ground: {} < {}", r.names[i % nj], i / nj, after[i][1], before[i][1].min(0.0));
+    }
+    // frames with no contact and further than the blend from every plant keep their features exactly
+    let near_contact = |f: usize| {
+        let lo = f.saturating_sub(opts.blend + 1);
+        let hi = (f + opts.blend + 2).min(nf);
+        (lo..hi).any(|g| (0..nj).any(|j| r.clip[[g, j, 12]] > 0.5))
+    };
+    let mut untouched = 0;
+    for f in 0..nf {
+        if near_contact(f) {
+            continue;
+        }
+        untouched += 1;
+        for j in 0..nj {
+            for c in 0..13 {
+                assert_eq!(out[[f, j, c]].to_bits(), r.clip[[f, j, c]].to_bits(), "frame {f} joint {} channel {c} changed outside the contacts", r.names[j]);
+            }
+        }
+    }
+    assert!(untouched > 0, "the test needs frames without contact");
+    // joints that are no leg or foot never change
+    let moved: Vec<bool> = (0..nj).map(|j| (0..nf).any(|f| rep.changed[f * nj + j])).collect();
+    for (j, m) in moved.iter().enumerate() {
+        if *m {
+            let mut a = j as i64;
+            let mut leg = false;
+            for _ in 0..=opts.chain_bones + 1 {
+                if a < 0 {
+                    break;
+                }
+                leg |= anytop::skeleton::subtree(&r.parents, a as usize).iter().any(|d| r.foot.contains(d));
+                a = r.parents[a as usize];
+            }
+            assert!(leg, "{} changed but is no leg joint", r.names[j]);
+        }
+    }
+    (skating(&r.clip, h), skating(&out, h))
+}
+
+#[test]
+fn pinned_feet_stay_put_on_a_skating_biped() {
+    let mut r = rig("biped__Idle.bvh");
+    let nf = r.clip.shape()[0];
+    assert!(nf >= 60, "{nf} frames");
+    assert!(!r.foot.is_empty());
+    // left and right feet with long and short contacts, and frames with none
+    skate(&mut r, 0.0015, &[vec![(5, 25), (40, 43), (50, nf - 20)], vec![(0, 12), (30, 45)]]);
+    let (before, after) = check(&r, &FootCleanup::default());
+    eprintln!("biped skating {before:.5} -> {after:.5} rig heights/frame");
+    assert!(after < 0.5 * before, "skating {before} -> {after}");
+}
+
+#[test]
+fn pinned_feet_stay_put_on_a_hexapod() {
+    let mut r = rig("hexapod__Idle.bvh");
+    let nf = r.clip.shape()[0];
+    assert!(nf > 60, "{nf} frames");
+    assert_eq!(tops(&r).len(), 6);
+    skate(&mut r, 0.0015, &[vec![(5, 20)], vec![(10, 30)], vec![(0, 8), (25, 45)], vec![(30, 48)]]);
+    let (before, after) = check(&r, &FootCleanup::default());
+    eprintln!("hexapod skating {before:.5} -> {after:.5} rig heights/frame");
+    // the hexapod's idle swings its feet (~1.6 % of its low height per frame): only the slow stretches of
+    // the contact windows become plants (the wander rule), the rest keeps its motion
+    assert!(after < 0.8 * before, "skating {before} -> {after}");
+    // no contacts: nothing changes
+    let mut still = rig("hexapod__Idle.bvh");
+    for f in 0..nf {
+        for j in 0..still.names.len() {
+            still.clip[[f, j, 12]] = 0.0;
+        }
+    }
+    let (out, rep) = clean_feet(&still.clip, &still.names, &still.parents, &still.offsets, &still.foot, &FootCleanup::default()).unwrap();
+    assert!(rep.segments.is_empty());
+    assert_eq!(out, still.clip);
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let r = rig("biped__Idle.bvh");
+    let short = r.clip.slice(ndarray::s![.., ..3, ..]).to_owned();
+    assert!(clean_feet(&short, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup::default()).is_err());
+    assert!(clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &[999], &FootCleanup::default()).is_err());
+    // a one-frame clip and an empty foot list are fine
+    let one = r.clip.slice(ndarray::s![..1, .., ..]).to_owned();
+    assert!(clean_feet(&one, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup::default()).is_ok());
+    let (out, _) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &[], &FootCleanup::default()).unwrap();
+    assert_eq!(out, r.clip);
+}
