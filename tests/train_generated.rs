@@ -146,7 +146,8 @@ fn cpu_small_loss_falls_and_sampling_works() {
             original_units: skeleton != "biped",
             progress: false,
             device: Device::Cpu,
-        engine: anytop::model::Engine::default(),
+            engine: anytop::model::Engine::default(),
+            clean_feet: true,
         };
         let rep = anytop::sample::sample(&so).unwrap();
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();

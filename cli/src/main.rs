@@ -32,7 +32,7 @@ enum Command {
     Inpaint(InpaintArgs),
     /// Skinned glTF/GLB files -> one BVH per animation clip (<rig>__<clip>.bvh).
     Import(ImportArgs),
-    /// Draw a BVH or a feature clip as an animated stick-figure GIF.
+    /// Draw a BVH or a feature clip as an animated stick-figure GIF (several side by side with --compare).
     Render(RenderArgs),
     /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
     Eval(EvalArgs),
@@ -127,7 +127,8 @@ struct SampleArgs {
     /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// A skeleton of the checkpoint (by name) or a BVH file of any rig.
+    /// A skeleton of the checkpoint (by name), or a BVH or glTF / GLB file of any rig (a glTF rig also gets
+    /// <stem>_animated.glb: its file with the clip added as an animation).
     #[arg(long)]
     skeleton: String,
     /// Frames per sample.
@@ -158,6 +159,13 @@ struct SampleArgs {
     original_units: bool,
     #[command(flatten)]
     compute: ComputeArgs,
+    /// Pin the feet where the generated contact channel marks them planted (IK on the legs, short blends),
+    /// before writing (the default).
+    #[arg(long, overrides_with = "no_clean_feet")]
+    clean_feet: bool,
+    /// Write the clips as generated, feet unpinned.
+    #[arg(long, overrides_with = "clean_feet")]
+    no_clean_feet: bool,
     #[arg(long)]
     quiet: bool,
 }
@@ -322,11 +330,19 @@ struct ImportArgs {
 
 #[derive(clap::Args)]
 struct RenderArgs {
-    /// A .bvh, or an (F, J, 13) .npy feature clip (then --skeleton is needed).
+    /// A .bvh, or an (F, J, 13) .npy feature clip (then --skeleton is needed, unless it lies in a dataset's
+    /// motions/ folder).
     input: PathBuf,
     /// Output GIF.
     #[arg(long, short)]
     out: PathBuf,
+    /// More clips drawn beside the first, in one GIF at the same camera scale (e.g. a real clip to judge a
+    /// generated one against).
+    #[arg(long, num_args = 1..)]
+    compare: Vec<PathBuf>,
+    /// Panel labels, in order (default with --compare: the file names).
+    #[arg(long, num_args = 1..)]
+    label: Vec<String>,
     /// Skeleton of a .npy clip: a BVH of the rig, or a dataset's / run's skeletons/<name> folder.
     #[arg(long)]
     skeleton: Option<PathBuf>,
@@ -369,7 +385,10 @@ struct EvalArgs {
     /// Use recorded draws (the reference's rng_draws.json format) instead of --seed.
     #[arg(long)]
     rng_draws: Option<PathBuf>,
-    /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}}).
+    /// Quality figures: coverage threshold as a fraction of the rig's rest-pose height (docs/eval.md).
+    #[arg(long, default_value_t = anytop::eval::quality::DEFAULT_THRESHOLD_REL)]
+    threshold_rel: f64,
+    /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}, quality: {...}}; docs/formats.md).
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -550,12 +569,16 @@ fn sample(a: SampleArgs) -> Result<()> {
         progress: !a.quiet,
         device: a.compute.device()?,
         engine: a.compute.engine(),
+        clean_feet: a.clean_feet || !a.no_clean_feet,
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
     println!("statistics: {}", r.stats_source);
+    for n in &r.notes {
+        println!("{n}");
+    }
     for f in &r.files {
         println!("{}", f.display());
     }
@@ -578,11 +601,14 @@ fn eval(a: EvalArgs) -> Result<()> {
     };
     let opts = anytop::eval::EvalOptions { gt: a.gt, gen: a.gen, skeletons, mode, seed: a.seed, repetitions: a.repetitions, draws: a.rng_draws };
     let t = std::time::Instant::now();
-    let r = anytop::eval::evaluate(&opts).context("eval failed")?;
+    let quality = anytop::eval::quality::QualityOptions { threshold_rel: a.threshold_rel };
+    let r = anytop::eval::evaluate_with(&opts, &quality).context("eval failed")?;
     for w in &r.warnings {
         eprintln!("warning: {w}");
     }
     print!("{}", anytop::eval::format_table(&r));
+    println!();
+    print!("{}", anytop::eval::format_quality_table(&r));
     println!("({} skeletons, {:.2} s)", r.order.len(), t.elapsed().as_secs_f64());
     if let Some(j) = a.json {
         let text = serde_json::to_string_pretty(&anytop::eval::to_json(&r))?;
@@ -678,7 +704,11 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
 
 fn render(a: RenderArgs) -> Result<()> {
     let opts = anytop::render::RenderOptions { width: a.width, height: a.height, azimuth: a.azimuth, elevation: a.elevation, ..Default::default() };
-    anytop::render::render_file(&a.input, a.skeleton.as_deref(), a.fps, &opts, &a.out).context("render failed")?;
+    let inputs: Vec<PathBuf> = std::iter::once(a.input).chain(a.compare).collect();
+    let warnings = anytop::render::render_files(&inputs, a.skeleton.as_deref(), a.fps, &a.label, &opts, &a.out).context("render failed")?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
     println!("{}", a.out.display());
     Ok(())
 }
