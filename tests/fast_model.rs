@@ -276,3 +276,23 @@ fn fast_path_is_deterministic() {
     }
 }
 
+
+#[test]
+fn direct_loss_gradient_equals_candle_autograd() {
+    let (cfg, _) = train::preset("cpu-small", 32).unwrap();
+    let case = random_case(&cfg, &[9, 14, 6], &[40, 25, 33], 40, 11);
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, cfg.d_max, cfg.num_relations).unwrap();
+    // a prediction near the target (as late in training) and one far from it
+    for (k, noise) in [0.05f32, 1.0].into_iter().enumerate() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(k as u64);
+        let x0 = fb.padded_to_frames(&flat(&case.batch.x0), 40, 14);
+        let pred: Vec<f32> = x0.iter().map(|v| v + noise * rng.random_range(-1.0f32..1.0)).collect();
+        let ((l1, m1, g1), d1) = train::fast::loss_grad(&fb, &pred, &case.batch, 1.0).unwrap();
+        let ((l2, m2, g2), d2) = train::fast::loss_grad_direct(&fb, &pred, &case.batch, 1.0).unwrap();
+        for (a, b, what) in [(l1, l2, "loss"), (m1, m2, "mse"), (g1, g2, "geodesic")] {
+            assert!((a - b).abs() <= 1e-5 * a.abs().max(1e-3), "{what}: candle {a} direct {b}");
+        }
+        let e = rel_err(&d2, &d1);
+        assert!(e < 1e-3, "loss gradient rel err {e} (noise {noise})");
+    }
+}

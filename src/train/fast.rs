@@ -32,6 +32,108 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64)
     Ok(((s(&loss)?, s(&mse)?, s(&geo)?), fb.padded_to_frames(&g, nf, nj)))
 }
 
+/// [`loss_grad`] written out: the same loss (masked MSE over all 13 channels plus `lambda_geo` times the
+/// geodesic angle between de-normalised 6D rotations, `anytop-reference.md` §4.2) and its gradient with
+/// respect to `pred`, computed per element in f64 without building a graph.
+pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
+    let ce = |e: candle_core::Error| Error::invalid(format!("training loss failed: {e}"));
+    let (nb, nf, nj, fl) = batch.x0.dims4().map_err(ce)?;
+    let x0: Vec<f32> = batch.x0.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    let mean: Vec<f32> = batch.mean.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    let std: Vec<f32> = batch.std.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+    if fb.samples.len() != nb || fl != fb.feature_len || pred.len() != fb.frame_rows * fl {
+        return Err(Error::invalid("training loss: prediction and batch do not match"));
+    }
+    let mut grad = vec![0f32; pred.len()];
+    let (mut mse_sum, mut geo_sum) = (0f64, 0f64);
+    let inv_b = 1.0 / nb as f64;
+    for (b, s) in fb.samples.iter().enumerate() {
+        let (len, n) = (s.frames.min(nf), s.joints.min(nj));
+        let (wm, wg) = (1.0 / (len * n * fl) as f64, 1.0 / (len * n) as f64);
+        let (mut mse, mut geo) = (0f64, 0f64);
+        for f in 0..len {
+            for j in 0..n {
+                let pr = (s.frow0 + f * s.joints + j) * fl;
+                let xr = ((b * nf + f) * nj + j) * fl;
+                let sr = (b * nj + j) * fl;
+                let p = &pred[pr..pr + fl];
+                let g = &mut grad[pr..pr + fl];
+                for c in 0..fl {
+                    let e = p[c] as f64 - x0[xr + c] as f64;
+                    mse += e * e;
+                    g[c] = (2.0 * e * wm * inv_b) as f32;
+                }
+                if fl >= 9 {
+                    let de = |v: &[f32], c: usize| v[c] as f64 * std[sr + c] as f64 + mean[sr + c] as f64;
+                    let rp: [f64; 6] = std::array::from_fn(|k| de(p, 3 + k));
+                    let rg: [f64; 6] = std::array::from_fn(|k| de(&x0[xr..], 3 + k));
+                    let (theta, d6) = geodesic_and_grad(&rp, &rg);
+                    geo += theta;
+                    let up = lambda_geo * wg * inv_b;
+                    for k in 0..6 {
+                        g[3 + k] += (up * d6[k] * std[sr + 3 + k] as f64) as f32;
+                    }
+                }
+            }
+        }
+        mse_sum += mse * wm;
+        geo_sum += geo * wg;
+    }
+    let (mse, geo) = (mse_sum * inv_b, geo_sum * inv_b);
+    Ok(((mse + lambda_geo * geo, mse, geo), grad))
+}
+
+/// Gram–Schmidt columns of a 6D rotation (`rotation_6d_to_matrix_safe`: norms with +1e-8).
+fn gram_schmidt(x: &[f64; 6]) -> ([f64; 3], [f64; 3], [f64; 3], f64, f64, f64, [f64; 3]) {
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let a1 = [x[0], x[1], x[2]];
+    let a2 = [x[3], x[4], x[5]];
+    let n1 = (dot(&a1, &a1) + 1e-8).sqrt();
+    let b1 = a1.map(|v| v / n1);
+    let proj = dot(&b1, &a2);
+    let u = [a2[0] - b1[0] * proj, a2[1] - b1[1] * proj, a2[2] - b1[2] * proj];
+    let n2 = (dot(&u, &u) + 1e-8).sqrt();
+    let b2 = u.map(|v| v / n2);
+    (b1, b2, cross(&b1, &b2), n1, n2, proj, a2)
+}
+
+fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+/// The geodesic angle between the rotations of two 6D vectors and its gradient with respect to the first:
+/// `theta = acos(clamp((tr(Rp^T Rg) - 1) / 2, -1 + 1e-6, 1 - 1e-6))`.
+fn geodesic_and_grad(p: &[f64; 6], q: &[f64; 6]) -> (f64, [f64; 6]) {
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (b1, b2, b3, n1, n2, proj, a2) = gram_schmidt(p);
+    let (g1, g2, g3, ..) = gram_schmidt(q);
+    let tr = dot(&b1, &g1) + dot(&b2, &g2) + dot(&b3, &g3);
+    let cos = (tr - 1.0) / 2.0;
+    let lim = 1.0 - 1e-6;
+    let clamped = cos.clamp(-lim, lim);
+    let theta = (clamped as f32).acos() as f64;
+    if cos <= -lim || cos >= lim {
+        return (theta, [0.0; 6]);
+    }
+    let u = -1.0 / (1.0 - clamped * clamped).sqrt() * 0.5; // d theta / d tr
+    let s3 = g3.map(|v| v * u);
+    // tr = b1·g1 + b2·g2 + (b1 x b2)·g3
+    let c1 = cross(&b2, &s3);
+    let c2 = cross(&s3, &b1);
+    let gb1: [f64; 3] = std::array::from_fn(|k| u * g1[k] + c1[k]);
+    let gb2: [f64; 3] = std::array::from_fn(|k| u * g2[k] + c2[k]);
+    // b2 = u2 / n2, u2 = a2 - b1 (b1·a2)
+    let yg = dot(&b2, &gb2);
+    let gu: [f64; 3] = std::array::from_fn(|k| (gb2[k] - b2[k] * yg) / n2);
+    let b1gu = dot(&b1, &gu);
+    let da2: [f64; 3] = std::array::from_fn(|k| gu[k] - b1[k] * b1gu);
+    let gb1t: [f64; 3] = std::array::from_fn(|k| gb1[k] - proj * gu[k] - a2[k] * b1gu);
+    // b1 = a1 / n1
+    let yg1 = dot(&b1, &gb1t);
+    let da1: [f64; 3] = std::array::from_fn(|k| (gb1t[k] - b1[k] * yg1) / n1);
+    (theta, [da1[0], da1[1], da1[2], da2[0], da2[1], da2[2]])
+}
+
 /// AdamW over a flat parameter buffer (the same update as [`super::AdamW`], fused and parallel), with
 /// its moments saved under the same names (`m.<param>`, `v.<param>`).
 pub struct FlatAdamW {
@@ -125,7 +227,7 @@ impl FastTrainer {
         })?;
         let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
         self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;
-        let (losses, dx0) = fast::profile::timed(15, || loss_grad(&fb, self.ws.x0(), batch, lambda_geo))?;
+        let (losses, dx0) = fast::profile::timed(15, || loss_grad_direct(&fb, self.ws.x0(), batch, lambda_geo))?;
         self.model.backward(&mut self.ws, &fb, drop, &dx0, &mut self.grads)?;
         fast::profile::timed(16, || self.opt.step(&mut self.model.params, &self.grads));
         Ok(losses)
