@@ -3,7 +3,7 @@ CARGO ?= cargo
 OUT   ?= out
 BIN   := target/release/anytop
 
-.PHONY: build test demo bench clean data-shared data-quaternius data-quaternius-bvh gltf-validator
+.PHONY: build test demo bench clean data-shared data-quaternius data-quaternius-bvh gltf-validator check-cuda
 
 build:
 	$(CARGO) build --release --workspace --bins
@@ -52,6 +52,13 @@ demo-synthetic: build
 # Timings of the hot paths against the official implementation's numbers (see docs/benchmarks.md).
 bench:
 	$(CARGO) run --release --bin bench
+
+# The CUDA build (`--features cuda`) on a machine without a GPU: the CUDA 13.0 toolkit from NVIDIA's PyPI wheels
+# (pinned, checksummed, cached in out/cache/cuda or $ANYTOP_CUDA_CACHE; ~650 MB download, 1.2 GB unpacked), then
+# `cargo build --release --features cuda` + the CLI into target/cuda (docs/dependencies.md#cuda). Re-runnable, offline
+# once cached. CUDA_COMPUTE_CAP=90 for H100-native kernels (default 80).
+check-cuda:
+	@bash scripts/check-cuda.sh
 
 # Preprocess the corpora beside the checkout (../shared/data) with their recipes.
 data-shared: build

@@ -15,11 +15,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn time<F: FnMut()>(reps: usize, mut f: F) -> f64 {
     f(); // warm-up
-    median((0..reps).map(|_| {
-        let t = Instant::now();
-        f();
-        t.elapsed().as_secs_f64()
-    }).collect())
+    median(
+        (0..reps)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
 }
 
 fn fmt(s: f64) -> String {
@@ -304,7 +308,7 @@ pub fn model_bench() {
             let s = time(1, || {
                 anytop::train::train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, 1.0, &dr).unwrap();
             });
-            model_row(&format!("  same step, candle autograd path"), s, step_flops, None);
+            model_row("  same step, candle autograd path", s, step_flops, None);
         }
         // sampling: 100 denoising forwards of one 120-frame clip
         let sb = bench_batch(1, 120, j, 384);

@@ -5,6 +5,10 @@
 //! removal / insertion), [`model`] and [`diffusion`] (the denoiser), [`train`], [`sample`], [`dift`]
 //! (diffusion features, correspondence), [`segment`], [`inpaint`] (editing), [`eval`]. Shared helpers: [`math`], [`io`], [`error`].
 
+// Index loops over several parallel arrays are kept as written where they mirror the formulas they
+// implement (kernels, kinematics, metrics); iterator chains there would hide the math.
+#![allow(clippy::needless_range_loop)]
+
 pub mod augment;
 pub mod bvh;
 pub mod dataset;
@@ -26,8 +30,8 @@ pub mod synth;
 pub mod text;
 pub mod train;
 
-pub use error::{Error, Result};
 pub use candle_core;
+pub use error::{Error, Result};
 
 /// Version of the feature layout written by `preprocess` (recorded in manifests and checkpoints).
 pub const FEATURE_LAYOUT_VERSION: u32 = 1;

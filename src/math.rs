@@ -109,11 +109,7 @@ impl Quat {
         let (xx, yy, wx) = (x * x2, y * y2, w * x2);
         let (xy, yz, wy) = (x * y2, y * z2, w * y2);
         let (xz, zz, wz) = (x * z2, z * z2, w * z2);
-        [
-            [1.0 - (yy + zz), xy - wz, xz + wy],
-            [xy + wz, 1.0 - (xx + zz), yz - wx],
-            [xz - wy, yz + wx, 1.0 - (xx + yy)],
-        ]
+        [[1.0 - (yy + zz), xy - wz, xz + wy], [xy + wz, 1.0 - (xx + zz), yz - wx], [xz - wy, yz + wx, 1.0 - (xx + yy)]]
     }
 
     /// The continuous 6D representation used by AnyTop: the first two COLUMNS of the rotation matrix,

@@ -49,7 +49,13 @@ fn rig_hexapod() -> Vec<J> {
     let names = ["Front", "Mid", "Back"];
     for (i, z) in [0.2, 0.0, -0.2].iter().enumerate() {
         for (side, x) in [("R", -0.12), ("L", 0.12)] {
-            let hip = if i == 2 { format!("BackUpperLeg.{side}") } else if i == 0 { format!("FrontShoulder.{side}") } else { format!("{}Leg.{side}", names[i]) };
+            let hip = if i == 2 {
+                format!("BackUpperLeg.{side}")
+            } else if i == 0 {
+                format!("FrontShoulder.{side}")
+            } else {
+                format!("{}Leg.{side}", names[i])
+            };
             let a = add(&hip, 0, [x, 0.0, *z]);
             let b = add(&format!("{}Knee.{side}", names[i]), a, [x * 1.5, 0.05, 0.0]);
             add(&format!("{}Foot.{side}", names[i]), b, [x * 0.5, -0.32, 0.0]);
@@ -131,12 +137,9 @@ pub fn unseen_rig_clip() -> Bvh {
 pub fn corpus() -> Vec<(String, Bvh)> {
     let mut out = Vec::new();
     for (rig_name, rig) in [("biped", rig_biped()), ("hexapod", rig_hexapod())] {
-        for (clip_name, frames, speed, turn, gait, sway) in [
-            ("Idle", 90, 0.0, 0.0, 0.5, 1.0),
-            ("Walk", 120, 1.0, 0.0, 1.0, 0.5),
-            ("WalkTurn", 150, 1.0, 45.0, 1.0, 0.5),
-            ("Run", 90, 2.5, -20.0, 2.0, 0.3),
-        ] {
+        for (clip_name, frames, speed, turn, gait, sway) in
+            [("Idle", 90, 0.0, 0.0, 0.5, 1.0), ("Walk", 120, 1.0, 0.0, 1.0, 0.5), ("WalkTurn", 150, 1.0, 45.0, 1.0, 0.5), ("Run", 90, 2.5, -20.0, 2.0, 0.3)]
+        {
             out.push((format!("{rig_name}__{clip_name}.bvh"), clip(&rig, frames, 30.0, speed, turn, gait, sway)));
         }
     }

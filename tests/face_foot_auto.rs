@@ -153,8 +153,7 @@ fn quaternius_feet_from_the_ground_match_the_recipe() {
         for clip in ["Walk", "Gallop", "Idle"] {
             let file = shared.join("data/quaternius").join(format!("{rig}__{clip}.bvh"));
             let p = process(&file).unwrap();
-            let mut want: Vec<usize> =
-                listed.iter().flat_map(|n| anytop::skeleton::subtree(&p.cond.parents, p.cond.joint_names.iter().position(|x| x == n).unwrap())).collect();
+            let mut want: Vec<usize> = listed.iter().flat_map(|n| anytop::skeleton::subtree(&p.cond.parents, p.cond.joint_names.iter().position(|x| x == n).unwrap())).collect();
             want.sort_unstable();
             assert_eq!(names_of(&p, &p.cond.foot_joints), names_of(&p, &want), "{rig} {clip}");
             assert!(p.warnings.iter().any(|w| w.contains("limb ends on the ground")), "{:?}", p.warnings);
@@ -205,10 +204,7 @@ fn bvh_text(names: &[&str], parents: &[i64], offsets: &[[f64; 3]]) -> String {
         let pad = "  ".repeat(depth);
         let o = offsets[j];
         if j == 0 {
-            *out += &format!(
-                "ROOT {}\n{{\n  OFFSET {} {} {}\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n",
-                names[j], o[0], o[1], o[2]
-            );
+            *out += &format!("ROOT {}\n{{\n  OFFSET {} {} {}\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n", names[j], o[0], o[1], o[2]);
         } else {
             *out += &format!("{pad}JOINT {}\n{pad}{{\n{pad}  OFFSET {} {} {}\n{pad}  CHANNELS 3 Zrotation Xrotation Yrotation\n", names[j], o[0], o[1], o[2]);
         }
@@ -436,24 +432,8 @@ fn foot_names(p: &Processed, names: &[&str; 16]) -> Vec<String> {
 #[test]
 fn mirrored_side_names_are_swapped_so_the_rig_faces_its_head() {
     let tmp = tempfile::tempdir().unwrap();
-    let names = [
-        "root",
-        "spine",
-        "head",
-        "tail",
-        "r_thigh",
-        "r_calf",
-        "r_paw",
-        "l_thigh",
-        "l_calf",
-        "l_paw",
-        "r_upperarm",
-        "r_forearm",
-        "r_hand",
-        "l_upperarm",
-        "l_forearm",
-        "l_hand",
-    ];
+    let names =
+        ["root", "spine", "head", "tail", "r_thigh", "r_calf", "r_paw", "l_thigh", "l_calf", "l_paw", "r_upperarm", "r_forearm", "r_hand", "l_upperarm", "l_forearm", "l_hand"];
     let file = write(tmp.path(), "mirror.bvh", &quadruped_bvh(&names, true));
     let p = process(&file).unwrap();
     assert_eq!(names_of(&p, &p.cond.face_joints), ["l_thigh", "r_thigh", "l_upperarm", "r_upperarm"]);
@@ -508,11 +488,7 @@ fn rigs_without_names_by_the_symmetry_of_the_rest_pose() {
         assert!(face.note.is_none(), "{rig}: {:?}", face.note);
         assert_eq!(face.joints.map(|j| real_of(&anon_names[j])), expect(&rig), "{rig}");
         assert_eq!(foot_rule, FootRule::Ground, "{rig}");
-        assert_eq!(
-            feet.iter().map(|&j| real_of(&anon_names[j])).collect::<Vec<_>>(),
-            names_of(&p_named, &named_feet),
-            "{rig}: feet from the ground = feet by name"
-        );
+        assert_eq!(feet.iter().map(|&j| real_of(&anon_names[j])).collect::<Vec<_>>(), names_of(&p_named, &named_feet), "{rig}: feet from the ground = feet by name");
         let p = process(&file).unwrap();
         assert!(p.warnings.iter().any(|w| w.contains("found by geometry")), "{rig}: {:?}", p.warnings);
     }

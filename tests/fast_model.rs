@@ -276,7 +276,6 @@ fn fast_path_is_deterministic() {
     }
 }
 
-
 #[test]
 fn direct_loss_gradient_equals_candle_autograd() {
     let (cfg, _) = train::preset("cpu-small", 32).unwrap();

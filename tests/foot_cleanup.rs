@@ -21,8 +21,7 @@ fn rig(file: &str) -> Rig {
     let unseen = tmp.path().join("quadruped__Walk.bvh");
     anytop::bvh::write_bvh(&anytop::synth::unseen_rig_clip(), &unseen).unwrap();
     let rig = file.split("__").next().unwrap();
-    let mut mine: Vec<PathBuf> =
-        files.into_iter().chain([unseen]).filter(|f| f.file_name().unwrap().to_string_lossy().starts_with(&format!("{rig}__"))).collect();
+    let mut mine: Vec<PathBuf> = files.into_iter().chain([unseen]).filter(|f| f.file_name().unwrap().to_string_lossy().starts_with(&format!("{rig}__"))).collect();
     mine.sort();
     let po = anytop::dataset::PreprocessOptions::new(vec![], PathBuf::new());
     let p = anytop::dataset::preprocess::process_files(rig, &mine, &po).unwrap();

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 //! `dift`, `segment` and `inpaint`: DIFT layer parity with the official model, and on real data (the
 //! Quaternius rigs beside the checkout) with the shipped default model, which was trained with the fox and
 //! wolf rig held out.
@@ -129,7 +130,7 @@ fn segmentation_separates_an_idle_from_a_gallop() {
         opts: anytop::segment::SegmentOptions { k: 2, ..Default::default() },
         out: dir.path().to_path_buf(),
         device: Device::Cpu,
-        engine: anytop::model::Engine::default(),
+        inference: anytop::model::Inference::default(),
     };
     let rep = anytop::segment::run(&req).unwrap();
     let split = rep.starts[1];
@@ -151,7 +152,16 @@ fn segmentation_separates_an_idle_from_a_gallop() {
 }
 
 fn req_clone(r: &anytop::segment::SegmentRequest) -> anytop::segment::SegmentRequest {
-    anytop::segment::SegmentRequest { model: r.model.clone(), inputs: r.inputs.clone(), skeleton: r.skeleton.clone(), dift: r.dift, opts: r.opts, out: r.out.clone(), device: Device::Cpu, engine: anytop::model::Engine::default() }
+    anytop::segment::SegmentRequest {
+        model: r.model.clone(),
+        inputs: r.inputs.clone(),
+        skeleton: r.skeleton.clone(),
+        dift: r.dift,
+        opts: r.opts,
+        out: r.out.clone(),
+        device: Device::Cpu,
+        inference: anytop::model::Inference::default(),
+    }
 }
 
 /// Largest per-frame joint displacement of a feature clip, per frame step.
@@ -198,7 +208,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         assert_eq!(same, !part.contains(&j), "joint {} kept = {same}", names[j]);
     }
     // error cases
-    let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 1, Some(2), false, &Device::Cpu).err().expect("refused").to_string();
+    let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 1, Some(2), false, &Device::Cpu).expect_err("refused").to_string();
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec!["Wing.L".into()] }).contains("not in the skeleton"));
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec![names[0].clone()] }).contains("keeps nothing"));
     assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.6, keep_suffix: 0.4 }).contains("prefix < suffix"));

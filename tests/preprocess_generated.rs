@@ -38,7 +38,7 @@ fn preprocess_writes_a_complete_deterministic_dataset() {
     assert_eq!(s.skeletons.len(), 1);
     let k = &s.skeletons[0];
     assert_eq!((k.name.as_str(), k.joints), ("biped", 16)); // 13 joints + 3 non-zero End Sites
-    // Idle is the rest pose (idle-clip rule) and stays in training; Long (500 frames) is cut 200 + 200 + 100
+                                                            // Idle is the rest pose (idle-clip rule) and stays in training; Long (500 frames) is cut 200 + 200 + 100
     assert_eq!(k.clips, 5);
     assert_eq!(k.frames, 69 + 29 + 199 + 199 + 99);
     assert!((k.fps - 30.0).abs() < 1e-9);

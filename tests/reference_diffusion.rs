@@ -9,7 +9,8 @@ fn t4(p: &Path, nj: usize) -> Tensor {
     let a = anytop::io::read_npy_f32(p).unwrap();
     let s = a.shape().to_vec();
     let t = Tensor::from_vec(a.iter().copied().collect::<Vec<f32>>(), s, &Device::Cpu).unwrap();
-    t.narrow(1, 0, nj).unwrap().permute((0, 3, 1, 2)).unwrap().contiguous().unwrap() // (B, F, J, 13)
+    t.narrow(1, 0, nj).unwrap().permute((0, 3, 1, 2)).unwrap().contiguous().unwrap()
+    // (B, F, J, 13)
 }
 
 fn max_abs(a: &Tensor, b: &Tensor) -> f32 {
@@ -79,10 +80,10 @@ fn losses_match() {
         Tensor::from_vec(a.iter().copied().collect::<Vec<f32>>(), s, &Device::Cpu).unwrap().narrow(1, 0, nj).unwrap().unsqueeze(1).unwrap()
     };
     let geo: Vec<f32> = geodesic_loss(&x0, &pred, &ld("caseA/y_mean.npy"), &ld("loss/y_std.npy"), &mask, &[40, 40], &[nj, nj]).unwrap().to_vec1().unwrap();
-    for (ours, gold) in mse.iter().zip([5.810197353363037f32, 2.4332027435302734]) {
+    for (ours, gold) in mse.iter().zip([5.810_197_4_f32, 2.433_202_7]) {
         assert!((ours - gold).abs() / gold < 1e-4, "l_simple {ours} vs {gold}");
     }
-    for (ours, gold) in geo.iter().zip([0.35766080021858215f32, 0.47976890206336975]) {
+    for (ours, gold) in geo.iter().zip([0.357_660_8_f32, 0.479_768_9]) {
         assert!((ours - gold).abs() / gold < 1e-4, "geodesic {ours} vs {gold}");
     }
 }

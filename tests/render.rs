@@ -39,7 +39,7 @@ fn skeleton_pixels_are_where_the_bones_project() {
             assert!(matches!(at(x, y), BACKGROUND | GRID), "unexpected colour {} at ({x},{y})", at(x, y));
         }
     }
-    assert!(px.iter().any(|&c| c == GRID), "the ground grid is drawn");
+    assert!(px.contains(&GRID), "the ground grid is drawn");
 }
 
 #[test]

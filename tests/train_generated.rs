@@ -49,6 +49,7 @@ fn fixed_loss(model: &anytop::model::AnyTop, batch: &train::Batch, t: &[usize], 
     (mse + geo).unwrap().mean_all().unwrap()
 }
 
+#[allow(clippy::type_complexity)]
 fn tiny_setup() -> (tempfile::TempDir, anytop::model::AnyTop, anytop::candle_core::Device, Vec<(String, anytop::candle_core::Var)>, train::Batch, Vec<usize>, Tensor) {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
@@ -86,7 +87,14 @@ fn finite_differences_match_backprop() {
     let loss = fixed_loss(&model, &batch, &t, &noise);
     let grads = loss.backward().unwrap();
     let mut checked = 0;
-    for (name, v) in vars.iter().filter(|(n, _)| n.contains("norm2.weight") || n.contains("linear_q.weight") || n.contains("in_proj_weight") || n.contains("topology_key") || n.contains("text_embedding.weight") || n.contains("root_dembedding.bias")) {
+    for (name, v) in vars.iter().filter(|(n, _)| {
+        n.contains("norm2.weight")
+            || n.contains("linear_q.weight")
+            || n.contains("in_proj_weight")
+            || n.contains("topology_key")
+            || n.contains("text_embedding.weight")
+            || n.contains("root_dembedding.bias")
+    }) {
         let g: Vec<f32> = grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
         let base: Vec<f32> = v.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
         // the coordinate with the largest gradient
@@ -146,7 +154,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             original_units: skeleton != "biped",
             progress: false,
             device: Device::Cpu,
-            engine: anytop::model::Engine::default(),
+            inference: anytop::model::Inference::default(),
             clean_feet: true,
         };
         let rep = anytop::sample::sample(&so).unwrap();
@@ -165,10 +173,12 @@ fn cpu_small_loss_falls_and_sampling_works() {
             assert_eq!(pose.names.len(), expected, "{skeleton}");
             // non-static: joint rotations vary over time
             let nj = pose.names.len();
-            let var: f64 = (1..nj).map(|j| {
-                let qs: Vec<_> = (0..60).map(|f| pose.rotations[f * nj + j]).collect();
-                qs.iter().map(|q| (*q - qs[0]).norm()).fold(0.0, f64::max)
-            }).sum::<f64>();
+            let var: f64 = (1..nj)
+                .map(|j| {
+                    let qs: Vec<_> = (0..60).map(|f| pose.rotations[f * nj + j]).collect();
+                    qs.iter().map(|q| (*q - qs[0]).norm()).fold(0.0, f64::max)
+                })
+                .sum::<f64>();
             assert!(var > 0.1, "{skeleton}: static output");
         }
         let npy = anytop::io::read_npy_f32(&rep.files[0]).unwrap();

@@ -20,6 +20,8 @@ enum Command {
     Preprocess(PreprocessArgs),
     /// Joint removal / insertion variants of a processed dataset.
     Augment(AugmentArgs),
+    /// Several processed datasets -> one (each corpus preprocessed with its own recipe, then merged).
+    Merge(MergeArgs),
     /// Train the denoiser on a processed dataset.
     Train(TrainArgs),
     /// Generate motion for a skeleton (trained on, or any BVH rig) and write .npy + .bvh.
@@ -65,10 +67,10 @@ struct PreprocessArgs {
     #[arg(long)]
     recipe: Option<PathBuf>,
     /// Resample clips to this frame rate (default: keep the source rate, as the reference does).
-    #[arg(long)]
+    #[arg(long, value_parser = fps_value)]
     fps: Option<f64>,
     /// Clip graph distances at this many hops.
-    #[arg(long, default_value_t = anytop::skeleton::DEFAULT_D_MAX)]
+    #[arg(long, default_value_t = anytop::skeleton::DEFAULT_D_MAX, value_parser = count::<1, 10_000>)]
     d_max: usize,
     /// Skeleton name when the inputs form one skeleton (default: the folder name or the `<rig>__` prefix).
     #[arg(long)]
@@ -94,16 +96,16 @@ struct TrainArgs {
     #[arg(long, default_value = "cpu-small")]
     preset: String,
     /// Total optimisation steps (default: the preset's).
-    #[arg(long)]
+    #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     steps: Option<u64>,
     /// Batch size (default: the preset's).
-    #[arg(long)]
+    #[arg(long, value_parser = count::<1, { anytop::train::MAX_BATCH }>)]
     batch_size: Option<usize>,
     /// Random seed (default 10, as the reference).
     #[arg(long)]
     seed: Option<u64>,
     /// Save a checkpoint every N steps (default: the preset's).
-    #[arg(long)]
+    #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     save_every: Option<u64>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
@@ -132,15 +134,15 @@ struct SampleArgs {
     #[arg(long)]
     skeleton: String,
     /// Frames per sample.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 120, value_parser = count::<2, { anytop::sample::MAX_FRAMES as u64 }>)]
     frames: usize,
     /// Number of samples (generated in one batch).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
     #[arg(long, default_value_t = 10)]
     seed: u64,
     /// Denoising steps: fewer than the checkpoint's 100 uses a respaced schedule (faster; not the paper's).
-    #[arg(long)]
+    #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
     /// Output folder.
     #[arg(long, short)]
@@ -221,10 +223,10 @@ struct DiftArgs {
     #[arg(long)]
     correspond: Option<String>,
     /// Diffusion step (default: 2 for joints, 3 for frames, as the paper).
-    #[arg(long)]
+    #[arg(long, value_parser = count::<0, 100_000>)]
     t: Option<usize>,
     /// Layer (default: 0 for joints, 1 for frames, as the paper).
-    #[arg(long)]
+    #[arg(long, value_parser = count::<0, 1_000>)]
     layer: Option<usize>,
     #[arg(long, default_value_t = 10)]
     seed: u64,
@@ -249,17 +251,19 @@ struct SegmentArgs {
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
     /// Number of clusters.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = count::<1, 100_000>)]
     k: usize,
     /// PCA dimensions before k-means.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = count::<1, 10_000>)]
     pca: usize,
     /// k-means++ restarts (the lowest inertia wins).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = count::<1, 10_000>)]
     restarts: usize,
-    #[arg(long, default_value_t = 3)]
+    /// Diffusion step of the features.
+    #[arg(long, default_value_t = 3, value_parser = count::<0, 100_000>)]
     t: usize,
-    #[arg(long, default_value_t = 1)]
+    /// Layer of the features.
+    #[arg(long, default_value_t = 1, value_parser = count::<0, 1_000>)]
     layer: usize,
     #[arg(long, default_value_t = 10)]
     seed: u64,
@@ -283,21 +287,21 @@ struct InpaintArgs {
     #[arg(long)]
     mode: String,
     /// In-betweening: frames before this fraction of the clip are kept.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, value_parser = fraction)]
     keep_prefix: f64,
     /// In-betweening: frames from this fraction on are kept.
-    #[arg(long, default_value_t = 0.75)]
+    #[arg(long, default_value_t = 0.75, value_parser = fraction)]
     keep_suffix: f64,
     /// Body-part editing: root joint(s) of the regenerated part, by name.
     #[arg(long, num_args = 1..)]
     joints: Vec<String>,
     /// Number of edits (one batch).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
     #[arg(long, default_value_t = 10)]
     seed: u64,
     /// Denoising steps (respaced schedule; default: the full 100).
-    #[arg(long)]
+    #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
     #[command(flatten)]
     skel: ClipSkeletonArgs,
@@ -318,10 +322,10 @@ struct ImportArgs {
     #[arg(long, short)]
     out: PathBuf,
     /// Sampling rate of the clips (default: each clip's own keyframe rate).
-    #[arg(long)]
+    #[arg(long, value_parser = fps_value)]
     fps: Option<f64>,
     /// Position scale (glTF metres x 100 = centimetres, as the converted Quaternius corpus).
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = scale_value)]
     scale: f64,
     /// Keep skin joints that deform nothing (IK / pole targets).
     #[arg(long)]
@@ -347,16 +351,18 @@ struct RenderArgs {
     #[arg(long)]
     skeleton: Option<PathBuf>,
     /// Playback frame rate (default: the BVH's; 30 for .npy with a skeleton folder).
-    #[arg(long)]
+    #[arg(long, value_parser = fps_value)]
     fps: Option<f64>,
-    #[arg(long, default_value_t = 360)]
+    /// Panel width in pixels.
+    #[arg(long, default_value_t = 360, value_parser = pixels)]
     width: u16,
-    #[arg(long, default_value_t = 270)]
+    /// Panel height in pixels.
+    #[arg(long, default_value_t = 270, value_parser = pixels)]
     height: u16,
     /// Camera azimuth and elevation in degrees.
-    #[arg(long, default_value_t = 35.0)]
+    #[arg(long, default_value_t = 35.0, value_parser = degrees)]
     azimuth: f64,
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = elevation)]
     elevation: f64,
 }
 
@@ -380,17 +386,28 @@ struct EvalArgs {
     /// Seed of the official draws (NumPy legacy + CPython random, as `fixseed`).
     #[arg(long, default_value_t = 10)]
     seed: u64,
-    #[arg(long, default_value_t = 10)]
+    /// Coverage repetitions (random subsets of the generated clips).
+    #[arg(long, default_value_t = 10, value_parser = count::<1, 100_000>)]
     repetitions: usize,
     /// Use recorded draws (the reference's rng_draws.json format) instead of --seed.
     #[arg(long)]
     rng_draws: Option<PathBuf>,
     /// Quality figures: coverage threshold as a fraction of the rig's rest-pose height (docs/eval.md).
-    #[arg(long, default_value_t = anytop::eval::quality::DEFAULT_THRESHOLD_REL)]
+    #[arg(long, default_value_t = anytop::eval::quality::DEFAULT_THRESHOLD_REL, value_parser = threshold_rel)]
     threshold_rel: f64,
     /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}, quality: {...}}; docs/formats.md).
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct MergeArgs {
+    /// Processed datasets, in order: a later skeleton whose name is taken becomes `<folder>-<name>`.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Output dataset directory (replaced atomically if it already holds a dataset).
+    #[arg(long, short)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -402,7 +419,7 @@ struct AugmentArgs {
     #[arg(long, short)]
     out: PathBuf,
     /// Variants per skeleton.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = count::<1, 10_000>)]
     variants: usize,
     /// Random seed.
     #[arg(long, default_value_t = 10)]
@@ -412,14 +429,83 @@ struct AugmentArgs {
     kind: String,
 }
 
+/// A whole-number flag in `MIN..=MAX` (clap names the flag in the error).
+fn count<const MIN: u64, const MAX: u64>(s: &str) -> std::result::Result<usize, String> {
+    count64::<MIN, MAX>(s).and_then(|v| usize::try_from(v).map_err(|_| format!("{v} is too large")))
+}
+
+fn count64<const MIN: u64, const MAX: u64>(s: &str) -> std::result::Result<u64, String> {
+    let v: u64 = s.trim().parse().map_err(|_| format!("'{}' is not a whole number", anytop::error::excerpt(s, 40)))?;
+    if v < MIN {
+        return Err(format!("must be at least {MIN}"));
+    }
+    if v > MAX {
+        return Err(format!("{v} is absurdly large (at most {MAX})"));
+    }
+    Ok(v)
+}
+
+/// A finite real-valued flag in `[min, max]` (`(min, max]` with `open`).
+fn real(s: &str, min: f64, open: bool, max: f64) -> std::result::Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("'{}' is not a number", anytop::error::excerpt(s, 40)))?;
+    let low = if open { v > min } else { v >= min };
+    if !v.is_finite() || !low || v > max {
+        return Err(format!("must be a finite number in {}{min}, {max}]", if open { "(" } else { "[" }));
+    }
+    Ok(v)
+}
+
+fn fps_value(s: &str) -> std::result::Result<f64, String> {
+    real(s, 0.0, true, 10_000.0)
+}
+
+fn scale_value(s: &str) -> std::result::Result<f64, String> {
+    real(s, 0.0, true, 1e9)
+}
+
+fn fraction(s: &str) -> std::result::Result<f64, String> {
+    real(s, 0.0, false, 1.0)
+}
+
+fn threshold_rel(s: &str) -> std::result::Result<f64, String> {
+    real(s, 0.0, true, 10.0)
+}
+
+fn degrees(s: &str) -> std::result::Result<f64, String> {
+    real(s, -360.0, false, 360.0)
+}
+
+fn elevation(s: &str) -> std::result::Result<f64, String> {
+    real(s, -90.0, false, 90.0)
+}
+
+fn pixels(s: &str) -> std::result::Result<u16, String> {
+    count64::<16, 8192>(s).map(|v| v as u16)
+}
+
+/// The error and its causes up to the library's error, whose message already says what its source said.
+fn report(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for c in e.chain() {
+        parts.push(c.to_string());
+        if c.downcast_ref::<anytop::Error>().is_some() {
+            break;
+        }
+    }
+    parts.join(": ")
+}
+
 fn main() {
     // keep freed memory instead of returning it to the OS: big tensors are reallocated every step,
     // and fresh pages cost more than the arithmetic (rust-stack.md)
-    unsafe { libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1) };
+    unsafe {
+        libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1)
+    };
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Preprocess(a) => preprocess(a),
         Command::Augment(a) => augment(a),
+        Command::Merge(a) => merge(a),
         Command::Synth { out, unseen } => synth(out, unseen),
         Command::Train(a) => train(a),
         Command::Sample(a) => sample(a),
@@ -431,7 +517,7 @@ fn main() {
         Command::Inpaint(a) => inpaint(a),
     };
     if let Err(e) = res {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", report(&e));
         std::process::exit(1);
     }
 }
@@ -480,6 +566,15 @@ fn augment(a: AugmentArgs) -> Result<()> {
     Ok(())
 }
 
+fn merge(a: MergeArgs) -> Result<()> {
+    let s = anytop::dataset::merge::merge(&a.inputs, &a.out).context("merge failed")?;
+    for (input, old, new) in &s.renamed {
+        println!("{}: skeleton '{old}' renamed '{new}' (the name was taken)", input.display());
+    }
+    println!("{} skeletons, {} clips: merged dataset written to {}", s.skeletons, s.clips, s.out.display());
+    Ok(())
+}
+
 fn synth(out: PathBuf, unseen: Option<PathBuf>) -> Result<()> {
     let files = anytop::synth::write_corpus(&out)?;
     println!("{} generated BVH files in {}", files.len(), out.display());
@@ -500,6 +595,10 @@ struct ComputeArgs {
     /// (autograd; the reference implementation).
     #[arg(long, value_enum, default_value_t = EngineArg::Fast)]
     engine: EngineArg,
+    /// Sample with the run's raw weights (`model.safetensors`) instead of their moving average
+    /// (`ema.safetensors`, the default when the run has one). No effect on `train`.
+    #[arg(long)]
+    raw_weights: bool,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -521,6 +620,10 @@ impl ComputeArgs {
             EngineArg::Fast => anytop::model::Engine::Fast,
             EngineArg::Candle => anytop::model::Engine::Candle,
         }
+    }
+    fn inference(&self) -> anytop::model::Inference {
+        let weights = if self.raw_weights { anytop::model::WeightSet::Raw } else { anytop::model::WeightSet::Ema };
+        anytop::model::Inference { engine: self.engine(), weights }
     }
 }
 
@@ -568,7 +671,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         original_units: a.original_units,
         progress: !a.quiet,
         device: a.compute.device()?,
-        engine: a.compute.engine(),
+        inference: a.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
@@ -637,7 +740,7 @@ fn dift(a: DiftArgs) -> Result<()> {
         out: a.out,
         preview: a.preview,
         device: a.compute.device()?,
-        engine: a.compute.engine(),
+        inference: a.compute.inference(),
     };
     let r = anytop::dift::run(&req).context("dift failed")?;
     if let Some(rn) = &r.reference_name {
@@ -664,7 +767,7 @@ fn segment(a: SegmentArgs) -> Result<()> {
         opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.seed },
         out: a.out,
         device: a.compute.device()?,
-        engine: a.compute.engine(),
+        inference: a.compute.inference(),
     };
     let r = anytop::segment::run(&req).context("segment failed")?;
     println!("{} segments (PCA keeps {:.1} % of the variance):", r.segmentation.segments.len(), 100.0 * r.segmentation.explained_variance);
@@ -694,7 +797,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         out: a.out,
         progress: !a.quiet,
         device: a.compute.device()?,
-        engine: a.compute.engine(),
+        inference: a.compute.inference(),
     };
     for f in anytop::inpaint::run(&req).context("inpaint failed")? {
         println!("{}", f.display());

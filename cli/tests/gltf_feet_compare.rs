@@ -23,13 +23,7 @@ fn sample_on_a_glb_writes_the_animated_glb() {
     let Some(fox) = glb("fox.glb") else { return };
     let tmp = tempfile::tempdir().unwrap();
     let out_dir = tmp.path().join("s");
-    let out = anytop()
-        .args(["sample", "--quiet", "--frames", "30", "--num", "1", "--steps", "3", "--skeleton"])
-        .arg(&fox)
-        .arg("--out")
-        .arg(&out_dir)
-        .output()
-        .unwrap();
+    let out = anytop().args(["sample", "--quiet", "--frames", "30", "--num", "1", "--steps", "3", "--skeleton"]).arg(&fox).arg("--out").arg(&out_dir).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("foot clean-up:"), "{stdout}");

@@ -64,12 +64,7 @@ pub fn topology(parents: &[i64], d_max: usize) -> Topology {
 pub fn removal_candidates(sample: &Sample) -> Vec<usize> {
     let chains = skeleton::kinematic_chains(&sample.parents, ChainPolicy::HFirst);
     let nf = sample.motion.shape()[0];
-    chains
-        .iter()
-        .filter_map(|c| c.last().copied())
-        .filter(|&j| j != 0 && !sample.foot_joints.contains(&j))
-        .filter(|&j| (0..nf).all(|f| sample.motion[[f, j, 12]] <= 0.0))
-        .collect()
+    chains.iter().filter_map(|c| c.last().copied()).filter(|&j| j != 0 && !sample.foot_joints.contains(&j)).filter(|&j| (0..nf).all(|f| sample.motion[[f, j, 12]] <= 0.0)).collect()
 }
 
 /// Insertion candidates: non-root joints with exactly one child whose parent is not the root.
@@ -152,7 +147,13 @@ pub fn insert_joint(sample: &Sample, j: usize) -> Result<Sample> {
         if k == j {
             parents.push(p as i64);
         }
-        let q2 = if k == j { j as i64 } else if q >= j as i64 { q + 1 } else { q };
+        let q2 = if k == j {
+            j as i64
+        } else if q >= j as i64 {
+            q + 1
+        } else {
+            q
+        };
         parents.push(q2);
     }
     let mut names = sample.joint_names.clone();
@@ -178,18 +179,7 @@ pub fn insert_joint(sample: &Sample, j: usize) -> Result<Sample> {
         insert_row(e, j, mid.view())
     });
     let foot_joints = sample.foot_joints.iter().map(|&k| if k >= j { k + 1 } else { k }).collect();
-    Ok(Sample {
-        name: sample.name.clone(),
-        joint_names: names,
-        parents,
-        motion,
-        tpos,
-        offsets,
-        mean,
-        std,
-        name_embeddings,
-        foot_joints,
-    })
+    Ok(Sample { name: sample.name.clone(), joint_names: names, parents, motion, tpos, offsets, mean, std, name_embeddings, foot_joints })
 }
 
 /// One random augmentation as in training: kind uniform over {none, remove, add}; removal rate from
@@ -242,6 +232,7 @@ pub fn augment_dataset(data: &std::path::Path, out: &std::path::Path, variants: 
     if kinds.is_empty() {
         return Err(Error::invalid("no augmentation kind selected"));
     }
+    crate::error::check_count("--variants", variants as u64, 10_000)?;
     let ds = Dataset::load(data)?;
     let d_max = ds.manifest.parameters.get("d_max").and_then(|v| v.as_u64()).unwrap_or(skeleton::DEFAULT_D_MAX as u64) as usize;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -308,12 +299,7 @@ pub fn augment_dataset(data: &std::path::Path, out: &std::path::Path, variants: 
             entry.augmentation = Some(format!("{}__{}", cond.name, desc));
             entry.foot_joints = aug.foot_joints.iter().map(|&j| aug.joint_names[j].clone()).collect();
             entry.zero_variance = stats.zero_variance;
-            entry.clips = entries[si]
-                .clips
-                .iter()
-                .enumerate()
-                .map(|(k, c)| ClipEntry { file: format!("motions/{name}_{}.npy", k + 1), ..c.clone() })
-                .collect();
+            entry.clips = entries[si].clips.iter().enumerate().map(|(k, c)| ClipEntry { file: format!("motions/{name}_{}.npy", k + 1), ..c.clone() }).collect();
             report.push(format!("{:<24} {:>4} -> {:>4} joints  {}", cond.name, cond.num_joints(), nj, desc));
             conds.push(new_cond);
             clips.push(pieces);

@@ -62,11 +62,7 @@ pub struct BvhJoint {
 impl BvhJoint {
     /// The Euler order of this joint's rotation channels, if it has exactly three.
     pub fn euler_order(&self) -> Option<[Axis; 3]> {
-        let axes: Vec<Axis> = self
-            .channels
-            .iter()
-            .filter_map(|c| if let Channel::Rotation(a) = c { Some(*a) } else { None })
-            .collect();
+        let axes: Vec<Axis> = self.channels.iter().filter_map(|c| if let Channel::Rotation(a) = c { Some(*a) } else { None }).collect();
         (axes.len() == 3).then(|| [axes[0], axes[1], axes[2]])
     }
 }
@@ -224,7 +220,6 @@ impl Bvh {
         Bvh { joints, frame_time: pose.frame_time, num_frames: pose.num_frames, motion, warnings: vec![] }
     }
 }
-
 
 #[cfg(test)]
 mod tests;

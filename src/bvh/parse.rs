@@ -18,11 +18,7 @@ pub fn read_bvh(path: impl AsRef<Path>) -> Result<Bvh> {
 
 /// At most 40 characters of `s`, control characters escaped: what an error message quotes of a token.
 fn excerpt(s: &str) -> String {
-    let mut out: String = s.chars().take(40).flat_map(|c| if c.is_control() { c.escape_debug().collect::<Vec<_>>() } else { vec![c] }).collect();
-    if s.chars().count() > 40 {
-        out.push_str("...");
-    }
-    out
+    crate::error::excerpt(s, 40)
 }
 
 struct Tokens<'a> {
@@ -70,8 +66,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     let mut channel_count = 0usize;
     let mut roots = 0;
     // Parsing state machine over tokens.
-    loop {
-        let Some((line, tok)) = t.next() else { break };
+    while let Some((line, tok)) = t.next() {
         let upper = tok.to_ascii_uppercase();
         match upper.as_str() {
             "ROOT" | "JOINT" => {
@@ -196,7 +191,8 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Bvh> {
     if num_frames == 0 {
         return Err(err(fl, "zero frames: the file has no motion".into()));
     }
-    let mut motion = Vec::with_capacity(num_frames * channel_count);
+    // `Frames:` may be anything: reserve no more rows than the file has lines left
+    let mut motion = Vec::with_capacity(num_frames.min(lines.len() - li).saturating_mul(channel_count));
     let mut rows = 0usize;
     let mut warnings = Vec::new();
     let mut extra = 0usize;

@@ -1,6 +1,7 @@
 //! Processed datasets: the directory `preprocess` writes and `augment` / `train` / `eval` read —
 //! per-skeleton condition files, feature clips and the `dataset.json` manifest (see `docs/formats.md`).
 
+pub mod merge;
 pub mod preprocess;
 pub mod recipe;
 
@@ -50,6 +51,28 @@ pub struct SkeletonMeta {
     pub face_joints: [usize; 4],
 }
 
+impl SkeletonMeta {
+    /// Every joint index (face and foot joints, kinematic chains) names one of `nj` joints.
+    fn check_indices(&self, nj: usize) -> std::result::Result<(), String> {
+        if nj < 2 {
+            return Err(format!("{nj} joints: a skeleton needs at least two"));
+        }
+        if self.joint_texts.len() != nj {
+            return Err(format!("{} joint_texts for {nj} joint_names", self.joint_texts.len()));
+        }
+        let check = |what: &str, v: &[usize]| match v.iter().find(|&&j| j >= nj) {
+            Some(j) => Err(format!("{what} lists joint {j}, but the skeleton has {nj} joints")),
+            None => Ok(()),
+        };
+        check("face_joints", &self.face_joints)?;
+        check("foot_joints", &self.foot_joints)?;
+        for c in &self.kinematic_chains {
+            check("kinematic_chains", c)?;
+        }
+        Ok(())
+    }
+}
+
 impl SkeletonCond {
     pub fn num_joints(&self) -> usize {
         self.parents.len()
@@ -78,14 +101,15 @@ impl SkeletonCond {
     pub fn read(dir: &Path) -> Result<SkeletonCond> {
         let meta_path = dir.join("skeleton.json");
         let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
-        let meta: SkeletonMeta = serde_json::from_str(&text).map_err(|e| Error::file(&meta_path, format!("invalid skeleton.json: {e}")))?;
+        let meta: SkeletonMeta = serde_json::from_str(&text).map_err(|e| Error::codec(&meta_path, "invalid skeleton.json", e))?;
         let nj = meta.joint_names.len();
         let p = dir.join("parents.npy");
         let parents: Vec<i64> = read_npy_i64(&p)?.into_iter().collect();
         if parents.len() != nj {
-            return Err(Error::file(&p, format!("{} parents for {nj} joint names", parents.len())));
+            return Err(Error::file(&p, format!("{} parents for the {nj} joint names of {}", parents.len(), meta_path.display())));
         }
         crate::skeleton::validate_parents(&parents).map_err(|e| e.in_file(&p))?;
+        meta.check_indices(nj).map_err(|msg| Error::file(&meta_path, msg))?;
         let mat = |name: &str, cols: usize| -> Result<Array2<f32>> {
             let path = dir.join(name);
             let a = read_npy_f32(&path)?;
@@ -93,14 +117,22 @@ impl SkeletonCond {
             crate::io::check_finite(&path, a.as_slice().unwrap_or(&[]))?;
             Ok(a.into_dimensionality().expect("checked"))
         };
+        // relation codes 0..5 and hop distances: small non-negative integers
+        let codes = |name: &str, max: f32| -> Result<Array2<f32>> {
+            let a = mat(name, nj)?;
+            if let Some((i, v)) = a.iter().enumerate().find(|(_, &v)| v < 0.0 || v > max || v.fract() != 0.0) {
+                return Err(Error::file(dir.join(name), format!("entry {} is {v}: expected an integer between 0 and {max}", i)));
+            }
+            Ok(a)
+        };
         Ok(SkeletonCond {
             name: meta.name,
             joint_names: meta.joint_names,
             parents,
             offsets: mat("offsets.npy", 3)?,
             tpos_first_frame: mat("tpos_first_frame.npy", FEATURE_LEN)?,
-            joint_relations: mat("joint_relations.npy", nj)?,
-            graph_distances: mat("joints_graph_dist.npy", nj)?,
+            joint_relations: codes("joint_relations.npy", 5.0)?,
+            graph_distances: codes("joints_graph_dist.npy", nj as f32)?,
             mean: mat("mean.npy", FEATURE_LEN)?,
             std: mat("std.npy", FEATURE_LEN)?,
             kinematic_chains: meta.kinematic_chains,
@@ -165,14 +197,35 @@ impl Manifest {
     pub fn read(dir: &Path) -> Result<Manifest> {
         let p = dir.join(MANIFEST);
         let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-        let m: Manifest = serde_json::from_str(&text).map_err(|e| Error::file(&p, format!("invalid dataset manifest: {e}")))?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| Error::codec(&p, "invalid dataset manifest", e))?;
         if m.feature_layout_version != crate::FEATURE_LAYOUT_VERSION {
-            return Err(Error::file(
-                &p,
-                format!("feature layout version {} (this build reads {}): re-run preprocess", m.feature_layout_version, crate::FEATURE_LAYOUT_VERSION),
-            ));
+            return Err(Error::file(&p, format!("feature layout version {} (this build reads {}): re-run preprocess", m.feature_layout_version, crate::FEATURE_LAYOUT_VERSION)));
         }
+        m.check_paths().map_err(|msg| Error::file(&p, msg))?;
         Ok(m)
+    }
+
+    /// Every skeleton folder and clip file is a path inside the dataset (relative, no `..`), and skeleton
+    /// names are unique.
+    fn check_paths(&self) -> std::result::Result<(), String> {
+        let inside = |p: &str| {
+            let p = Path::new(p);
+            !p.as_os_str().is_empty() && p.components().all(|c| matches!(c, std::path::Component::Normal(_)))
+        };
+        let q = |s: &str| crate::error::excerpt(s, 80);
+        let mut names = std::collections::BTreeSet::new();
+        for s in &self.skeletons {
+            if !names.insert(s.name.as_str()) {
+                return Err(format!("skeleton '{}' is listed twice", q(&s.name)));
+            }
+            if !inside(&s.dir) {
+                return Err(format!("skeleton '{}': dir '{}' is not a folder inside the dataset", q(&s.name), q(&s.dir)));
+            }
+            if let Some(c) = s.clips.iter().find(|c| !inside(&c.file)) {
+                return Err(format!("skeleton '{}': clip file '{}' is not a file inside the dataset", q(&s.name), q(&c.file)));
+            }
+        }
+        Ok(())
     }
 
     pub fn write(&self, dir: &Path) -> Result<()> {

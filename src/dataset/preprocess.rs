@@ -14,6 +14,10 @@ use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The largest feature magnitude `preprocess` accepts: positions are scaled to a mean bone of 0.21 units,
+/// so anything near this is a corrupted file (and beyond `f32`, an infinity in the dataset).
+pub const MAX_FEATURE: f64 = 1e6;
+
 /// Options of `anytop preprocess`.
 #[derive(Clone, Debug, Default)]
 pub struct PreprocessOptions {
@@ -44,6 +48,18 @@ pub struct PreprocessOptions {
 impl PreprocessOptions {
     pub fn new(inputs: Vec<PathBuf>, out: PathBuf) -> Self {
         PreprocessOptions { inputs, out, d_max: skeleton::DEFAULT_D_MAX, max_joints: MAX_JOINTS, ..Default::default() }
+    }
+
+    /// Check the numeric options (each error names the option).
+    pub fn validate(&self) -> Result<()> {
+        if let Some(fps) = self.fps {
+            crate::error::check_real("--fps", fps, 0.0, true, 10_000.0)?;
+        }
+        crate::error::check_count("--d-max", self.d_max as u64, 10_000)?;
+        if self.max_joints < 2 {
+            return Err(Error::invalid(format!("the joint limit (max_joints) must be at least 2, not {}", self.max_joints)));
+        }
+        Ok(())
     }
 }
 
@@ -92,11 +108,7 @@ fn clip_stem(p: &Path) -> String {
 }
 
 fn list_bvh(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && is_bvh(p))
-        .collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_file() && is_bvh(p)).collect();
     v.sort();
     Ok(v)
 }
@@ -128,11 +140,7 @@ fn group_inputs(inputs: &[PathBuf]) -> Result<Vec<SkeletonInput>> {
                 add_files(files, dir_name(input));
                 continue;
             }
-            let mut subdirs: Vec<PathBuf> = std::fs::read_dir(input)
-                .map_err(|e| Error::io(input, e))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.is_dir())
-                .collect();
+            let mut subdirs: Vec<PathBuf> = std::fs::read_dir(input).map_err(|e| Error::io(input, e))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
             subdirs.sort();
             let mut any = false;
             for d in subdirs {
@@ -194,10 +202,7 @@ fn split_by_hierarchy(g: SkeletonInput) -> Result<Vec<SkeletonInput>> {
     if buckets.len() == 1 {
         return Ok(vec![g]);
     }
-    Ok(buckets
-        .into_iter()
-        .map(|(_, files)| SkeletonInput { name: format!("{}-{}", g.name, clip_stem(&files[0])), files, by_folder: false })
-        .collect())
+    Ok(buckets.into_iter().map(|(_, files)| SkeletonInput { name: format!("{}-{}", g.name, clip_stem(&files[0])), files, by_folder: false }).collect())
 }
 
 fn joint_index(names: &[String], name: &str, what: &str, file: &Path) -> Result<usize> {
@@ -251,6 +256,10 @@ pub struct Processed {
 
 /// Process the BVH files of one skeleton named `name` without writing anything (`sample` on an unseen rig).
 pub fn process_files(name: &str, files: &[PathBuf], opts: &PreprocessOptions) -> Result<Processed> {
+    opts.validate()?;
+    if files.is_empty() {
+        return Err(Error::invalid(format!("skeleton '{name}': no BVH file given")));
+    }
     let bar = ProgressBar::hidden();
     process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, true, &bar)
 }
@@ -258,17 +267,21 @@ pub fn process_files(name: &str, files: &[PathBuf], opts: &PreprocessOptions) ->
 /// `single`: this is the only skeleton of the run (an explicit rest pose outside its files then joins it).
 fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: bool, bar: &ProgressBar) -> Result<Processed> {
     let recipe = opts.recipe.as_ref().map(|r| r.for_skeleton(&input.name)).unwrap_or_default();
-    let mut files: Vec<PathBuf> = input
-        .files
-        .iter()
-        .filter(|f| !recipe.exclude.iter().any(|x| f.file_name().map(|n| n.to_string_lossy() == x.as_str()).unwrap_or(false)))
-        .cloned()
-        .collect();
+    let mut files: Vec<PathBuf> =
+        input.files.iter().filter(|f| !recipe.exclude.iter().any(|x| f.file_name().map(|n| n.to_string_lossy() == x.as_str()).unwrap_or(false))).cloned().collect();
     // An explicit rest-pose file outside the input folders joins this skeleton if it is the only one.
     if let Some(rp) = &opts.rest_pose {
         if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && single {
             files.push(rp.clone());
         }
+    }
+    if files.is_empty() {
+        let what = if input.files.is_empty() { "no BVH files".to_string() } else { format!("the recipe's exclude list leaves none of its {} files", input.files.len()) };
+        let msg = format!("skeleton '{}': {what}; nothing to process (remove it from the inputs or give it a `skip` reason in the recipe)", input.name);
+        return Err(match &opts.recipe_path {
+            Some(r) if !input.files.is_empty() => Error::file(r, msg),
+            _ => Error::invalid(msg),
+        });
     }
     let mut warnings = Vec::new();
     let loaded: Vec<Loaded> = files
@@ -306,11 +319,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     // rest pose
     let (ri, rule, rest_in_training) = choose_rest(&files, opts.rest_pose.as_deref(), &recipe).expect("non-empty");
     if rule == "first-file" || rule == "idle-clip" {
-        warnings.push(format!(
-            "{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose",
-            input.name,
-            files[ri].display()
-        ));
+        warnings.push(format!("{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose", input.name, files[ri].display()));
     }
     let source_fps = first.fps;
     let fps = opts.fps.unwrap_or(source_fps);
@@ -411,6 +420,12 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
         if f.iter().any(|v| !v.is_finite()) {
             return Err(Error::file(&loaded[*i].path, "features contain NaN/inf (degenerate pose: coincident face joints or zero-length bones?)"));
         }
+        if let Some(v) = f.iter().find(|v| v.abs() > MAX_FEATURE) {
+            return Err(Error::file(
+                &loaded[*i].path,
+                format!("a feature of {v:e} (positions are scaled to a mean bone of {} units): absurd offsets or channel values", process::MEAN_BONE_LENGTH),
+            ));
+        }
     }
     let mut refs: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
     if refs.is_empty() {
@@ -467,12 +482,12 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     Ok(Processed { cond, entry, clips, warnings })
 }
 
-
 /// Run the whole preprocessing and write the dataset directory.
 pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
     if opts.inputs.is_empty() {
         return Err(Error::invalid("no input given: pass --input PATH (a BVH folder or files)"));
     }
+    opts.validate()?;
     let mut groups = group_inputs(&opts.inputs)?;
     if let Some(n) = &opts.name {
         if groups.len() != 1 {
@@ -536,12 +551,12 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
         Some(enc) => Some(processed.iter().map(|p| crate::train::name_embeddings(&p.cond, enc)).collect::<Result<Vec<_>>>()?),
         None => None,
     };
-    write_dataset(&opts.out, &manifest, processed.iter().map(|p| (&p.cond, &p.clips)))?;
-    if let Some(embs) = embeddings {
-        for (p, e) in processed.iter().zip(embs) {
-            crate::io::write_npy(&opts.out.join(&p.entry.dir).join("name_embeddings.npy"), &e)?;
-        }
-    }
+    // the cached embeddings go into the staging folder with the rest: the dataset appears complete or not at all
+    let extra: Vec<(String, ndarray::Array2<f32>)> = match embeddings {
+        Some(embs) => processed.iter().zip(embs).map(|(p, e)| (format!("{}/name_embeddings.npy", p.entry.dir), e)).collect(),
+        None => Vec::new(),
+    };
+    write_dataset_with(&opts.out, &manifest, processed.iter().map(|p| (&p.cond, &p.clips)), &extra)?;
     let skeletons = processed
         .iter()
         .map(|p| SkeletonSummary {
@@ -558,6 +573,17 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
 /// Write a dataset (conditions, clips, manifest) into `out` through a staging directory: on error nothing
 /// is left behind, and an existing dataset at `out` is replaced only once the new one is complete.
 pub fn write_dataset<'a>(out: &Path, manifest: &Manifest, items: impl Iterator<Item = (&'a SkeletonCond, &'a Vec<Array3<f32>>)>) -> Result<()> {
+    write_dataset_with(out, manifest, items, &[])
+}
+
+/// [`write_dataset`] with more arrays (`extra`: paths relative to the dataset, e.g. cached name embeddings)
+/// written into the staging directory too.
+pub fn write_dataset_with<'a>(
+    out: &Path,
+    manifest: &Manifest,
+    items: impl Iterator<Item = (&'a SkeletonCond, &'a Vec<Array3<f32>>)>,
+    extra: &[(String, ndarray::Array2<f32>)],
+) -> Result<()> {
     if out.exists() {
         let is_dataset = out.join(super::MANIFEST).exists();
         let empty = std::fs::read_dir(out).map(|mut d| d.next().is_none()).unwrap_or(false);
@@ -578,6 +604,9 @@ pub fn write_dataset<'a>(out: &Path, manifest: &Manifest, items: impl Iterator<I
             cond.write(&dir)?;
             std::fs::create_dir_all(staging.join("motions")).map_err(|e| Error::io(staging.join("motions"), e))?;
             clips.par_iter().zip(&entry.clips).try_for_each(|(clip, c)| crate::io::write_npy(&staging.join(&c.file), clip))?;
+        }
+        for (rel, a) in extra {
+            crate::io::write_npy(&staging.join(rel), a)?;
         }
         manifest.write(&staging)
     })();

@@ -46,7 +46,7 @@ pub struct Recipe {
 impl Recipe {
     pub fn load(path: &Path) -> Result<Recipe> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| Error::file(path, format!("invalid recipe: {e}")))
+        serde_json::from_str(&text).map_err(|e| Error::codec(path, "invalid recipe", e))
     }
 
     /// Settings for `skeleton`: its own entry, else the `"*"` entry, else defaults.

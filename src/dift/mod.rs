@@ -55,14 +55,14 @@ fn check(model: &Denoiser, steps: usize, opts: &DiftOptions) -> Result<()> {
 pub fn layer_features(model: &Denoiser, x_t: &Tensor, timesteps: &[u32], cond: &Conditions, layer: usize) -> Result<Tensor> {
     let out = model.forward(x_t, timesteps, cond, true)?;
     let h = out.layers.get(layer).ok_or_else(|| Error::invalid(format!("the model has no layer {layer}")))?;
-    let ce = |e: candle_core::Error| Error::invalid(format!("DIFT features: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("DIFT features", e);
     let t = h.dim(1).map_err(ce)?;
     h.narrow(1, 1, t - 1).map_err(ce)
 }
 
 /// DIFT features `(F, J, D)` of a de-normalised clip `(F, J, 13)` of `target`.
 pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &DiftOptions, device: &Device) -> Result<Array3<f32>> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("DIFT forward pass failed: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("DIFT forward pass failed", e);
     let steps = ck.config.train.diffusion_steps;
     check(&ck.model, steps, opts)?;
     let (nf, nj, _) = motion.dim();
@@ -108,10 +108,7 @@ pub fn cosine_matrix(a: &Array2<f32>, b: &Array2<f32>) -> Array2<f32> {
 /// For each row of `tgt`, the most similar row of `reference` and the cosine.
 pub fn best_matches(reference: &Array2<f32>, tgt: &Array2<f32>) -> Vec<(usize, f32)> {
     let c = cosine_matrix(reference, tgt);
-    c.rows()
-        .into_iter()
-        .map(|r| r.iter().enumerate().fold((0, f32::NEG_INFINITY), |best, (i, &v)| if v > best.1 { (i, v) } else { best }))
-        .collect()
+    c.rows().into_iter().map(|r| r.iter().enumerate().fold((0, f32::NEG_INFINITY), |best, (i, &v)| if v > best.1 { (i, v) } else { best })).collect()
 }
 
 /// One matched joint or frame of the target.
@@ -180,7 +177,7 @@ pub struct DiftRequest {
     pub preview: bool,
     pub device: Device,
     /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
-    pub engine: crate::model::Engine,
+    pub inference: crate::model::Inference,
 }
 
 /// What `anytop dift` wrote and found.
@@ -198,7 +195,7 @@ fn stem(p: &std::path::Path) -> String {
 /// `anytop dift`: features (`<stem>_dift.npy`, `(F, J, D)`), and with a reference, the correspondence
 /// (`joint_correspondence.json` / `frame_correspondence.json`).
 pub fn run(req: &DiftRequest) -> Result<DiftReport> {
-    let ck = Checkpoint::load_with(&req.model, &req.device, req.engine)?;
+    let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let tgt = crate::sample::load_clip(&ck, &req.target.0, &req.target.1)?;
     let tf = features(&ck, &tgt.target, &tgt.motion, &req.opts, &req.device)?;
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;

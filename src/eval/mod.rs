@@ -129,50 +129,67 @@ pub struct RecordedDraws {
 impl RecordedDraws {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::file(path, format!("invalid JSON: {e}")))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::codec(path, "invalid JSON", e))?;
         let arr = v.as_array().ok_or_else(|| Error::file(path, "expected a list of draws"))?;
-        let (mut numpy, mut python) = (Default::default(), Default::default());
-        let flat = |x: &serde_json::Value| -> Vec<usize> {
+        let (mut numpy, mut python) = (std::collections::VecDeque::new(), std::collections::VecDeque::new());
+        // every number of a draw's (nested) result list, in order; each must be a non-negative integer
+        let flat = |k: usize, x: &serde_json::Value| -> Result<Vec<usize>> {
             let mut out = Vec::new();
             let mut stack = vec![x];
             while let Some(y) = stack.pop() {
                 match y {
                     serde_json::Value::Array(a) => a.iter().rev().for_each(|z| stack.push(z)),
-                    serde_json::Value::Number(n) => out.push(n.as_u64().unwrap_or(0) as usize),
-                    _ => {}
+                    serde_json::Value::Number(n) => match n.as_u64().and_then(|v| usize::try_from(v).ok()) {
+                        Some(v) => out.push(v),
+                        None => return Err(Error::file(path, format!("draw {k}: {} is not a non-negative integer", crate::error::excerpt(&n.to_string(), 40)))),
+                    },
+                    serde_json::Value::Null => return Err(Error::file(path, format!("draw {k}: its result is missing"))),
+                    other => return Err(Error::file(path, format!("draw {k}: unexpected {} in its result", crate::error::excerpt(&other.to_string(), 40)))),
                 }
             }
-            out
+            Ok(out)
         };
-        for d in arr {
+        for (k, d) in arr.iter().enumerate() {
             match d["fn"].as_str() {
-                Some("np.random.randint") => std::collections::VecDeque::push_back(&mut numpy, flat(&d["result"])),
-                Some("random.sample") => std::collections::VecDeque::push_back(&mut python, flat(&d["result_indices"])),
-                _ => return Err(Error::file(path, format!("unknown draw {d}"))),
+                Some("np.random.randint") => numpy.push_back(flat(k, &d["result"])?),
+                Some("random.sample") => python.push_back(flat(k, &d["result_indices"])?),
+                _ => return Err(Error::file(path, format!("draw {k}: unknown draw {}", crate::error::excerpt(&d.to_string(), 80)))),
             }
         }
         Ok(RecordedDraws { path: path.to_path_buf(), numpy, python })
     }
-    fn next_np(&mut self, n: usize) -> Result<Vec<usize>> {
+    /// The next `n` recorded window starts, each a valid start of a `TMIN`-frame window in `frames` frames.
+    fn next_np(&mut self, n: usize, frames: usize) -> Result<Vec<usize>> {
         let v = self.numpy.pop_front().ok_or_else(|| Error::file(&self.path, "ran out of recorded numpy draws"))?;
         if v.len() != n {
             return Err(Error::file(&self.path, format!("recorded draw has {} values, expected {n}", v.len())));
+        }
+        let hi = frames.saturating_sub(TMIN);
+        if let Some(bad) = v.iter().find(|&&x| x > hi) {
+            return Err(Error::file(&self.path, format!("recorded window start {bad} is out of range for a clip of {frames} frames (at most {hi})")));
         }
         Ok(v)
     }
 }
 
 impl Draws for RecordedDraws {
-    fn gt_pairs(&mut self, _n: usize) -> Result<Vec<(usize, usize)>> {
-        let v = self.next_np(20)?;
+    fn gt_pairs(&mut self, n: usize) -> Result<Vec<(usize, usize)>> {
+        let v = self.next_np(20, n)?;
         Ok(v.chunks(2).map(|p| (p[0], p[1])).collect())
     }
-    fn gen_pair(&mut self, _n: usize) -> Result<(usize, usize)> {
-        let v = self.next_np(2)?;
+    fn gen_pair(&mut self, n: usize) -> Result<(usize, usize)> {
+        let v = self.next_np(2, n)?;
         Ok((v[0], v[1]))
     }
-    fn subset(&mut self, _n: usize, _k: usize) -> Result<Vec<usize>> {
-        self.python.pop_front().ok_or_else(|| Error::file(&self.path, "ran out of recorded random.sample draws"))
+    fn subset(&mut self, n: usize, k: usize) -> Result<Vec<usize>> {
+        let v = self.python.pop_front().ok_or_else(|| Error::file(&self.path, "ran out of recorded random.sample draws"))?;
+        if v.len() != k {
+            return Err(Error::file(&self.path, format!("recorded random.sample draw has {} indices, expected {k}", v.len())));
+        }
+        if let Some(bad) = v.iter().find(|&&i| i >= n) {
+            return Err(Error::file(&self.path, format!("recorded sample index {bad} is out of range for {n} generated clips")));
+        }
+        Ok(v)
     }
 }
 
@@ -239,11 +256,8 @@ struct GtSkeleton {
 }
 
 fn npy_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "npy"))
-        .collect();
+    let mut v: Vec<PathBuf> =
+        std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|e| e == "npy")).collect();
     v.sort();
     Ok(v)
 }
@@ -414,11 +428,14 @@ fn evaluate_group_with_costs(g: &Group, d: &GroupDraws, costs: &[Vec<f64>]) -> R
     }
     let (gen_pairs, subsets) = (&d.gen_pairs, &d.subsets);
     let lt: usize = gt.iter().map(|c| c.frames).sum();
-    let offsets: Vec<usize> = gt.iter().scan(0, |o, c| {
-        let v = *o;
-        *o += c.frames;
-        Some(v)
-    }).collect();
+    let offsets: Vec<usize> = gt
+        .iter()
+        .scan(0, |o, c| {
+            let v = *o;
+            *o += c.frames;
+            Some(v)
+        })
+        .collect();
     // Every frame cost the metrics need is in the matrices generated clip x concatenated GT (`costs`): local
     // diversity uses them whole, global diversity their column blocks, coverage their transposed blocks.
     let gt_mean = gt_intra.iter().sum::<f64>() / gt_intra.len().max(1) as f64;
@@ -500,6 +517,7 @@ pub fn evaluate_with(opts: &EvalOptions, q: &QualityOptions) -> Result<EvalRepor
     if !(q.threshold_rel.is_finite() && q.threshold_rel > 0.0) {
         return Err(Error::invalid(format!("the relative coverage threshold (--threshold-rel) must be a positive number, not {}", q.threshold_rel)));
     }
+    crate::error::check_count("the number of coverage repetitions (--repetitions)", opts.repetitions as u64, 100_000)?;
     let (groups, warnings) = load_groups(opts)?;
     let mut draws: Box<dyn Draws> = match &opts.draws {
         Some(p) => Box::new(RecordedDraws::load(p)?),

@@ -408,8 +408,10 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
 /// The quality table `anytop eval` prints after the paper's.
 pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, fin: &BTreeMap<String, Row>, threshold_rel: f64) -> String {
     let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
-    let mut s =
-        format!("quality: {TMIN}-frame windows of the real clips, coverage threshold {:.1} % of the rig's rest-pose height; speeds and skating in rig heights per frame\n", 100.0 * threshold_rel);
+    let mut s = format!(
+        "quality: {TMIN}-frame windows of the real clips, coverage threshold {:.1} % of the rig's rest-pose height; speeds and skating in rig heights per frame\n",
+        100.0 * threshold_rel
+    );
     s += &format!(
         "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
         "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "root ratio", "joint spd", "root spd", "skating"

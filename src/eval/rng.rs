@@ -117,7 +117,11 @@ pub struct PyRandom(Mt19937);
 
 impl PyRandom {
     pub fn seed(s: u64) -> Self {
-        let key: Vec<u32> = if s == 0 { vec![0] } else { vec![(s & 0xffff_ffff) as u32, (s >> 32) as u32].into_iter().rev().skip_while(|&w| w == 0).collect::<Vec<_>>().into_iter().rev().collect() };
+        let key: Vec<u32> = if s == 0 {
+            vec![0]
+        } else {
+            vec![(s & 0xffff_ffff) as u32, (s >> 32) as u32].into_iter().rev().skip_while(|&w| w == 0).collect::<Vec<_>>().into_iter().rev().collect()
+        };
         PyRandom(Mt19937::from_key(&key))
     }
     fn getrandbits(&mut self, k: u32) -> u64 {

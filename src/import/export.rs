@@ -45,8 +45,7 @@ impl GltfRig {
     /// `rest`: the imported rest-pose clip the features are relative to; `names`: the processed skeleton's
     /// joints (the imported joints and their End Sites).
     pub fn new(path: &Path, imported: &ImportedRig, rest: Bvh, names: &[String], face: &FaceJoints, placement: Placement) -> Result<GltfRig> {
-        let joints: Vec<Option<(usize, Mat)>> =
-            names.iter().map(|n| imported.names.iter().position(|m| m == n).map(|k| (imported.nodes[k], imported.bind[k]))).collect();
+        let joints: Vec<Option<(usize, Mat)>> = names.iter().map(|n| imported.names.iter().position(|m| m == n).map(|k| (imported.nodes[k], imported.bind[k]))).collect();
         if joints.iter().flatten().count() < 2 {
             return Err(Error::file(path, "the processed skeleton does not match the file's joints: cannot write clips onto it"));
         }
@@ -95,8 +94,7 @@ impl GltfRig {
 
         let mut root = Ordered::parse(&src.json, path)?;
         let n_acc = root.array_len("accessors", path)?;
-        let simple =
-            src.glb && src.bin.is_some() && doc.buffers().count() == 1 && matches!(doc.buffers().next().map(|b| b.source()), Some(gltf::buffer::Source::Bin));
+        let simple = src.glb && src.bin.is_some() && doc.buffers().count() == 1 && matches!(doc.buffers().next().map(|b| b.source()), Some(gltf::buffer::Source::Bin));
         let mut bin = match (&src.bin, simple) {
             // keep the binary chunk as it is, append after it
             (Some(b), true) => b.clone(),
@@ -421,7 +419,7 @@ struct Ordered(Vec<(String, Box<RawValue>)>);
 
 impl Ordered {
     fn parse(text: &str, path: &Path) -> Result<Ordered> {
-        serde_json::from_str(text.trim_end_matches([' ', '\0', '\n', '\r', '\t'])).map_err(|e| Error::file(path, format!("the glTF JSON does not parse: {e}")))
+        serde_json::from_str(text.trim_end_matches([' ', '\0', '\n', '\r', '\t'])).map_err(|e| Error::codec(path, "the glTF JSON does not parse", e))
     }
     fn find(&self, key: &str) -> Option<usize> {
         self.0.iter().position(|(k, _)| k == key)
@@ -429,7 +427,7 @@ impl Ordered {
     fn raw_array(&self, key: &str, path: &Path) -> Result<Option<Vec<Box<RawValue>>>> {
         match self.find(key) {
             None => Ok(None),
-            Some(i) => serde_json::from_str(self.0[i].1.get()).map(Some).map_err(|e| Error::file(path, format!("glTF '{key}' is not an array: {e}"))),
+            Some(i) => serde_json::from_str(self.0[i].1.get()).map(Some).map_err(|e| Error::codec(path, format!("glTF '{key}' is not an array"), e)),
         }
     }
     fn array_len(&self, key: &str, path: &Path) -> Result<usize> {
@@ -438,7 +436,7 @@ impl Ordered {
     fn get_array(&self, key: &str, path: &Path) -> Result<Option<Vec<serde_json::Value>>> {
         match self.find(key) {
             None => Ok(None),
-            Some(i) => serde_json::from_str(self.0[i].1.get()).map(Some).map_err(|e| Error::file(path, format!("glTF '{key}' is not an array: {e}"))),
+            Some(i) => serde_json::from_str(self.0[i].1.get()).map(Some).map_err(|e| Error::codec(path, format!("glTF '{key}' is not an array"), e)),
         }
     }
     fn put(&mut self, key: &str, raw: Box<RawValue>) {

@@ -15,6 +15,9 @@ use std::path::{Path, PathBuf};
 
 pub mod export;
 
+/// The longest clip `import` samples (frames).
+pub const MAX_CLIP_FRAMES: usize = 100_000;
+
 /// Options of `anytop import`.
 #[derive(Clone, Debug)]
 pub struct ImportOptions {
@@ -26,6 +29,19 @@ pub struct ImportOptions {
     pub keep_helpers: bool,
     /// Rig name (default: the file stem).
     pub name: Option<String>,
+}
+
+impl ImportOptions {
+    /// The numeric options (`--fps`, `--scale`); errors name the option.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(fps) = self.fps {
+            crate::error::check_real("--fps", fps, 0.0, true, 10_000.0)?;
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0 && self.scale <= 1e9) {
+            return Err(Error::invalid(format!("--scale must be a positive finite number (at most 1e9), not {}", self.scale)));
+        }
+        Ok(())
+    }
 }
 
 impl Default for ImportOptions {
@@ -143,7 +159,13 @@ pub struct ImportedRig {
 
 fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let g = gltf::Gltf::from_slice(&bytes).map_err(|e| Error::file(path, format!("not a valid glTF/GLB file: {e}")))?;
+    // the gltf crate's validation indexes some arrays before checking the index, and skips animation
+    // targets (whose accessors then panic): check those first, then validate
+    let g = gltf::Gltf::from_slice_without_validation(&bytes).map_err(|e| Error::codec(path, "not a valid glTF/GLB file", e))?;
+    let root = g.document.into_json();
+    precheck(&root).map_err(|msg| Error::file(path, format!("not a valid glTF/GLB file: {msg}")))?;
+    let document = gltf::Document::from_json(root).map_err(|e| Error::codec(path, "not a valid glTF/GLB file", e))?;
+    let g = gltf::Gltf { document, blob: g.blob };
     let mut buffers = Vec::new();
     for b in g.document.buffers() {
         let data = match b.source() {
@@ -162,6 +184,116 @@ fn load_document(path: &Path) -> Result<(gltf::Document, Vec<Vec<u8>>)> {
         buffers.push(data);
     }
     Ok((g.document, buffers))
+}
+
+/// What the gltf crate's readers take for granted and its validation does not check (they panic or
+/// overflow otherwise): the indices it uses before validating them (mesh attribute accessors, animation
+/// channel targets), a node tree without cycles, accessors that fit their buffer views, and the accessor
+/// types the spec prescribes for the data `import` reads (joints, weights, inverse bind matrices, animation
+/// keys).
+fn precheck(root: &gltf::json::Root) -> std::result::Result<(), String> {
+    use gltf::json::accessor::{ComponentType as C, Type as T};
+    use gltf::json::validation::Checked::Valid;
+    let accessors = root.accessors.len();
+    for (i, a) in root.accessors.iter().enumerate() {
+        let count = a.count.0;
+        if count == 0 {
+            return Err(format!("accessors[{i}] has count 0 (at least 1)"));
+        }
+        if let (Valid(ct), Valid(ty)) = (&a.component_type, &a.type_) {
+            let elem = (ct.0.size() * ty.multiplicity()) as u64;
+            if let Some(view) = a.buffer_view.and_then(|v| root.buffer_views.get(v.value())) {
+                let stride = view.byte_stride.map(|s| s.0 as u64).unwrap_or(elem).max(elem);
+                let end = stride.checked_mul(count - 1).and_then(|x| x.checked_add(elem)).and_then(|x| x.checked_add(a.byte_offset.map(|o| o.0).unwrap_or(0)));
+                if end.is_none_or(|e| e > view.byte_length.0) {
+                    return Err(format!("accessors[{i}] ({count} x {elem} bytes) does not fit its buffer view of {} bytes", view.byte_length.0));
+                }
+            }
+        }
+        if let Some(sp) = &a.sparse {
+            if sp.count.0 == 0 || sp.count.0 > count {
+                return Err(format!("accessors[{i}].sparse.count is {} (1 to the accessor's {count})", sp.count.0));
+            }
+        }
+    }
+    // the accessor `k` holds one of `types` with one of `components`
+    let kind = |k: usize, what: &str, types: &[T], components: &[C]| -> std::result::Result<(), String> {
+        let Some(a) = root.accessors.get(k) else { return Ok(()) }; // the validation reports it
+        let ok = matches!(&a.type_, Valid(t) if types.contains(t)) && matches!(&a.component_type, Valid(c) if components.contains(&c.0));
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("accessors[{k}] ({what}) is not {types:?} of {components:?}"))
+        }
+    };
+    for m in &root.meshes {
+        for p in &m.primitives {
+            for (sem, a) in &p.attributes {
+                match sem {
+                    Valid(gltf::Semantic::Joints(_)) => kind(a.value(), "joint indices", &[T::Vec4], &[C::U8, C::U16])?,
+                    Valid(gltf::Semantic::Weights(_)) => kind(a.value(), "joint weights", &[T::Vec4], &[C::F32, C::U8, C::U16])?,
+                    _ => {}
+                }
+            }
+        }
+    }
+    for s in &root.skins {
+        if let Some(a) = s.inverse_bind_matrices {
+            kind(a.value(), "inverse bind matrices", &[T::Mat4], &[C::F32])?;
+        }
+    }
+    for a in &root.animations {
+        for c in &a.channels {
+            let Some(sm) = a.samplers.get(c.sampler.value()) else { continue };
+            kind(sm.input.value(), "animation key times", &[T::Scalar], &[C::F32])?;
+            let keys = [C::F32, C::I8, C::U8, C::I16, C::U16];
+            match &c.target.path {
+                Valid(gltf::json::animation::Property::Rotation) => kind(sm.output.value(), "rotation keys", &[T::Vec4], &keys)?,
+                Valid(gltf::json::animation::Property::MorphTargetWeights) => kind(sm.output.value(), "morph weight keys", &[T::Scalar], &keys)?,
+                _ => kind(sm.output.value(), "translation / scale keys", &[T::Vec3], &[C::F32])?,
+            }
+        }
+    }
+    for (mi, m) in root.meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            let targets = p.targets.iter().flatten().flat_map(|t| [t.positions, t.normals, t.tangents]).flatten();
+            if let Some(a) = p.attributes.values().copied().chain(p.indices).chain(targets).find(|a| a.value() >= accessors) {
+                return Err(format!("meshes[{mi}].primitives[{pi}] uses accessor {}, but the file has {accessors}", a.value()));
+            }
+        }
+    }
+    // the node hierarchy is a forest: one parent per node, no cycles (the spec's rule; not validated)
+    let nn = root.nodes.len();
+    let mut parent = vec![usize::MAX; nn];
+    for (i, n) in root.nodes.iter().enumerate() {
+        for c in n.children.iter().flatten().map(|c| c.value()).filter(|&c| c < nn) {
+            if parent[c] != usize::MAX || c == i {
+                return Err(format!("node {c} is a child of several nodes (or of itself): the node hierarchy must be a tree"));
+            }
+            parent[c] = i;
+        }
+    }
+    for i in 0..nn {
+        let (mut p, mut steps) = (parent[i], 0);
+        while p != usize::MAX {
+            steps += 1;
+            if p == i || steps > nn {
+                return Err(format!("node {i} is its own ancestor: the node hierarchy has a cycle"));
+            }
+            p = parent[p];
+        }
+    }
+    for (ai, a) in root.animations.iter().enumerate() {
+        for (ci, c) in a.channels.iter().enumerate() {
+            if c.target.node.value() >= root.nodes.len() {
+                return Err(format!("animations[{ai}].channels[{ci}] targets node {}, but the file has {}", c.target.node.value(), root.nodes.len()));
+            }
+            if matches!(c.target.path, gltf::json::validation::Checked::Invalid) {
+                return Err(format!("animations[{ai}].channels[{ci}] targets an unknown property"));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The file a relative glTF URI names (percent-escapes decoded), beside `gltf_file`.
@@ -186,6 +318,7 @@ fn uri_path(gltf_file: &Path, uri: &str) -> PathBuf {
 
 /// Read a skinned glTF/GLB.
 pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
+    opts.validate()?;
     let (doc, buffers) = load_document(path)?;
     let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
     let skin = doc.skins().next().ok_or_else(|| Error::file(path, "no skin (skeleton) in this glTF file"))?;
@@ -410,11 +543,16 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
         anims
             .iter()
             .enumerate()
-            .map(|(ai, a)| {
+            .map(|(ai, a)| -> Result<(String, f64, Vec<Vec<Mat>>)> {
+                let clip_name = a.name().map(String::from).unwrap_or_else(|| format!("clip{ai}"));
                 let tracks = read_tracks(a, &get);
                 let dur = tracks.iter().filter_map(|t| t.times.last().copied()).fold(0f32, f32::max) as f64;
                 let fps = opts.fps.unwrap_or_else(|| keyframe_rate(&tracks));
-                let nf = (dur * fps).round() as usize + 1;
+                let frames = dur * fps;
+                if !(frames.is_finite() && frames <= MAX_CLIP_FRAMES as f64) {
+                    return Err(Error::file(path, format!("clip '{}' lasts {dur} s at {fps} fps: more than {MAX_CLIP_FRAMES} frames", crate::error::excerpt(&clip_name, 60))));
+                }
+                let nf = frames.round() as usize + 1;
                 let frames = (0..nf)
                     .map(|f| {
                         let t = (f as f64 / fps) as f32;
@@ -444,9 +582,9 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
                         world_of(&local)
                     })
                     .collect();
-                (a.name().map(String::from).unwrap_or_else(|| format!("clip{ai}")), fps, frames)
+                Ok((clip_name, fps, frames))
             })
-            .collect()
+            .collect::<Result<Vec<_>>>()?
     };
     for (clip_name, fps, frames) in sampled {
         let nf = frames.len();
@@ -568,23 +706,39 @@ fn invert(m: &Mat) -> Option<Mat> {
     Some(out)
 }
 
-/// `anytop import`: every clip of every file as `<out>/<rig>__<clip>.bvh`; returns the written files.
+/// `anytop import`: every clip of every file as `<out>/<rig>__<clip>.bvh`; returns the written files. All
+/// inputs are read before anything is written, and the files appear in `out` together (or, on an error,
+/// none of them).
 pub fn import_files(inputs: &[PathBuf], out: &Path, opts: &ImportOptions) -> Result<(Vec<PathBuf>, Vec<String>)> {
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let mut files = Vec::new();
+    opts.validate()?;
     let mut notes = Vec::new();
+    let mut imported = Vec::new();
     for p in inputs {
         let im = import_gltf(p, opts)?;
         if !im.dropped_helpers.is_empty() {
             notes.push(format!("{}: dropped helper joints {}", p.display(), im.dropped_helpers.join(", ")));
         }
         notes.extend(im.warnings.iter().map(|w| format!("{}: {w}", p.display())));
-        for (clip, bvh) in &im.clips {
+        imported.push(im);
+    }
+    let staging = crate::io::Staging::new(out)?;
+    let mut files = Vec::new();
+    let mut names = std::collections::BTreeSet::new();
+    for im in &imported {
+        for (k, (clip, bvh)) in im.clips.iter().enumerate() {
             let safe: String = clip.chars().map(|c| if c.is_alphanumeric() || c == '_' || c == '-' || c == '.' { c } else { '_' }).collect();
-            let f = out.join(format!("{}__{}.bvh", im.name, safe));
+            let mut name = format!("{}__{}.bvh", im.name, safe);
+            if !names.insert(name.clone()) {
+                // two clips (or two files' clips) with the same cleaned name: keep both
+                name = format!("{}__{}_{k}.bvh", im.name, safe);
+                names.insert(name.clone());
+                notes.push(format!("{} has two clips named '{clip}': the second is written as {name}", im.name));
+            }
+            let f = staging.path().join(&name);
             crate::bvh::write_bvh(bvh, &f)?;
             files.push(f);
         }
     }
+    let files = staging.commit(&files)?;
     Ok((files, notes))
 }

@@ -26,9 +26,7 @@ pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &
     let mask = match mode {
         Mode::Inbetween { keep_prefix, keep_suffix } => {
             if !(0.0..=1.0).contains(keep_prefix) || !(0.0..=1.0).contains(keep_suffix) || keep_prefix >= keep_suffix {
-                return Err(Error::invalid(format!(
-                    "--keep-prefix {keep_prefix} and --keep-suffix {keep_suffix} must satisfy 0 <= prefix < suffix <= 1"
-                )));
+                return Err(Error::invalid(format!("--keep-prefix {keep_prefix} and --keep-suffix {keep_suffix} must satisfy 0 <= prefix < suffix <= 1")));
             }
             let a = (keep_prefix * frames as f64).floor() as usize;
             let b = (keep_suffix * frames as f64).floor() as usize;
@@ -40,9 +38,10 @@ pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &
             }
             let mut generated = vec![false; nj];
             for name in joints {
-                let j = joint_names.iter().position(|n| n == name).ok_or_else(|| {
-                    Error::invalid(format!("joint '{name}' is not in the skeleton; its joints are: {}", joint_names.join(", ")))
-                })?;
+                let j = joint_names
+                    .iter()
+                    .position(|n| n == name)
+                    .ok_or_else(|| Error::invalid(format!("joint '{name}' is not in the skeleton; its joints are: {}", joint_names.join(", "))))?;
                 for k in crate::skeleton::subtree(parents, j) {
                     generated[k] = true;
                 }
@@ -61,6 +60,7 @@ pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &
 }
 
 /// Generate `num` edits of `clip`; de-normalised `(F, J, 13)` each, kept entries copied from the input.
+#[allow(clippy::too_many_arguments)]
 pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
     let c = &clip.target.cond;
     let (nf, nj, _) = clip.motion.dim();
@@ -68,7 +68,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed:
         return Err(Error::invalid("the input clip needs at least 2 frames"));
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
-    let ip = Inpainting { known: normalise(c, &clip.motion), keep };
+    let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
     let mut outs = generate_with(ck, &clip.target, nf, num, seed, steps, Some(&ip), progress, device)?;
     for out in outs.iter_mut() {
         for f in 0..nf {
@@ -97,22 +97,24 @@ pub struct InpaintRequest {
     pub progress: bool,
     pub device: Device,
     /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
-    pub engine: crate::model::Engine,
+    pub inference: crate::model::Inference,
 }
 
 /// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit; returns the written files.
 pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
-    if req.num == 0 {
-        return Err(Error::invalid("--num must be at least 1"));
+    crate::error::check_count("--num", req.num as u64, crate::sample::MAX_SAMPLES as u64)?;
+    if let Some(s) = req.steps {
+        crate::error::check_count("--steps", s as u64, 100_000)?;
     }
-    let ck = Checkpoint::load_with(&req.model, &req.device, req.engine)?;
+    let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
     let outs = inpaint(&ck, &clip, &req.mode, req.num, req.seed, req.steps, req.progress, &req.device)?;
-    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    // written into a staging folder, moved into --out once complete
+    let staging = crate::io::Staging::new(&req.out)?;
     let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
     let mut files = Vec::new();
     for (k, o) in outs.iter().enumerate() {
-        files.extend(crate::sample::write_clip(&clip.target, o, &req.out, &format!("{stem}_inpaint{k:02}"))?);
+        files.extend(crate::sample::write_clip(&clip.target, o, staging.path(), &format!("{stem}_inpaint{k:02}"))?);
     }
-    Ok(files)
+    staging.commit(&files)
 }

@@ -28,10 +28,7 @@ struct LayerNorm {
 
 impl LayerNorm {
     fn new(d: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(LayerNorm {
-            weight: vb.get_with_hints(d, "weight", candle_nn::init::Init::Const(1.0))?,
-            bias: vb.get_with_hints(d, "bias", candle_nn::init::Init::Const(0.0))?,
-        })
+        Ok(LayerNorm { weight: vb.get_with_hints(d, "weight", candle_nn::init::Init::Const(1.0))?, bias: vb.get_with_hints(d, "bias", candle_nn::init::Init::Const(0.0))? })
     }
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         super::ops::layer_norm(x, &self.weight, &self.bias, 1e-5)
@@ -137,7 +134,7 @@ impl SpatialAttention {
         let k = heads(&self.k.forward(&flat)?, h)?;
         let v = heads(&self.v.forward(&flat)?, h)?;
         let scores = q.matmul(&k.t()?)?; // (BT, H, J, J)
-        // topology coefficients per query token: q·E_q^T + k·E_k^T for distances and relations
+                                         // topology coefficients per query token: q·E_q^T + k·E_k^T for distances and relations
         let per_head = |e: &Tensor| -> Result<Tensor> {
             let n = e.dim(0)?;
             e.reshape((n, h, dh))?.transpose(0, 1)?.contiguous() // (H, n, dh)

@@ -40,18 +40,7 @@ pub struct ModelConfig {
 impl Default for ModelConfig {
     /// The paper's / official sizes.
     fn default() -> Self {
-        ModelConfig {
-            latent_dim: 128,
-            ff_size: 1024,
-            num_layers: 4,
-            num_heads: 4,
-            dropout: 0.1,
-            feature_len: 13,
-            text_dim: 768,
-            temporal_window: 31,
-            d_max: 5,
-            num_relations: 6,
-        }
+        ModelConfig { latent_dim: 128, ff_size: 1024, num_layers: 4, num_heads: 4, dropout: 0.1, feature_len: 13, text_dim: 768, temporal_window: 31, d_max: 5, num_relations: 6 }
     }
 }
 
@@ -151,7 +140,7 @@ impl AnyTop {
         let tokens = Tensor::cat(&[rest, motion], 1)?; // (B, T, J, D)
         let names = layers::dropout(&c.names, self.config.dropout, drop, fast::Site::Names, 0)?;
         let text = self.text_embedding.forward(&names)?.unsqueeze(1)?; // (B, 1, J, D)
-        // positional encoding: token 0 (rest pose) at 0, frame f at f + 1 + crop_start (per sample)
+                                                                       // positional encoding: token 0 (rest pose) at 0, frame f at f + 1 + crop_start (per sample)
         let mut pe = Vec::with_capacity(b);
         for s in 0..b {
             let off = c.crop_start.get(s).copied().unwrap_or(0) as f32;
@@ -233,7 +222,7 @@ impl AnyTop {
 
     /// Load weights (official key names) into a model built on `varmap`.
     pub fn load_weights(varmap: &mut candle_nn::VarMap, path: &std::path::Path) -> AResult<()> {
-        varmap.load(path).map_err(|e| Error::file(path, format!("cannot load model weights: {e}")))
+        varmap.load(path).map_err(|e| Error::codec(path, "cannot load model weights", e))
     }
 }
 
@@ -276,6 +265,31 @@ impl Engine {
     }
 }
 
+/// Which weights of a training run to sample with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WeightSet {
+    /// The exponential moving average of the weights (`ema.safetensors`), when the run has one; else the raw
+    /// weights (runs trained before the average existed).
+    #[default]
+    Ema,
+    /// The optimiser's weights of the last step (`model.safetensors`).
+    Raw,
+}
+
+/// How a checkpoint is loaded for inference: the engine and the weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Inference {
+    pub engine: Engine,
+    pub weights: WeightSet,
+}
+
+impl From<Engine> for Inference {
+    fn from(engine: Engine) -> Self {
+        Inference { engine, weights: WeightSet::default() }
+    }
+}
+
 /// A denoiser for inference, on either engine.
 pub enum Denoiser {
     Candle(AnyTop),
@@ -301,9 +315,9 @@ impl Denoiser {
     /// [`AnyTop::forward`] returns them (padding entries are zero on the fast path).
     pub fn forward(&self, x: &Tensor, timesteps: &[u32], c: &Conditions, keep_layers: bool) -> AResult<Output> {
         match self {
-            Denoiser::Candle(m) => m.forward(x, timesteps, c, None, keep_layers).map_err(|e| Error::invalid(format!("forward pass failed: {e}"))),
+            Denoiser::Candle(m) => m.forward(x, timesteps, c, None, keep_layers).map_err(|e| Error::compute("forward pass failed", e)),
             Denoiser::Fast(m) => {
-                let ce = |e: candle_core::Error| Error::invalid(format!("forward pass failed: {e}"));
+                let ce = |e: candle_core::Error| Error::compute("forward pass failed", e);
                 let (_, nf, nj, _) = x.dims4().map_err(ce)?;
                 let cfg = &m.config;
                 let b = fast::Batch::from_padded(x, timesteps, c, cfg.d_max, cfg.num_relations)?;

@@ -118,7 +118,8 @@ fn erf(x: f32) -> f32 {
     let a = x.abs();
     let t = 1.0 / (1.0 + 0.5 * a);
     let p = -1.265_512_2
-        + t * (1.000_023_7 + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06 + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+        + t * (1.000_023_7
+            + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06 + t * (0.278_868_07 + t * (-1.135_204 + t * (1.488_515_9 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let y = t * (-a * a + p).exp();
     (1.0 - y).copysign(x)
 }
@@ -201,10 +202,10 @@ mod tests {
 
     #[test]
     fn fused_ops_match_composed_candle_ops() {
-        fd_check(|x| softmax_last(x), |x| candle_nn::ops::softmax(x, D::Minus1));
+        fd_check(softmax_last, |x| candle_nn::ops::softmax(x, D::Minus1));
         let w = Tensor::ones(33, candle_core::DType::F32, &Device::Cpu).unwrap();
         let b = Tensor::zeros(33, candle_core::DType::F32, &Device::Cpu).unwrap();
         fd_check(|x| layer_norm(x, &w, &b, 1e-5), |x| candle_nn::ops::layer_norm_slow(x, &w, &b, 1e-5));
-        fd_check(|x| gelu(x), |x| x.gelu_erf());
+        fd_check(gelu, |x| x.gelu_erf());
     }
 }

@@ -157,14 +157,7 @@ type Pin = (f64, Vec3, Quat);
 
 /// Clean the feet of one clip: `feats` `(F, J, 13)` de-normalised features, the skeleton's joint names,
 /// parents and rest offsets (`cond.offsets`), `foot` its foot joints (`cond.foot_joints`).
-pub fn clean_feet(
-    feats: &Array3<f32>,
-    names: &[String],
-    parents: &[i64],
-    offsets: &[Vec3],
-    foot: &[usize],
-    opts: &FootCleanup,
-) -> Result<(Array3<f32>, FootReport)> {
+pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3], foot: &[usize], opts: &FootCleanup) -> Result<(Array3<f32>, FootReport)> {
     let (nf, nj, nc) = feats.dim();
     if nc != FEATURE_LEN || nj != parents.len() || nj != offsets.len() || nj != names.len() {
         return Err(Error::invalid(format!("foot clean-up: features {:?} do not fit the {}-joint skeleton", feats.shape(), parents.len())));

@@ -34,14 +34,8 @@ pub fn animation_from_positions(
             positions.push(if j == 0 { targets[f * nj] } else { offsets[j] });
         }
     }
-    let mut anim = Animation {
-        names: names.to_vec(),
-        parents: parents.to_vec(),
-        offsets: offsets.to_vec(),
-        rotations: vec![Quat::IDENTITY; num_frames * nj],
-        positions,
-        num_frames,
-    };
+    let mut anim =
+        Animation { names: names.to_vec(), parents: parents.to_vec(), offsets: offsets.to_vec(), rotations: vec![Quat::IDENTITY; num_frames * nj], positions, num_frames };
     let report = basic_ik(&mut anim, targets, max_iterations, threshold);
     (anim, report)
 }
@@ -70,11 +64,7 @@ pub fn basic_ik(anim: &mut Animation, targets: &[Vec3], max_iterations: usize, t
                 continue;
             }
             if c.len() > 1 {
-                let all_zero = (0..nf).all(|f| {
-                    c.iter().all(|&k| {
-                        sub(gpos[f * nj + k], gpos[f * nj + j]) == [0.0; 3] && sub(targets[f * nj + k], targets[f * nj + j]) == [0.0; 3]
-                    })
-                });
+                let all_zero = (0..nf).all(|f| c.iter().all(|&k| sub(gpos[f * nj + k], gpos[f * nj + j]) == [0.0; 3] && sub(targets[f * nj + k], targets[f * nj + j]) == [0.0; 3]));
                 if all_zero {
                     continue;
                 }

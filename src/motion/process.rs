@@ -95,15 +95,12 @@ fn first_frame_positions(anim: &Animation) -> Vec<Vec3> {
 /// Build the rest pose from a rest-pose animation: FK, IK refit on the BVH offsets, then placement.
 pub fn rest_pose(raw: &Animation, face: &FaceJoints) -> RestPose {
     let targets = raw.global_positions();
-    let (mut anim, report) =
-        ik::animation_from_positions(&targets, raw.num_frames, &raw.names, &raw.parents, &raw.offsets, IK_ITERATIONS, IK_THRESHOLD);
+    let (mut anim, report) = ik::animation_from_positions(&targets, raw.num_frames, &raw.names, &raw.parents, &raw.offsets, IK_ITERATIONS, IK_THRESHOLD);
     let placement = place(&mut anim, face, None);
     let nj = anim.num_joints();
     let local: Vec<Quat> = anim.rotations[..nj].to_vec();
     let (grot, gpos) = anim.slice(0, 1).global();
-    let offsets = (0..nj)
-        .map(|j| if anim.parents[j] < 0 { gpos[j] } else { sub(gpos[j], gpos[anim.parents[j] as usize]) })
-        .collect();
+    let offsets = (0..nj).map(|j| if anim.parents[j] < 0 { gpos[j] } else { sub(gpos[j], gpos[anim.parents[j] as usize]) }).collect();
     RestPose { anim, local, global: grot, offsets, placement, ik: report }
 }
 
@@ -128,14 +125,7 @@ pub fn relative_to_rest(anim: &Animation, rest: &RestPose) -> Animation {
             }
         }
     }
-    Animation {
-        names: anim.names.clone(),
-        parents: anim.parents.clone(),
-        offsets: rest.offsets.clone(),
-        rotations,
-        positions,
-        num_frames: anim.num_frames,
-    }
+    Animation { names: anim.names.clone(), parents: anim.parents.clone(), offsets: rest.offsets.clone(), rotations, positions, num_frames: anim.num_frames }
 }
 
 /// Per-frame heading rotation (about Y) that takes the facing direction to +Z. A frame whose face joints

@@ -22,7 +22,7 @@ fn vec3(feats: &[f64], f: usize, j: usize, nj: usize, c: usize) -> Vec3 {
 }
 
 fn check(feats: &[f64], nj: usize) -> Result<usize> {
-    if nj == 0 || feats.len() % (nj * FEATURE_LEN) != 0 {
+    if nj == 0 || !feats.len().is_multiple_of(nj * FEATURE_LEN) {
         return Err(Error::invalid(format!("{} feature values are not a whole number of {nj}x13 frames", feats.len())));
     }
     Ok(feats.len() / (nj * FEATURE_LEN))

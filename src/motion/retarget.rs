@@ -35,10 +35,7 @@ impl OriginalRig {
         let pose = bvh.to_local_pose();
         let anim = Animation::from_local_pose(&pose);
         if anim.names != names || pose.names != names {
-            return Err(Error::file(
-                path,
-                "preprocessing restructured this rig (a redundant root was merged), so the clip cannot be written on its original hierarchy",
-            ));
+            return Err(Error::file(path, "preprocessing restructured this rig (a redundant root was merged), so the clip cannot be written on its original hierarchy"));
         }
         Ok(OriginalRig::from_bvh(bvh, face, placement))
     }

@@ -46,18 +46,8 @@ pub const JOINT: u8 = 2;
 pub const CONTACT: u8 = 3;
 /// First chain colour; there are `CHAIN_COLOURS.len()` of them.
 pub const FIRST_CHAIN: u8 = 4;
-pub const CHAIN_COLOURS: [[u8; 3]; 10] = [
-    [31, 119, 180],
-    [255, 127, 14],
-    [44, 160, 44],
-    [148, 103, 189],
-    [140, 86, 75],
-    [227, 119, 194],
-    [23, 190, 207],
-    [188, 189, 34],
-    [127, 127, 127],
-    [57, 59, 121],
-];
+pub const CHAIN_COLOURS: [[u8; 3]; 10] =
+    [[31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207], [188, 189, 34], [127, 127, 127], [57, 59, 121]];
 
 fn palette() -> Vec<u8> {
     let mut p = vec![245, 245, 240, 200, 200, 195, 40, 40, 40, 220, 20, 20];
@@ -91,14 +81,7 @@ impl StickClip {
         let pose = bvh.to_local_pose();
         let anim = crate::motion::Animation::from_local_pose_as_is(&pose);
         let positions = anim.global_positions();
-        let mut c = StickClip {
-            bone_colour: chain_colours(&anim.parents),
-            parents: anim.parents.clone(),
-            positions,
-            num_frames: anim.num_frames,
-            fps: bvh.fps(),
-            contacts: None,
-        };
+        let mut c = StickClip { bone_colour: chain_colours(&anim.parents), parents: anim.parents.clone(), positions, num_frames: anim.num_frames, fps: bvh.fps(), contacts: None };
         c.contacts = Some(c.detect_contacts(&crate::skeleton::foot_joints(&anim.names, &anim.parents)));
         c
     }
@@ -482,12 +465,12 @@ pub fn write_gif_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOp
     let width = opts.width * clips.len() as u16;
     let mut bytes = Vec::new();
     {
-        let mut enc = gif::Encoder::new(&mut bytes, width, opts.height, &palette()).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
-        enc.set_repeat(gif::Repeat::Infinite).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
+        let mut enc = gif::Encoder::new(&mut bytes, width, opts.height, &palette()).map_err(|e| Error::codec(path, "GIF encoder", e))?;
+        enc.set_repeat(gif::Repeat::Infinite).map_err(|e| Error::codec(path, "GIF encoder", e))?;
         for px in frames {
             let mut fr = gif::Frame::from_indexed_pixels(width, opts.height, px, None);
             fr.delay = delay;
-            enc.write_frame(&fr).map_err(|e| Error::file(path, format!("GIF encoder: {e}")))?;
+            enc.write_frame(&fr).map_err(|e| Error::codec(path, "GIF encoder", e))?;
         }
     }
     crate::io::write_atomic(path, &bytes)
@@ -503,14 +486,7 @@ pub fn render_file(input: &Path, skeleton: Option<&Path>, fps: Option<f64>, opts
 /// with `labels` or, with several clips, their file names. A `.npy` clip takes its skeleton from `skeleton`,
 /// else from the dataset it lies in (`DATASET/motions/<clip>.npy`). Returns warnings (clips of very
 /// different sizes: different units?).
-pub fn render_files(
-    inputs: &[std::path::PathBuf],
-    skeleton: Option<&Path>,
-    fps: Option<f64>,
-    labels: &[String],
-    opts: &RenderOptions,
-    out: &Path,
-) -> Result<Vec<String>> {
+pub fn render_files(inputs: &[std::path::PathBuf], skeleton: Option<&Path>, fps: Option<f64>, labels: &[String], opts: &RenderOptions, out: &Path) -> Result<Vec<String>> {
     if inputs.is_empty() {
         return Err(Error::invalid("nothing to render: no input"));
     }
@@ -558,10 +534,7 @@ fn load_clip(input: &Path, skeleton: Option<&Path>) -> Result<StickClip> {
             (crate::motion::Animation::from_local_pose(&pose).parents, b.fps())
         }
         None => dataset_skeleton(input).ok_or_else(|| {
-            Error::file(
-                input,
-                "a .npy clip needs --skeleton (a BVH of the rig, or a dataset's skeletons/<name> folder) unless it lies in a dataset's motions/ folder",
-            )
+            Error::file(input, "a .npy clip needs --skeleton (a BVH of the rig, or a dataset's skeletons/<name> folder) unless it lies in a dataset's motions/ folder")
         })??,
     };
     let a = crate::io::read_npy_f32(input)?;

@@ -13,7 +13,7 @@ use crate::dataset::{PreprocessOptions, SkeletonCond};
 use crate::diffusion::Diffusion;
 use crate::error::{Error, Result};
 use crate::model::fast::{self, FastModel};
-use crate::model::{AnyTop, Conditions, Denoiser, Engine};
+use crate::model::{AnyTop, Conditions, Denoiser, Engine, Inference, WeightSet};
 use crate::train::{name_embeddings, RunConfig};
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3};
@@ -42,11 +42,35 @@ pub struct SampleOptions {
     pub original_units: bool,
     pub progress: bool,
     pub device: Device,
-    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
-    pub engine: Engine,
+    /// The denoiser implementation and weights (the fast path on the CPU and the averaged weights unless
+    /// asked otherwise).
+    pub inference: crate::model::Inference,
     /// Pin the feet where the generated contact channel says they are planted ([`crate::motion::feet`])
     /// before writing.
     pub clean_feet: bool,
+}
+
+/// Longest clip `sample` generates, most samples per call, and most frames in one batch (`frames × num`).
+pub const MAX_FRAMES: usize = 10_000;
+pub const MAX_SAMPLES: usize = 1_000;
+pub const MAX_BATCH_FRAMES: usize = 200_000;
+
+impl SampleOptions {
+    /// The numeric options (`--frames`, `--num`, `--steps`); errors name the option.
+    pub fn validate(&self) -> Result<()> {
+        if self.frames < 2 {
+            return Err(Error::invalid(format!("--frames must be at least 2, not {}", self.frames)));
+        }
+        crate::error::check_count("--frames", self.frames as u64, MAX_FRAMES as u64)?;
+        crate::error::check_count("--num", self.num as u64, MAX_SAMPLES as u64)?;
+        if self.frames * self.num > MAX_BATCH_FRAMES {
+            return Err(Error::invalid(format!("--frames {} x --num {} is absurdly large: at most {MAX_BATCH_FRAMES} frames in one call", self.frames, self.num)));
+        }
+        if let Some(s) = self.steps {
+            crate::error::check_count("--steps", s as u64, 100_000)?;
+        }
+        Ok(())
+    }
 }
 
 /// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
@@ -71,6 +95,8 @@ pub struct Checkpoint {
     pub dir: PathBuf,
     pub config: RunConfig,
     pub model: Denoiser,
+    /// The weights file loaded (`ema.safetensors` or `model.safetensors`).
+    pub weights: PathBuf,
 }
 
 impl Checkpoint {
@@ -79,25 +105,38 @@ impl Checkpoint {
         Self::load_with(dir, device, Engine::Fast)
     }
 
-    /// Load for inference. On the candle engine the weights are plain tensors (not variables), so no
-    /// autograd graph is built and every intermediate is freed as soon as it is used.
-    pub fn load_with(dir: &Path, device: &Device, engine: Engine) -> Result<Checkpoint> {
+    /// Load for inference (by default the averaged weights, on the fast path on the CPU). On the candle
+    /// engine the weights are plain tensors (not variables), so no autograd graph is built and every
+    /// intermediate is freed as soon as it is used.
+    pub fn load_with(dir: &Path, device: &Device, inference: impl Into<Inference>) -> Result<Checkpoint> {
+        let inference = inference.into();
         let config = RunConfig::read(dir)?;
-        let weights = dir.join("model.safetensors");
-        if !weights.exists() {
-            return Err(Error::file(&weights, "missing: not a training run directory (anytop train --out ...)"));
+        let raw = dir.join("model.safetensors");
+        if !raw.exists() {
+            return Err(Error::file(&raw, "missing: not a training run directory (anytop train --out ...)"));
         }
-        let model = match Engine::for_device(engine, device) {
-            Engine::Fast => Denoiser::Fast(FastModel::load(&config.model, &weights)?),
+        let ema = dir.join(crate::train::EMA_FILE);
+        let weights = if inference.weights == WeightSet::Ema && ema.exists() { ema } else { raw };
+        let model = match Engine::for_device(inference.engine, device) {
+            Engine::Fast => {
+                let fm = FastModel::load(&config.model, &weights).map_err(|e| sizes_from_config(e, &weights, dir))?;
+                if let Some(i) = fm.params.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::file(&weights, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", fm.params[i])));
+                }
+                Denoiser::Fast(fm)
+            }
             Engine::Candle => {
                 // validate the file first: a truncated or foreign file gets a clear error, not a panic
-                candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::file(&weights, format!("corrupted checkpoint: {e}")))?;
-                let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], candle_core::DType::F32, device) }
-                    .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
-                Denoiser::Candle(AnyTop::new(&config.model, vb).map_err(|e| Error::file(&weights, format!("weights do not fit the model in config.json: {e}")))?)
+                let t = candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::codec(&weights, "corrupted checkpoint", e))?;
+                crate::io::check_finite_tensors(&weights, t.iter().map(|(k, v)| (k.as_str(), v)))?;
+                let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(std::slice::from_ref(&weights), candle_core::DType::F32, device) }
+                    .map_err(|e| Error::codec(&weights, "cannot read weights", e))?;
+                Denoiser::Candle(
+                    AnyTop::new(&config.model, vb).map_err(|e| Error::codec(&weights, format!("weights do not fit the model in {}", dir.join("config.json").display()), e))?,
+                )
             }
         };
-        Ok(Checkpoint { dir: dir.to_path_buf(), config, model })
+        Ok(Checkpoint { dir: dir.to_path_buf(), config, model, weights })
     }
 
     /// Conditions and name embeddings of a skeleton the checkpoint knows.
@@ -107,7 +146,20 @@ impl Checkpoint {
         let p = dir.join("name_embeddings.npy");
         let e = crate::io::read_npy_f32(&p)?;
         crate::io::check_shape(&p, e.shape(), &[Some(cond.num_joints()), Some(self.config.text_encoder.dim())], "name embeddings")?;
+        crate::io::check_finite(&p, e.as_slice().unwrap_or(&[]))?;
         Ok((cond, e.into_dimensionality().expect("checked")))
+    }
+}
+
+/// A weights file that does not fit the model: say where the model's sizes come from.
+fn sizes_from_config(e: Error, weights: &Path, dir: &Path) -> Error {
+    match e {
+        Error::File { path, msg } if path == weights => {
+            let prefix = format!("{}: ", weights.display());
+            let msg = msg.strip_prefix(&prefix).unwrap_or(&msg);
+            Error::file(path, format!("{msg} (the model's sizes are those of {})", dir.join("config.json").display()))
+        }
+        e => e,
     }
 }
 
@@ -294,8 +346,7 @@ fn process_gltf(path: &Path, spec: &SkeletonSpec) -> Result<(crate::dataset::pre
     po.rest_pose = spec.rest_pose.clone();
     po.allow_no_motion = true;
     // messages name the user's file and clip, not the temporary BVH
-    let described: Vec<(String, String)> =
-        files.iter().zip(&im.clips).map(|(f, (clip, _))| (f.display().to_string(), format!("{} (clip '{clip}')", path.display()))).collect();
+    let described: Vec<(String, String)> = files.iter().zip(&im.clips).map(|(f, (clip, _))| (f.display().to_string(), format!("{} (clip '{clip}')", path.display()))).collect();
     let in_tmp = |s: &str| described.iter().fold(s.to_string(), |s, (f, d)| s.replace(f, d));
     let mut p = crate::dataset::preprocess::process_files(&name, &files, &po).map_err(|e| Error::invalid(in_tmp(&e.to_string())))?;
     p.warnings = p.warnings.iter().map(|w| in_tmp(w)).collect();
@@ -371,10 +422,7 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
         let own_clips = k == 0 && Path::new(&spec.skeleton) == p.as_path() && !own.is_empty();
         let clip = if is_gltf(p) && !is_bvh(p) {
             if !own_clips {
-                return Err(Error::file(
-                    p,
-                    "a glTF input must be the rig itself (its own clips, concatenated): pass the other clips as BVH (anytop import) or .npy",
-                ));
+                return Err(Error::file(p, "a glTF input must be the rig itself (its own clips, concatenated): pass the other clips as BVH (anytop import) or .npy"));
             }
             own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
         } else if is_bvh(p) {
@@ -388,7 +436,7 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
                     .clone()
                     .or_else(|| gltf_rest.as_ref().map(|(_, f)| f.clone()))
                     .or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
-                let pr = crate::dataset::preprocess::process_files(&target.cond.name, &[p.clone()], &po)?;
+                let pr = crate::dataset::preprocess::process_files(&target.cond.name, std::slice::from_ref(p), &po)?;
                 pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
             }
         } else {
@@ -465,7 +513,7 @@ pub fn skeleton_inputs(ck: &Checkpoint, target: &Target) -> SkeletonInputs {
 
 /// The model conditions of `num` copies of one skeleton, `frames` frames each.
 pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, device: &Device) -> Result<Conditions> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("building the model conditions failed: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("building the model conditions failed", e);
     let nj = target.cond.num_joints();
     let si = skeleton_inputs(ck, target);
     let rep = |v: &[f32], w: usize| -> Result<Tensor> {
@@ -494,6 +542,85 @@ pub struct Inpainting {
     pub known: Array3<f32>,
     /// `(F, J)`: true where the motion is kept.
     pub keep: Array2<bool>,
+    /// `(F, J)` weights in `[0, 1]` of the known motion where it is kept (`x0 ← w·known + (1 − w)·x0`);
+    /// `None` = 1 everywhere (the kept entries come out exactly equal to the known motion).
+    pub blend: Option<Array2<f32>>,
+}
+
+/// Longest window one denoising pass generates (the reference's 120 frames); longer clips are built from
+/// overlapping windows ([`generate_long`]).
+pub const WINDOW_FRAMES: usize = 120;
+/// Frames each window shares with the one before it.
+pub const WINDOW_OVERLAP: usize = 30;
+/// Of the overlap, the last frames over which the previous window's motion fades out (the rest is kept exactly).
+pub const SEAM_BLEND: usize = 12;
+
+/// The windows `[start, end)` that cover `frames` frames: [`WINDOW_FRAMES`] long, each overlapping the
+/// previous one by at least [`WINDOW_OVERLAP`] (the last one is moved back so that it ends at `frames`).
+pub fn windows(frames: usize) -> Vec<(usize, usize)> {
+    if frames <= WINDOW_FRAMES {
+        return vec![(0, frames)];
+    }
+    let hop = WINDOW_FRAMES - WINDOW_OVERLAP;
+    let mut out = vec![(0, WINDOW_FRAMES)];
+    while out.last().expect("one window").1 < frames {
+        let start = (out.last().expect("one window").0 + hop).min(frames - WINDOW_FRAMES);
+        out.push((start, start + WINDOW_FRAMES));
+    }
+    out
+}
+
+/// Clips of any length: one window of at most [`WINDOW_FRAMES`] frames at a time, each new window inpainted
+/// on its overlap with the previous one (kept exactly, then faded out over the last [`SEAM_BLEND`] frames
+/// of the overlap), so memory stays that of one window whatever the length. The features are stitched
+/// before positions are recovered, so the root trajectory (integrated from the root's velocity and
+/// heading) runs on continuously across the seams.
+#[allow(clippy::too_many_arguments)]
+pub fn generate_long(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let spans = windows(frames);
+    if spans.len() == 1 {
+        return generate(ck, target, frames, num, seed, steps, progress, device);
+    }
+    let c = &target.cond;
+    let nj = c.num_joints();
+    let fl = crate::motion::FEATURE_LEN;
+    let mut outs: Vec<Array3<f32>> = (0..num).map(|_| Array3::zeros((frames, nj, fl))).collect();
+    let bar = if progress { indicatif::ProgressBar::new(spans.len() as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("windows [{bar:30}] {pos}/{len} {elapsed} eta {eta}").unwrap().progress_chars("=> "));
+    let mut prev_end = 0;
+    for (k, &(start, end)) in spans.iter().enumerate() {
+        let len = end - start;
+        let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
+        let clips = if k == 0 {
+            generate(ck, target, len, num, wseed, steps, false, device)?
+        } else {
+            // each sample continues its own clip: one call per sample (the known motion differs)
+            let overlap = prev_end - start;
+            let fade = SEAM_BLEND.min(overlap);
+            let mut blend = Array2::<f32>::zeros((len, nj));
+            let mut keep = Array2::from_elem((len, nj), false);
+            for f in 0..overlap {
+                let w = if f + fade < overlap { 1.0 } else { (overlap - f) as f32 / (fade + 1) as f32 };
+                blend.row_mut(f).fill(w);
+                keep.row_mut(f).fill(true);
+            }
+            let mut res = Vec::with_capacity(num);
+            for out in &outs {
+                let mut known = Array3::<f32>::zeros((len, nj, fl));
+                known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&out.slice(ndarray::s![start..prev_end, .., ..]));
+                let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
+                res.extend(generate_with(ck, target, len, 1, crate::train::mix(wseed, res.len() as u64), steps, Some(&ip), false, device)?);
+            }
+            res
+        };
+        for (out, clip) in outs.iter_mut().zip(&clips) {
+            out.slice_mut(ndarray::s![start..end, .., ..]).assign(clip);
+        }
+        prev_end = end;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(outs)
 }
 
 /// Generate `(num, frames, J, 13)` de-normalised features for a target; with `inpaint`, `frames` must be
@@ -515,7 +642,7 @@ pub fn generate_with(
     progress: bool,
     device: &Device,
 ) -> Result<Vec<Array3<f32>>> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("sampling failed: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("sampling failed", e);
     let c = &target.cond;
     let nj = c.num_joints();
     let diff = match steps {
@@ -526,13 +653,22 @@ pub fn generate_with(
     let per = frames * nj * fl;
     let n = num * per;
     // kept entries (inpainting): known values and a per-entry mask, repeated for every sample
-    let known: Option<(Vec<f32>, Vec<bool>)> = match inpaint {
+    // (known value, weight) per entry, 0 weight where nothing is kept, repeated for every sample
+    let known: Option<(Vec<f32>, Vec<f32>)> = match inpaint {
         Some(ip) => {
-            if ip.known.shape() != [frames, nj, fl] || ip.keep.shape() != [frames, nj] {
+            if ip.known.shape() != [frames, nj, fl] || ip.keep.shape() != [frames, nj] || ip.blend.as_ref().is_some_and(|b| b.shape() != [frames, nj]) {
                 return Err(Error::invalid(format!("inpainting constraints have shape {:?}, expected ({frames}, {nj}, {fl})", ip.known.shape())));
             }
+            let weight = |(f, j): (usize, usize)| -> f32 {
+                match (&ip.blend, ip.keep[[f, j]]) {
+                    (_, false) => 0.0,
+                    (Some(b), true) => b[[f, j]].clamp(0.0, 1.0),
+                    (None, true) => 1.0,
+                }
+            };
+            let per_sample: Vec<f32> = (0..frames).flat_map(|f| (0..nj).flat_map(move |j| std::iter::repeat_n((f, j), fl))).map(weight).collect();
             let k: Vec<f32> = (0..num).flat_map(|_| ip.known.iter().copied()).collect();
-            let m: Vec<bool> = (0..num).flat_map(|_| ip.keep.iter().flat_map(|&b| std::iter::repeat_n(b, fl))).collect();
+            let m: Vec<f32> = (0..num).flat_map(|_| per_sample.iter().copied()).collect();
             Some((k, m))
         }
         None => None,
@@ -540,7 +676,8 @@ pub fn generate_with(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut randn = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
     // the model's x0 for the current x_t, on either engine
-    let mut predict: Box<dyn FnMut(&[f32], u32) -> Result<Vec<f32>>> = match &ck.model {
+    type Predict<'a> = Box<dyn FnMut(&[f32], u32) -> Result<Vec<f32>> + 'a>;
+    let mut predict: Predict = match &ck.model {
         Denoiser::Fast(fm) => {
             let si = skeleton_inputs(ck, target);
             let zeros = vec![0f32; per];
@@ -573,9 +710,11 @@ pub fn generate_with(
     for i in (0..diff.num_steps()).rev() {
         let mut x0 = predict(&x, diff.timestep_map[i])?;
         if let Some((k, m)) = &known {
-            for ((v, &kv), &keep) in x0.iter_mut().zip(k).zip(m) {
-                if keep {
+            for ((v, &kv), &w) in x0.iter_mut().zip(k).zip(m) {
+                if w == 1.0 {
                     *v = kv;
+                } else if w > 0.0 {
+                    *v = w * kv + (1.0 - w) * *v;
                 }
             }
         }
@@ -628,12 +767,20 @@ pub struct SampleReport {
 
 /// `anytop sample`: generate and write `.npy` + `.bvh` per sample.
 pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
-    if opts.frames < 2 || opts.num == 0 {
-        return Err(Error::invalid("--frames must be at least 2 and --num at least 1"));
-    }
-    let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.engine)?;
+    opts.validate()?;
+    let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let mut clips = generate(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    let mut clips = generate_long(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
+        // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights
+        let weights = opts.model.join("model.safetensors");
+        let rig = Path::new(&opts.skeleton);
+        let (file, other) = if rig.is_file() { (rig.to_path_buf(), weights) } else { (weights, opts.model.join("skeletons").join(&opts.skeleton)) };
+        return Err(Error::file(
+            file,
+            format!("the model generated non-finite values for '{}' (statistics: {}; see also {}): nothing written", target.cond.name, target.stats_source, other.display()),
+        ));
+    }
     let mut notes = Vec::new();
     let mut warnings = target.warnings.clone();
     if opts.clean_feet {
@@ -650,28 +797,31 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
         }
         (None, true) => return Err(Error::invalid("--original-units needs --skeleton to be a BVH or glTF file of the rig")),
     };
-    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+    // every file is written into a staging folder and moved into --out once all are complete
+    let staging = crate::io::Staging::new(&opts.out)?;
+    let dir = staging.path();
     let mut files = Vec::new();
     for (k, clip) in clips.iter().enumerate() {
         let stem = format!("{}_sample{:02}", target.cond.name, k);
-        files.extend(write_clip(&target, clip, &opts.out, &stem)?);
+        files.extend(write_clip(&target, clip, dir, &stem)?);
         if let Some(rig) = &rig {
             let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
             let c = &target.cond;
             let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
             let anim = crate::motion::recover::animation_from_features(&feats, &c.joint_names, &c.parents, &offsets)?;
-            let p = opts.out.join(format!("{stem}_on_rig.bvh"));
+            let p = dir.join(format!("{stem}_on_rig.bvh"));
             let pos = crate::motion::recover::positions_from_features(&feats, c.num_joints())?;
             crate::bvh::write_bvh(&rig.write(&anim, Some(&pos), 1.0 / target.fps)?, &p)?;
             files.push(p);
         }
         if opts.preview {
-            let gif = opts.out.join(format!("{stem}.gif"));
-            let bvh = crate::bvh::read_bvh(opts.out.join(format!("{stem}.bvh")))?;
+            let gif = dir.join(format!("{stem}.gif"));
+            let bvh = crate::bvh::read_bvh(dir.join(format!("{stem}.bvh")))?;
             crate::render::write_gif(&crate::render::StickClip::from_bvh(&bvh), &crate::render::RenderOptions::default(), &gif)?;
             files.push(gif);
         }
     }
+    let files = staging.commit(&files)?;
     Ok(SampleReport { files, stats_source: target.stats_source, warnings, notes })
 }
 

@@ -123,7 +123,7 @@ fn kmeans_once(x: &Array2<f64>, k: usize, rng: &mut impl Rng) -> (Vec<usize>, f6
         for c in 0..k {
             let members: Vec<usize> = (0..n).filter(|&i| labels[i] == c).collect();
             if !members.is_empty() {
-                let m = members.iter().fold(Array1::zeros(x.ncols()), |acc, &i| acc + &x.row(i)) / members.len() as f64;
+                let m = members.iter().fold(Array1::zeros(x.ncols()), |acc, &i| acc + x.row(i)) / members.len() as f64;
                 centres.row_mut(c).assign(&m);
             }
         }
@@ -202,6 +202,53 @@ pub fn segment_frames(frames: &Array2<f32>, opts: &SegmentOptions) -> Result<Seg
     Ok(Segmentation { segments: segments(&labels), labels, explained_variance: explained, inertia })
 }
 
+/// One `anytop segment` call.
+pub struct SegmentRequest {
+    pub model: std::path::PathBuf,
+    pub inputs: Vec<std::path::PathBuf>,
+    pub skeleton: crate::sample::SkeletonSpec,
+    pub dift: crate::dift::DiftOptions,
+    pub opts: SegmentOptions,
+    pub out: std::path::PathBuf,
+    pub device: candle_core::Device,
+    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
+    pub inference: crate::model::Inference,
+}
+
+/// What `anytop segment` wrote and found.
+pub struct SegmentReport {
+    pub files: Vec<std::path::PathBuf>,
+    pub segmentation: Segmentation,
+    /// Frame where each input starts (several inputs are concatenated).
+    pub starts: Vec<usize>,
+}
+
+/// `anytop segment`: `<stem>_segments.json` (labels, segments, settings) and `<stem>_labels.npy` (i64).
+pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
+    let ck = crate::sample::Checkpoint::load_with(&req.model, &req.device, req.inference)?;
+    let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
+    let f = crate::dift::features(&ck, &clip.target, &clip.motion, &req.dift, &req.device)?;
+    let seg = segment_frames(&crate::dift::frame_descriptors(&f), &req.opts)?;
+    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
+    let labels = Array1::from_iter(seg.labels.iter().map(|&l| l as i64));
+    let npy = req.out.join(format!("{stem}_labels.npy"));
+    crate::io::write_npy(&npy, &labels)?;
+    let json = serde_json::json!({
+        "inputs": req.inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "input_starts": clip.starts,
+        "skeleton": clip.target.cond.name,
+        "k": req.opts.k, "pca_dims": req.opts.pca_dims, "restarts": req.opts.restarts, "seed": req.opts.seed,
+        "t": req.dift.t, "layer": req.dift.layer,
+        "explained_variance": seg.explained_variance,
+        "labels": seg.labels,
+        "segments": seg.segments,
+    });
+    let js = req.out.join(format!("{stem}_segments.json"));
+    crate::io::write_atomic(&js, serde_json::to_string_pretty(&json).expect("json").as_bytes())?;
+    Ok(SegmentReport { files: vec![js, npy], segmentation: seg, starts: clip.starts })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -241,51 +288,4 @@ mod tests {
         assert!(ex > 0.999, "{ex}");
         assert_eq!(p.ncols(), 1);
     }
-}
-
-/// One `anytop segment` call.
-pub struct SegmentRequest {
-    pub model: std::path::PathBuf,
-    pub inputs: Vec<std::path::PathBuf>,
-    pub skeleton: crate::sample::SkeletonSpec,
-    pub dift: crate::dift::DiftOptions,
-    pub opts: SegmentOptions,
-    pub out: std::path::PathBuf,
-    pub device: candle_core::Device,
-    /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
-    pub engine: crate::model::Engine,
-}
-
-/// What `anytop segment` wrote and found.
-pub struct SegmentReport {
-    pub files: Vec<std::path::PathBuf>,
-    pub segmentation: Segmentation,
-    /// Frame where each input starts (several inputs are concatenated).
-    pub starts: Vec<usize>,
-}
-
-/// `anytop segment`: `<stem>_segments.json` (labels, segments, settings) and `<stem>_labels.npy` (i64).
-pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
-    let ck = crate::sample::Checkpoint::load_with(&req.model, &req.device, req.engine)?;
-    let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
-    let f = crate::dift::features(&ck, &clip.target, &clip.motion, &req.dift, &req.device)?;
-    let seg = segment_frames(&crate::dift::frame_descriptors(&f), &req.opts)?;
-    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
-    let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
-    let labels = Array1::from_iter(seg.labels.iter().map(|&l| l as i64));
-    let npy = req.out.join(format!("{stem}_labels.npy"));
-    crate::io::write_npy(&npy, &labels)?;
-    let json = serde_json::json!({
-        "inputs": req.inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-        "input_starts": clip.starts,
-        "skeleton": clip.target.cond.name,
-        "k": req.opts.k, "pca_dims": req.opts.pca_dims, "restarts": req.opts.restarts, "seed": req.opts.seed,
-        "t": req.dift.t, "layer": req.dift.layer,
-        "explained_variance": seg.explained_variance,
-        "labels": seg.labels,
-        "segments": seg.segments,
-    });
-    let js = req.out.join(format!("{stem}_segments.json"));
-    crate::io::write_atomic(&js, serde_json::to_string_pretty(&json).expect("json").as_bytes())?;
-    Ok(SegmentReport { files: vec![js, npy], segmentation: seg, starts: clip.starts })
 }

@@ -30,12 +30,7 @@ pub struct Skeleton {
 impl Skeleton {
     pub fn new(names: Vec<String>, parents: Vec<i64>, offsets: Vec<Vec3>) -> Result<Self> {
         if names.len() != parents.len() || names.len() != offsets.len() {
-            return Err(Error::invalid(format!(
-                "skeleton arrays disagree: {} names, {} parents, {} offsets",
-                names.len(),
-                parents.len(),
-                offsets.len()
-            )));
+            return Err(Error::invalid(format!("skeleton arrays disagree: {} names, {} parents, {} offsets", names.len(), parents.len(), offsets.len())));
         }
         validate_parents(&parents)?;
         Ok(Skeleton { names, parents, offsets })

@@ -116,8 +116,7 @@ pub(crate) fn tokens(name: &str) -> Vec<String> {
         }
         if let Some(&prev) = i.checked_sub(1).and_then(|k| chars.get(k)) {
             let next_lower = chars.get(i + 1).is_some_and(|n| n.is_ascii_lowercase());
-            let boundary =
-                prev.is_ascii_digit() != digit || (c.is_ascii_uppercase() && (prev.is_ascii_lowercase() || (prev.is_ascii_uppercase() && next_lower)));
+            let boundary = prev.is_ascii_digit() != digit || (c.is_ascii_uppercase() && (prev.is_ascii_lowercase() || (prev.is_ascii_uppercase() && next_lower)));
             if boundary {
                 flush(&mut cur, &mut out);
             }
@@ -430,10 +429,6 @@ mod tests {
             "Ear",
             "Eal",
         ]);
-        assert_eq!(
-            mirrored_name_pairs(&names),
-            vec![(2, 1), (4, 3), (6, 5), (8, 7), (10, 9), (12, 11), (14, 13), (16, 15)],
-            "(right, left); Ear / Eal is too short to tell"
-        );
+        assert_eq!(mirrored_name_pairs(&names), vec![(2, 1), (4, 3), (6, 5), (8, 7), (10, 9), (12, 11), (14, 13), (16, 15)], "(right, left); Ear / Eal is too short to tell");
     }
 }

@@ -245,10 +245,7 @@ pub fn find_face_joints(names: &[String], parents: &[i64], rest: &[Vec3], transl
     if let Some((f, rule)) = by_names {
         // sides from names, checked against the body: mirrored names (the rig faces its tail) are swapped
         if facing_reversed(names, &g, &f) {
-            let note = format!(
-                "its left/right names are mirrored in the rest pose (with {} as its right side it would face its tail): its sides are swapped",
-                names[f[0]]
-            );
+            let note = format!("its left/right names are mirrored in the rest pose (with {} as its right side it would face its tail): its sides are swapped", names[f[0]]);
             let mut joints = [f[1], f[0], f[3], f[2]];
             if rule == FaceRule::MirroredNames {
                 // front and back were told by the names' facing: tell them again with the sides swapped
@@ -476,7 +473,10 @@ fn choose(names: &[String], g: &Geometry, pairs: &Pairs, labelled: bool) -> Opti
         let sign = match front_sign(names, g, pairs, s) {
             Some(v) => v,
             None => {
-                note = Some("the front of the body could not be told from the rest pose (no head, tail or toe cue): the facing direction may be reversed; pass --face-joints to fix it".to_string());
+                note = Some(
+                    "the front of the body could not be told from the rest pose (no head, tail or toe cue): the facing direction may be reversed; pass --face-joints to fix it"
+                        .to_string(),
+                );
                 1.0
             }
         };
@@ -626,8 +626,7 @@ fn geometric_pairs(g: &Geometry) -> Pairs {
                     }
                     let normal = unit(diff);
                     let offset = corr.iter().map(|&(x, y)| dot(scale(add(pose[x], pose[y]), 0.5), normal)).sum::<f64>() / corr.len() as f64;
-                    let extent = corr.iter().map(|&(x, y)| norm(sub(pose[x], pose[c1])).max(norm(sub(pose[y], pose[c2])))).fold(0.0, f64::max)
-                        + norm(sub(pose[c1], pose[c2]));
+                    let extent = corr.iter().map(|&(x, y)| norm(sub(pose[x], pose[c1])).max(norm(sub(pose[y], pose[c2])))).fold(0.0, f64::max) + norm(sub(pose[c1], pose[c2]));
                     let error = corr
                         .iter()
                         .map(|&(x, y)| {

@@ -17,14 +17,13 @@ pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
         }
     };
     let (weights, config, tok) = (file("model.safetensors")?, file("config.json")?, file("tokenizer.json")?);
-    let cfg: Config = serde_json::from_str(&std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?)
-        .map_err(|e| Error::file(&config, format!("invalid BERT config: {e}")))?;
+    let cfg: Config = serde_json::from_str(&std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?).map_err(|e| Error::codec(&config, "invalid BERT config", e))?;
     let tokenizer = super::load_tokenizer(&tok)?;
     let dev = Device::Cpu;
-    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], DType::F32, &dev) }
-        .map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
-    let model = BertModel::load(vb, &cfg).map_err(|e| Error::file(&weights, format!("not a BERT checkpoint: {e}")))?;
-    let ce = |e: candle_core::Error| Error::invalid(format!("MiniLM: {e}"));
+    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(std::slice::from_ref(&weights), DType::F32, &dev) }
+        .map_err(|e| Error::codec(&weights, "cannot read weights", e))?;
+    let model = BertModel::load(vb, &cfg).map_err(|e| Error::codec(&weights, "not a BERT checkpoint", e))?;
+    let ce = |e: candle_core::Error| Error::compute("MiniLM", e);
     let mut out = Vec::with_capacity(texts.len());
     for t in texts {
         if t.trim().is_empty() {

@@ -18,6 +18,9 @@ mod t5;
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
+/// The widest `hash-ngram` embedding.
+pub const MAX_HASH_DIM: usize = 65_536;
+
 /// Which encoder, as recorded in checkpoints.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -44,7 +47,12 @@ impl TextEncoder {
         let (name, arg) = s.split_once(':').unwrap_or((s, ""));
         match name {
             "hash-ngram" | "hash" => {
-                let dim = if arg.is_empty() { 384 } else { arg.parse().map_err(|_| Error::invalid(format!("bad encoder dimension '{arg}'")))? };
+                let dim: usize = if arg.is_empty() {
+                    384
+                } else {
+                    arg.parse().map_err(|_| Error::invalid(format!("--text-encoder hash-ngram:DIM: bad dimension '{}'", crate::error::excerpt(arg, 40))))?
+                };
+                crate::error::check_count("--text-encoder hash-ngram:DIM", dim as u64, MAX_HASH_DIM as u64)?;
                 Ok(TextEncoder::HashNgram { dim })
             }
             "minilm" => {
@@ -68,10 +76,13 @@ impl TextEncoder {
 
     /// Embed each text; empty texts give a zero vector (as the reference's T5 conditioner does).
     pub fn encode(&self, texts: &[String]) -> Result<Vec<Vec<f32>>> {
+        if let TextEncoder::HashNgram { dim } = self {
+            crate::error::check_count("the hash-ngram encoder's dimension (--text-encoder hash-ngram:DIM)", *dim as u64, MAX_HASH_DIM as u64)?;
+        }
         match self {
             TextEncoder::HashNgram { dim } => Ok(texts.iter().map(|t| hash_ngram(t, *dim)).collect()),
             #[cfg(feature = "minilm")]
-            TextEncoder::Minilm { dir } => minilm::encode(std::path::Path::new(dir), texts),
+            TextEncoder::Minilm { dir } => minilm::encode(&weights_dir(dir), texts),
             #[cfg(feature = "minilm")]
             TextEncoder::T5 { dir, .. } => t5::encode(std::path::Path::new(dir), texts),
             #[cfg(not(feature = "minilm"))]
@@ -84,7 +95,7 @@ impl TextEncoder {
 /// MiniLM); joint names are short and encoded unpadded.
 #[cfg(feature = "minilm")]
 pub(crate) fn load_tokenizer(path: &std::path::Path) -> Result<tokenizers::Tokenizer> {
-    let mut t = tokenizers::Tokenizer::from_file(path).map_err(|e| Error::file(path, format!("invalid tokenizer: {e}")))?;
+    let mut t = tokenizers::Tokenizer::from_file(path).map_err(|e| Error::codec(path, "invalid tokenizer", e))?;
     t.with_padding(None);
     let _ = t.with_truncation(None);
     Ok(t)
@@ -140,6 +151,20 @@ mod tests {
         assert!((cos(&v[2], &v[2]) - 1.0).abs() < 1e-5);
         assert!(TextEncoder::parse("bert").is_err());
     }
+}
+
+/// A relative weights folder (a run's `config.json` records `models/minilm`) is looked up in the working
+/// directory, then in the source tree this binary was built from (as `models/default` is).
+#[cfg(feature = "minilm")]
+fn weights_dir(dir: &str) -> std::path::PathBuf {
+    let p = std::path::PathBuf::from(dir);
+    if p.is_relative() && !p.exists() {
+        let built = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(&p);
+        if built.exists() {
+            return built;
+        }
+    }
+    p
 }
 
 #[cfg(all(test, feature = "minilm"))]

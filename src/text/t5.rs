@@ -16,7 +16,7 @@ pub fn dim(dir: &Path) -> Result<usize> {
 fn config(dir: &Path) -> Result<Config> {
     let p = dir.join("config.json");
     let text = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-    serde_json::from_str(&text).map_err(|e| Error::file(&p, format!("invalid T5 config: {e}")))
+    serde_json::from_str(&text).map_err(|e| Error::codec(&p, "invalid T5 config", e))
 }
 
 pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
@@ -28,9 +28,10 @@ pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
         return Err(Error::file(&weights, "missing: a T5 folder needs model.safetensors, config.json and tokenizer.json"));
     }
     let dev = Device::Cpu;
-    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[weights.clone()], DType::F32, &dev) }.map_err(|e| Error::file(&weights, format!("cannot read weights: {e}")))?;
-    let mut model = T5EncoderModel::load(vb, &cfg).map_err(|e| Error::file(&weights, format!("not a T5 encoder checkpoint: {e}")))?;
-    let ce = |e: candle_core::Error| Error::invalid(format!("T5: {e}"));
+    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(std::slice::from_ref(&weights), DType::F32, &dev) }
+        .map_err(|e| Error::codec(&weights, "cannot read weights", e))?;
+    let mut model = T5EncoderModel::load(vb, &cfg).map_err(|e| Error::codec(&weights, "not a T5 encoder checkpoint", e))?;
+    let ce = |e: candle_core::Error| Error::compute("T5", e);
     let mut out = Vec::with_capacity(texts.len());
     for t in texts {
         if t.trim().is_empty() {

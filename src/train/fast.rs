@@ -16,7 +16,7 @@ pub type LossValues = (f64, f64, f64);
 /// The training loss of predicted x0 rows `pred` (ragged, `fb`'s layout) against the batch, and its
 /// gradient with respect to `pred`.
 pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("training loss failed: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("training loss failed", e);
     let (b, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
     let dev = batch.x0.device();
     let p = Var::from_tensor(&fb.frames_to_padded(pred, nf, nj, dev).map_err(ce)?).map_err(ce)?;
@@ -36,7 +36,7 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64)
 /// geodesic angle between de-normalised 6D rotations, `anytop-reference.md` §4.2) and its gradient with
 /// respect to `pred`, computed per element in f64 without building a graph.
 pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("training loss failed: {e}"));
+    let ce = |e: candle_core::Error| Error::compute("training loss failed", e);
     let (nb, nf, nj, fl) = batch.x0.dims4().map_err(ce)?;
     let x0: Vec<f32> = batch.x0.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
     let mean: Vec<f32> = batch.mean.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
@@ -84,6 +84,7 @@ pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_ge
 }
 
 /// Gram–Schmidt columns of a 6D rotation (`rotation_6d_to_matrix_safe`: norms with +1e-8).
+#[allow(clippy::type_complexity)]
 fn gram_schmidt(x: &[f64; 6]) -> ([f64; 3], [f64; 3], [f64; 3], f64, f64, f64, [f64; 3]) {
     let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let a1 = [x[0], x[1], x[2]];
@@ -218,7 +219,7 @@ impl FastTrainer {
     /// One optimisation step (the fast counterpart of [`super::train_step`]).
     #[allow(clippy::too_many_arguments)]
     pub fn step(&mut self, diff: &crate::diffusion::Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<LossValues> {
-        let ce = |e: candle_core::Error| Error::invalid(format!("training step failed: {e}"));
+        let ce = |e: candle_core::Error| Error::compute("training step failed", e);
         let cfg = &self.model.config;
         let fb = fast::profile::timed(14, || {
             let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;

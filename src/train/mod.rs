@@ -7,6 +7,8 @@
 //! same run. Ctrl-C saves a checkpoint before exiting.
 
 mod batch;
+mod checks;
+pub use checks::{MAX_BATCH, MAX_STEPS};
 pub mod fast;
 mod optim;
 
@@ -46,6 +48,43 @@ pub struct TrainConfig {
     pub seed: u64,
     pub save_every: u64,
     pub log_every: u64,
+    /// Decay of the exponential moving average of the weights ([`Ema`]; 0 keeps the raw weights). Runs
+    /// written before the average existed read as 0.999.
+    #[serde(default = "default_ema_decay")]
+    pub ema_decay: f64,
+}
+
+fn default_ema_decay() -> f64 {
+    0.999
+}
+
+/// File of a run's averaged weights, beside the raw `model.safetensors`; `sample` uses it by default.
+pub const EMA_FILE: &str = "ema.safetensors";
+
+/// Exponential moving average of the weights, in the flat layout of the fast model:
+/// `ema ← d·ema + (1 − d)·w` after every step, with `d = min(decay, (1 + t) / (10 + t))` at step `t`
+/// (the usual warm-up, so that the early average is not dominated by the random initialisation).
+#[derive(Clone, Debug)]
+pub struct Ema {
+    pub decay: f64,
+    pub values: Vec<f32>,
+}
+
+impl Ema {
+    pub fn rate(&self, step: u64) -> f32 {
+        self.decay.min((1.0 + step as f64) / (10.0 + step as f64)) as f32
+    }
+
+    /// Fold in the weights after step `step` (0-based).
+    pub fn update(&mut self, params: &[f32], step: u64) {
+        use rayon::prelude::*;
+        let d = self.rate(step);
+        self.values.par_chunks_mut(1 << 14).zip(params.par_chunks(1 << 14)).for_each(|(e, p)| {
+            for (e, &p) in e.iter_mut().zip(p) {
+                *e = d * *e + (1.0 - d) * p;
+            }
+        });
+    }
 }
 
 /// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4). `cpu-small`: latent 64,
@@ -67,6 +106,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         seed: 10,
         save_every: 10_000,
         log_every: 50,
+        ema_decay: 0.999,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
@@ -114,9 +154,13 @@ impl RunConfig {
     pub fn read(dir: &Path) -> Result<RunConfig> {
         let p = dir.join("config.json");
         let t = std::fs::read_to_string(&p).map_err(|e| Error::io(&p, e))?;
-        let c: RunConfig = serde_json::from_str(&t).map_err(|e| Error::file(&p, format!("invalid run config: {e}")))?;
+        let c: RunConfig = serde_json::from_str(&t).map_err(|e| Error::codec(&p, "invalid run config", e))?;
         if c.feature_layout_version != crate::FEATURE_LAYOUT_VERSION {
             return Err(Error::file(&p, format!("feature layout {} (this build: {})", c.feature_layout_version, crate::FEATURE_LAYOUT_VERSION)));
+        }
+        c.model.validate().and_then(|_| c.train.validate()).map_err(|e| e.in_file(&p))?;
+        if c.text_encoder.dim() != c.model.text_dim {
+            return Err(Error::file(&p, format!("the text encoder gives {}-wide name embeddings, the model takes {} (model.text_dim)", c.text_encoder.dim(), c.model.text_dim)));
         }
         Ok(c)
     }
@@ -160,7 +204,8 @@ pub fn request_stop() {
     STOP.store(true, Ordering::SeqCst);
 }
 
-fn mix(seed: u64, step: u64) -> u64 {
+/// A 64-bit mix of `seed` and `step` (splitmix64): independent per-step seeds from one seed.
+pub fn mix(seed: u64, step: u64) -> u64 {
     let mut z = seed ^ step.wrapping_mul(0x9E3779B97F4A7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
@@ -200,15 +245,19 @@ fn write_run_skeletons(run: &Path, data: &[SkeletonData]) -> Result<()> {
 /// Write named tensors as safetensors through a temporary file (never a partial file).
 fn save_tensors(path: &Path, tensors: &std::collections::HashMap<String, Tensor>) -> Result<()> {
     let tmp = path.with_file_name(format!(".{}.tmp", path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default()));
-    let t: std::collections::HashMap<String, Tensor> = tensors.iter().map(|(k, v)| Ok((k.clone(), v.to_device(&Device::Cpu).map_err(|e| Error::file(path, e.to_string()))?))).collect::<Result<_>>()?;
-    candle_core::safetensors::save(&t, &tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
+    let t: std::collections::HashMap<String, Tensor> = tensors
+        .iter()
+        .map(|(k, v)| Ok((k.clone(), v.to_device(&Device::Cpu).map_err(|e| Error::compute(format!("{}: copying {k} to the CPU", path.display()), e))?)))
+        .collect::<Result<_>>()?;
+    candle_core::safetensors::save(&t, &tmp).map_err(|e| Error::compute(format!("{}: writing the tensors", tmp.display()), e))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
-/// The trainer of one run, on either engine.
+/// The trainer of one run, on either engine (one per run: the size of the variants does not matter).
+#[allow(clippy::large_enum_variant)]
 enum Trainer {
     Fast(fast::FastTrainer),
-    Candle { model: AnyTop, vm: VarMap, vars: Vec<(String, candle_core::Var)>, opt: AdamW },
+    Candle { model: AnyTop, vm: VarMap, vars: Vec<(String, candle_core::Var)>, opt: AdamW, config: ModelConfig },
 }
 
 impl Trainer {
@@ -227,6 +276,31 @@ impl Trainer {
         }
     }
 
+    /// Fold the current weights into the average.
+    fn update_ema(&self, ema: &mut Ema, step: u64) -> Result<()> {
+        match self {
+            Trainer::Fast(tr) => ema.update(&tr.model.params, step),
+            Trainer::Candle { vm, config, .. } => ema.update(&crate::model::fast::FastModel::from_varmap(config, vm)?.params, step),
+        }
+        Ok(())
+    }
+
+    /// The current weights in the flat layout (the start of the average).
+    fn flat_weights(&self) -> Result<Vec<f32>> {
+        match self {
+            Trainer::Fast(tr) => Ok(tr.model.params.clone()),
+            Trainer::Candle { vm, config, .. } => Ok(crate::model::fast::FastModel::from_varmap(config, vm)?.params),
+        }
+    }
+
+    fn save_ema(&self, run: &Path, ema: &Ema) -> Result<()> {
+        let named = match self {
+            Trainer::Fast(tr) => tr.model.named_tensors(&ema.values)?,
+            Trainer::Candle { vm, config, .. } => crate::model::fast::FastModel::from_varmap(config, vm)?.named_tensors(&ema.values)?,
+        };
+        save_tensors(&run.join(EMA_FILE), &named.into_iter().collect())
+    }
+
     fn save(&self, run: &Path, state: &RunState) -> Result<()> {
         let (weights, mut moments, t) = match self {
             Trainer::Fast(tr) => (tr.model.named_tensors(&tr.model.params)?.into_iter().collect(), tr.opt.tensors(&tr.model)?, tr.opt.t),
@@ -236,7 +310,7 @@ impl Trainer {
             }
         };
         save_tensors(&run.join("model.safetensors"), &weights)?;
-        moments.insert("step".into(), Tensor::new(&[t as u32], &Device::Cpu).map_err(|e| Error::invalid(e.to_string()))?);
+        moments.insert("step".into(), Tensor::new(&[t as u32], &Device::Cpu).map_err(|e| Error::compute("the optimizer step tensor", e))?);
         save_tensors(&run.join("optimizer.safetensors"), &moments)?;
         crate::io::write_atomic(&run.join("state.json"), serde_json::to_string_pretty(state).expect("json").as_bytes())
     }
@@ -273,6 +347,7 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
         let names = if cached && cache.exists() {
             let a = crate::io::read_npy_f32(&cache)?;
             crate::io::check_shape(&cache, a.shape(), &[Some(cond.num_joints()), Some(enc.dim())], "name embeddings")?;
+            crate::io::check_finite(&cache, a.as_slice().unwrap_or(&[]))?;
             a.into_dimensionality().expect("checked")
         } else {
             name_embeddings(cond, enc)?
@@ -286,8 +361,19 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
 }
 
 /// One optimisation step on a batch; returns (loss, mse, geodesic) batch means.
-pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut AdamW, diff: &Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop: &Dropper) -> Result<(f64, f64, f64)> {
-    let ce = |e: candle_core::Error| Error::invalid(format!("training step failed: {e}"));
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: &AnyTop,
+    vars: &[(String, candle_core::Var)],
+    opt: &mut AdamW,
+    diff: &Diffusion,
+    batch: &Batch,
+    t: &[usize],
+    noise: &Tensor,
+    lambda_geo: f64,
+    drop: &Dropper,
+) -> Result<(f64, f64, f64)> {
+    let ce = |e: candle_core::Error| Error::compute("training step failed", e);
     let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
     let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
     let out = model.forward(&x_t, &ts, &batch.cond, Some(drop), false).map_err(ce)?;
@@ -307,11 +393,11 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
 pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
     let samples = (0..cfg.batch_size).map(|_| draw(data, cfg.crop_frames, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
-    let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::invalid(e.to_string()))?;
+    let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::compute("collating the batch", e))?;
     let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
     let n = batch.x0.elem_count();
     let noise: Vec<f32> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
-    let noise = Tensor::from_vec(noise, batch.x0.shape(), device).map_err(|e| Error::invalid(e.to_string()))?;
+    let noise = Tensor::from_vec(noise, batch.x0.shape(), device).map_err(|e| Error::compute("the noise tensor", e))?;
     Ok((batch, t, noise, rng.random()))
 }
 
@@ -319,7 +405,7 @@ pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig
 pub fn build_model(cfg: &ModelConfig, device: &Device) -> Result<(AnyTop, VarMap)> {
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, device);
-    let m = AnyTop::new(cfg, vb).map_err(|e| Error::invalid(format!("cannot build the model: {e}")))?;
+    let m = AnyTop::new(cfg, vb).map_err(|e| Error::compute("cannot build the model", e))?;
     Ok((m, vm))
 }
 
@@ -350,14 +436,15 @@ pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
             let b = 1.0 / fan_in.sqrt();
             (0..n).map(|_| rng.random_range(-b..b)).collect()
         };
-        let t = Tensor::from_vec(vals, shape, var.device()).map_err(|e| Error::invalid(e.to_string()))?;
-        var.set(&t).map_err(|e| Error::invalid(e.to_string()))?;
+        let t = Tensor::from_vec(vals, shape, var.device()).map_err(|e| Error::compute(format!("initialising {name}"), e))?;
+        var.set(&t).map_err(|e| Error::compute(format!("initialising {name}"), e))?;
     }
     Ok(())
 }
 
 /// Run (or resume) training.
 pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
+    opts.validate()?;
     let run = &opts.out;
     let resuming = opts.resume && run.join("state.json").exists();
     let (cfg, model_cfg, enc) = if resuming {
@@ -386,6 +473,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         (t, m, opts.text_encoder.clone())
     };
+    cfg.validate()?;
     let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
@@ -395,14 +483,19 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let mut restored = None;
     if resuming {
         let wp = run.join("model.safetensors");
-        AnyTop::load_weights(&mut vm, &wp)?;
+        AnyTop::load_weights(&mut vm, &wp).map_err(|e| match e {
+            Error::Codec { path, what, source } => Error::Codec { path, what: format!("{what} (the model's sizes are those of {})", run.join("config.json").display()), source },
+            e => e,
+        })?;
+        crate::io::check_finite_tensors(&wp, vm.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?.iter().map(|(k, v)| (k.as_str(), v.as_tensor())))?;
         let p = run.join("optimizer.safetensors");
-        let t = candle_core::safetensors::load(&p, &opts.device).map_err(|e| Error::file(&p, format!("corrupted optimizer state: {e}")))?;
+        let t = candle_core::safetensors::load(&p, &opts.device).map_err(|e| Error::codec(&p, "corrupted optimizer state", e))?;
+        crate::io::check_finite_tensors(&p, t.iter().map(|(k, v)| (k.as_str(), v)))?;
         let sp = run.join("state.json");
-        state = serde_json::from_str(&std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?).map_err(|e| Error::file(&sp, e.to_string()))?;
+        state = serde_json::from_str(&std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?).map_err(|e| Error::codec(&sp, "invalid run state", e))?;
         let saved_t = t.get("step").and_then(|s| s.to_vec1::<u32>().ok()).and_then(|v| v.first().copied()).unwrap_or(0) as u64;
         if saved_t != state.step {
-            return Err(Error::file(&p, format!("optimizer is at step {saved_t} but state.json says {}: inconsistent checkpoint", state.step)));
+            return Err(Error::file(&p, format!("optimizer is at step {saved_t} but {} says {}: inconsistent checkpoint", sp.display(), state.step)));
         }
         restored = Some((t, p));
     } else {
@@ -441,9 +534,19 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                 opt.restore(t, state.step);
             }
             let vars = sorted_vars(&vm);
-            Trainer::Candle { model, vm, vars, opt }
+            Trainer::Candle { model, vm, vars, opt, config: model_cfg.clone() }
         }
     };
+    // the averaged weights: resumed from the run, else started from the current weights
+    let ema_path = run.join(EMA_FILE);
+    let mut ema = Ema { decay: cfg.ema_decay, values: trainer.flat_weights()? };
+    if resuming && ema_path.exists() {
+        let fm = crate::model::fast::FastModel::load(&model_cfg, &ema_path)?;
+        if let Some(i) = fm.params.iter().position(|v| !v.is_finite()) {
+            return Err(Error::file(&ema_path, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", fm.params[i])));
+        }
+        ema.values = fm.params;
+    }
     STOP.store(false, Ordering::SeqCst);
     HANDLER.call_once(|| {
         let _ = ctrlc::set_handler(request_stop);
@@ -455,7 +558,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let start_step = state.step;
     let (mut first, mut last) = (f64::NAN, f64::NAN);
     let mut interrupted = false;
-    let mut ema = f64::NAN;
+    let mut smooth_loss = f64::NAN;
     while state.step < cfg.steps {
         if STOP.load(Ordering::SeqCst) {
             interrupted = true;
@@ -466,6 +569,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         trainer.set_lr(lr);
         let (batch, t, noise, drop_seed) = step_inputs(&data, &cfg, &model_cfg, &diff, step, &opts.device)?;
         let (loss, mse, geo) = trainer.step(&diff, &batch, &t, &noise, cfg.lambda_geo, drop_seed)?;
+        trainer.update_ema(&mut ema, step)?;
         if !loss.is_finite() {
             return Err(Error::invalid(format!("loss became {loss} at step {step}; lower the learning rate")));
         }
@@ -473,20 +577,22 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             first = loss;
         }
         last = loss;
-        ema = if ema.is_nan() { loss } else { 0.98 * ema + 0.02 * loss };
+        smooth_loss = if smooth_loss.is_nan() { loss } else { 0.98 * smooth_loss + 0.02 * loss };
         state.step += 1;
         state.lr = lr;
         let done = state.step - start_step;
         let sps = done as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(state.step);
-        bar.set_message(format!("loss {ema:.4} {sps:.2} steps/s"));
-        if state.step % cfg.log_every == 0 || state.step == cfg.steps {
+        bar.set_message(format!("loss {smooth_loss:.4} {sps:.2} steps/s"));
+        if state.step.is_multiple_of(cfg.log_every) || state.step == cfg.steps {
             append_log(run, &serde_json::json!({"step": state.step, "loss": loss, "mse": mse, "geodesic": geo, "lr": lr, "steps_per_s": sps}));
         }
-        if state.step % cfg.save_every == 0 && state.step < cfg.steps {
+        if state.step.is_multiple_of(cfg.save_every) && state.step < cfg.steps {
+            trainer.save_ema(run, &ema)?;
             trainer.save(run, &state)?;
         }
     }
+    trainer.save_ema(run, &ema)?;
     trainer.save(run, &state)?;
     bar.finish_and_clear();
     let done = state.step - start_step;
@@ -497,7 +603,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
 /// spread evenly over the schedule. Used to check that training makes progress.
 pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
-    let ce = |e: candle_core::Error| Error::invalid(e.to_string());
+    let ce = |e: candle_core::Error| Error::compute("validation loss", e);
     let mut total = 0.0;
     for k in 0..n {
         let vcfg = TrainConfig { augment: false, seed: seed ^ 0x5eed, ..cfg.clone() };

@@ -83,7 +83,7 @@ fn row_scores<I: Isa, const DH: usize>(dh: usize, q: &[f32], kt: &[f32], stride:
     let dh = if DH == 0 { dh } else { DH };
     let w = s.len();
     let na = cf.len();
-    assert!(w % 16 == 0 && q.len() >= dh && (dh == 0 || (dh - 1) * stride + w <= kt.len()) && (na == 0 || (na - 1) * stride + w <= oh.len()));
+    assert!(w.is_multiple_of(16) && q.len() >= dh && (dh == 0 || (dh - 1) * stride + w <= kt.len()) && (na == 0 || (na - 1) * stride + w <= oh.len()));
     for (blk, out) in s.chunks_exact_mut(16).enumerate() {
         let b = blk * 16;
         let (mut a0, mut a1) = ([0f32; 16], [0f32; 16]);
@@ -271,7 +271,18 @@ const PAD_COEF: f32 = -1e30;
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn spatial_fwd<I: Isa, const DH: usize>(a: &AttnDims, j: usize, qkv: &[f32], coef: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+fn spatial_fwd<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    j: usize,
+    qkv: &[f32],
+    coef: &[f32],
+    oh: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    scratch: &mut [f32],
+    o: &mut [f32],
+) {
     let (d, dh, na) = (a.d, a.dh, a.na);
     let scale = (dh as f32).powf(-0.5);
     let hna = a.heads * na;
@@ -305,7 +316,19 @@ fn spatial_fwd<I: Isa, const DH: usize>(a: &AttnDims, j: usize, qkv: &[f32], coe
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn spatial_bwd<I: Isa, const DH: usize>(a: &AttnDims, j: usize, qkv: &[f32], p: &[f32], oh: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32], dcoef: &mut [f32]) {
+fn spatial_bwd<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    j: usize,
+    qkv: &[f32],
+    p: &[f32],
+    oh: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    dout: &[f32],
+    scratch: &mut [f32],
+    dqkv: &mut [f32],
+    dcoef: &mut [f32],
+) {
     let (d, dh, na) = (a.d, a.dh, a.na);
     let scale = (dh as f32).powf(-0.5);
     let hna = a.heads * na;
@@ -440,7 +463,17 @@ fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], dr
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn temporal_bwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32]) {
+fn temporal_bwd<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    t: usize,
+    qkv: &[f32],
+    p: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    dout: &[f32],
+    scratch: &mut [f32],
+    dqkv: &mut [f32],
+) {
     let (d, dh) = (a.d, a.dh);
     let scale = (dh as f32).powf(-0.5);
     let rw = row_width(a);

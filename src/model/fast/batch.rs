@@ -131,7 +131,7 @@ impl Batch {
 
     /// From the candle model's padded inputs: `x (B, F, J, 13)`, per-sample valid joints and frames.
     pub fn from_padded(x: &Tensor, timesteps: &[u32], c: &Conditions, d_max: usize, num_relations: usize) -> crate::Result<Batch> {
-        let ce = |e: candle_core::Error| crate::Error::invalid(format!("fast path inputs: {e}"));
+        let ce = |e: candle_core::Error| crate::Error::compute("fast path inputs", e);
         let (nb, nf, nj, fl) = x.dims4().map_err(ce)?;
         let e = c.names.dim(2).map_err(ce)?;
         let xv: Vec<f32> = x.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;

@@ -183,9 +183,40 @@ impl Workspace {
     }
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        let l: usize = self.layers.iter().map(|a| [&a.x1, &a.qkv, &a.coef, &a.p_sp, &a.o, &a.xhat1, &a.rstd1, &a.y1, &a.qkvt, &a.p_tm, &a.ot, &a.xhat2, &a.rstd2, &a.y2, &a.h1, &a.xhat3, &a.rstd3, &a.y3].iter().map(|v| v.capacity()).sum::<usize>()).sum();
-        let c: usize = self.chunks.iter().map(|c| c.grads.capacity() + c.dg.capacity() + c.dte.capacity() + c.tile.a.capacity() + c.tile.b.capacity() + c.tile.c.capacity() + c.tile.e.capacity()).sum();
-        let o: usize = [&self.input, &self.x0, &self.names_drop, &self.text, &self.pe, &self.dy, &self.dx, &self.dy1, &self.dot, &self.dqkvt, &self.dqkv, &self.dcoef, &self.dout, &self.dtext].iter().map(|v| v.capacity()).sum();
+        let l: usize = self
+            .layers
+            .iter()
+            .map(|a| {
+                [&a.x1, &a.qkv, &a.coef, &a.p_sp, &a.o, &a.xhat1, &a.rstd1, &a.y1, &a.qkvt, &a.p_tm, &a.ot, &a.xhat2, &a.rstd2, &a.y2, &a.h1, &a.xhat3, &a.rstd3, &a.y3]
+                    .iter()
+                    .map(|v| v.capacity())
+                    .sum::<usize>()
+            })
+            .sum();
+        let c: usize = self
+            .chunks
+            .iter()
+            .map(|c| c.grads.capacity() + c.dg.capacity() + c.dte.capacity() + c.tile.a.capacity() + c.tile.b.capacity() + c.tile.c.capacity() + c.tile.e.capacity())
+            .sum();
+        let o: usize = [
+            &self.input,
+            &self.x0,
+            &self.names_drop,
+            &self.text,
+            &self.pe,
+            &self.dy,
+            &self.dx,
+            &self.dy1,
+            &self.dot,
+            &self.dqkvt,
+            &self.dqkv,
+            &self.dcoef,
+            &self.dout,
+            &self.dtext,
+        ]
+        .iter()
+        .map(|v| v.capacity())
+        .sum();
         4 * (l + c + o)
     }
 }
@@ -215,7 +246,7 @@ impl FastModel {
     }
 
     /// From named tensors (official key names), e.g. a safetensors file or a candle `VarMap`.
-    pub fn from_named(config: &ModelConfig, get: &mut dyn FnMut(&str) -> Option<(Vec<usize>, Vec<f32>)>, what: &str) -> Result<FastModel> {
+    pub fn from_named(config: &ModelConfig, get: &mut params::NamedSource<'_>, what: &str) -> Result<FastModel> {
         let mut m = FastModel::zeros(config)?;
         m.params = m.layout.gather(get, what)?;
         Ok(m)
@@ -223,7 +254,7 @@ impl FastModel {
 
     /// Load weights from a safetensors file with the official key names.
     pub fn load(config: &ModelConfig, path: &std::path::Path) -> Result<FastModel> {
-        let t = candle_core::safetensors::load(path, &candle_core::Device::Cpu).map_err(|e| Error::file(path, format!("corrupted checkpoint: {e}")))?;
+        let t = candle_core::safetensors::load(path, &candle_core::Device::Cpu).map_err(|e| Error::codec(path, "corrupted checkpoint", e))?;
         let mut get = |name: &str| -> Option<(Vec<usize>, Vec<f32>)> {
             let x = t.get(name)?;
             let v = x.to_dtype(candle_core::DType::F32).and_then(|x| x.flatten_all()).and_then(|x| x.to_vec1::<f32>()).ok()?;
@@ -247,7 +278,11 @@ impl FastModel {
     pub fn named_tensors(&self, flat: &[f32]) -> Result<Vec<(String, candle_core::Tensor)>> {
         self.layout
             .split(flat)
-            .map(|(e, v)| candle_core::Tensor::from_slice(v, e.shape.as_slice(), &candle_core::Device::Cpu).map(|t| (e.name.clone(), t)).map_err(|er| Error::invalid(format!("tensor {}: {er}", e.name))))
+            .map(|(e, v)| {
+                candle_core::Tensor::from_slice(v, e.shape.as_slice(), &candle_core::Device::Cpu)
+                    .map(|t| (e.name.clone(), t))
+                    .map_err(|er| Error::compute(format!("tensor {}", e.name), er))
+            })
             .collect()
     }
 
@@ -319,7 +354,17 @@ impl FastModel {
         let hna = a.heads * a.na;
         for (li, acts) in ws.layers.iter_mut().take(nlayers).enumerate() {
             let _ = li;
-            for (v, w) in [(&mut acts.x1, d), (&mut acts.qkv, 3 * d), (&mut acts.coef, hna), (&mut acts.o, d), (&mut acts.y1, d), (&mut acts.qkvt, 3 * d), (&mut acts.ot, d), (&mut acts.y2, d), (&mut acts.y3, d)] {
+            for (v, w) in [
+                (&mut acts.x1, d),
+                (&mut acts.qkv, 3 * d),
+                (&mut acts.coef, hna),
+                (&mut acts.o, d),
+                (&mut acts.y1, d),
+                (&mut acts.qkvt, 3 * d),
+                (&mut acts.ot, d),
+                (&mut acts.y2, d),
+                (&mut acts.y3, d),
+            ] {
                 grow(v, n * w);
             }
             grow(&mut acts.p_sp, sp);
@@ -566,7 +611,18 @@ impl FastModel {
                     let oh = &batch.onehot[s.oh0..s.oh0 + j * attention::onehot_rows(&a) * jp];
                     // SAFETY: each (sample, frame) owns its rows and its softmax block.
                     let (ot, pt) = unsafe { (o.range(r0 * d, j * d), psp.range(sp_off[b] + t * a.heads * j * jp, a.heads * j * jp)) };
-                    attention::spatial_forward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], &coef[r0 * hna..(r0 + j) * hna], oh, adrop.as_ref(), [b as u32, t as u32], pt, scratch, ot);
+                    attention::spatial_forward(
+                        &a,
+                        j,
+                        &qkv[r0 * 3 * d..(r0 + j) * 3 * d],
+                        &coef[r0 * hna..(r0 + j) * hna],
+                        oh,
+                        adrop.as_ref(),
+                        [b as u32, t as u32],
+                        pt,
+                        scratch,
+                        ot,
+                    );
                 },
             );
         });
@@ -628,8 +684,15 @@ impl FastModel {
         });
         // ---- E: x = norm2(y1 + drop(out(ot))) ; x = norm3(x + drop(ffn(x)))
         profile::timed(5, || {
-            let (xh2, rs2, y2, h1, xh3, rs3, y3) =
-                (Shared::new(&mut acts.xhat2), Shared::new(&mut acts.rstd2), Shared::new(&mut acts.y2), Shared::new(&mut acts.h1), Shared::new(&mut acts.xhat3), Shared::new(&mut acts.rstd3), Shared::new(&mut acts.y3));
+            let (xh2, rs2, y2, h1, xh3, rs3, y3) = (
+                Shared::new(&mut acts.xhat2),
+                Shared::new(&mut acts.rstd2),
+                Shared::new(&mut acts.y2),
+                Shared::new(&mut acts.h1),
+                Shared::new(&mut acts.xhat3),
+                Shared::new(&mut acts.rstd3),
+                Shared::new(&mut acts.y3),
+            );
             let (ot, y1) = (&acts.ot, &acts.y1);
             let chunks = share_chunks(&mut ws.chunks);
             (0..nchunks).into_par_iter().for_each(|ci| {
@@ -639,7 +702,14 @@ impl FastModel {
                     // SAFETY: tiles of different chunks are disjoint.
                     let (xh2, rs2, y2t, xh3, rs3, y3t) = unsafe {
                         if store {
-                            (xh2.range(tr.start * d, nr * d), rs2.range(tr.start, nr), y2.range(tr.start * d, nr * d), xh3.range(tr.start * d, nr * d), rs3.range(tr.start, nr), y3.range(tr.start * d, nr * d))
+                            (
+                                xh2.range(tr.start * d, nr * d),
+                                rs2.range(tr.start, nr),
+                                y2.range(tr.start * d, nr * d),
+                                xh3.range(tr.start * d, nr * d),
+                                rs3.range(tr.start, nr),
+                                y3.range(tr.start * d, nr * d),
+                            )
                         } else {
                             (&mut [][..], &mut [][..], y2.range(tr.start * d, nr * d), &mut [][..], &mut [][..], y3.range(tr.start * d, nr * d))
                         }
@@ -979,7 +1049,19 @@ impl FastModel {
                     let p = &acts.p_sp[sp_off[b] + t * a.heads * j * jp..sp_off[b] + (t + 1) * a.heads * j * jp];
                     // SAFETY: each (sample, frame) owns its rows.
                     let (dq, dc) = unsafe { (dqkv.range(r0 * 3 * d, j * 3 * d), dcoef.range(r0 * hna, j * hna)) };
-                    attention::spatial_backward(&a, j, &qkv[r0 * 3 * d..(r0 + j) * 3 * d], p, oh, adrop.as_ref(), [b as u32, t as u32], &dout[r0 * d..(r0 + j) * d], scratch, dq, dc);
+                    attention::spatial_backward(
+                        &a,
+                        j,
+                        &qkv[r0 * 3 * d..(r0 + j) * 3 * d],
+                        p,
+                        oh,
+                        adrop.as_ref(),
+                        [b as u32, t as u32],
+                        &dout[r0 * d..(r0 + j) * d],
+                        scratch,
+                        dq,
+                        dc,
+                    );
                 },
             );
         });
@@ -1156,7 +1238,7 @@ pub fn sinusoidal(pos: &[f32], dim: usize) -> Vec<f32> {
 }
 
 fn validate(c: &ModelConfig) -> Result<()> {
-    if c.num_heads == 0 || c.latent_dim % c.num_heads != 0 || c.latent_dim % 2 != 0 || c.latent_dim < 4 {
+    if c.num_heads == 0 || !c.latent_dim.is_multiple_of(c.num_heads) || !c.latent_dim.is_multiple_of(2) || c.latent_dim < 4 {
         return Err(Error::invalid(format!("latent_dim {} must be even and divisible by num_heads {}", c.latent_dim, c.num_heads)));
     }
     if c.latent_dim / c.num_heads > attention::MAX_HEAD_DIM {

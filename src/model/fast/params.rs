@@ -43,6 +43,9 @@ pub struct LayerParams {
 }
 
 /// Offsets of every tensor.
+/// Where named tensors come from: `name → (shape, values)`, `None` when the name is missing.
+pub type NamedSource<'a> = dyn FnMut(&str) -> Option<(Vec<usize>, Vec<f32>)> + 'a;
+
 #[derive(Clone, Debug, Default)]
 pub struct Layout {
     pub entries: Vec<Entry>,
@@ -134,7 +137,7 @@ impl Layout {
 
     /// Fill a flat buffer from named tensors (extra names are ignored, e.g. the reference's unused
     /// `self_attn` modules); every entry must be present with its shape.
-    pub fn gather(&self, get: &mut dyn FnMut(&str) -> Option<(Vec<usize>, Vec<f32>)>, what: &str) -> Result<Vec<f32>> {
+    pub fn gather(&self, get: &mut NamedSource<'_>, what: &str) -> Result<Vec<f32>> {
         let mut out = vec![0f32; self.len];
         for e in &self.entries {
             let (shape, data) = get(&e.name).ok_or_else(|| Error::invalid(format!("{what}: missing tensor {}", e.name)))?;

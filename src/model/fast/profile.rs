@@ -5,9 +5,23 @@ use std::time::Instant;
 
 /// The stages timed.
 pub const STAGES: [&str; 17] = [
-    "inputs", "skeletal q/k/v + topology coef", "skeletal attention core", "skeletal out + norm1 + temporal q/k/v", "temporal attention core", "temporal out + norm2 + FFN + norm3", "output heads",
-    "bwd: output heads", "bwd: norm3 + FFN + norm2 + temporal out", "bwd: temporal attention core", "bwd: temporal q/k/v + norm1 + skeletal out", "bwd: skeletal attention core", "bwd: topology coef + skeletal q/k/v", "bwd: inputs + reduction",
-    "train: noising + ragged batch", "train: loss and its gradient", "train: optimizer",
+    "inputs",
+    "skeletal q/k/v + topology coef",
+    "skeletal attention core",
+    "skeletal out + norm1 + temporal q/k/v",
+    "temporal attention core",
+    "temporal out + norm2 + FFN + norm3",
+    "output heads",
+    "bwd: output heads",
+    "bwd: norm3 + FFN + norm2 + temporal out",
+    "bwd: temporal attention core",
+    "bwd: temporal q/k/v + norm1 + skeletal out",
+    "bwd: skeletal attention core",
+    "bwd: topology coef + skeletal q/k/v",
+    "bwd: inputs + reduction",
+    "train: noising + ragged batch",
+    "train: loss and its gradient",
+    "train: optimizer",
 ];
 
 static ON: AtomicBool = AtomicBool::new(false);

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Evaluate a trained model on every skeleton of a processed dataset, the way the model card reports it:
+# NUM samples x 120 frames per skeleton (STEPS denoising steps), skeletons the model was trained on by name,
+# the others (held out) from their rest-pose BVH alone; then `anytop eval` (paper metrics + body-relative
+# figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt.
+#
+#   scripts/eval-model.sh MODEL DATASET OUT [NUM=10] [STEPS=100] [extra sample flags...]
+set -euo pipefail
+model=$1 data=$2 out=$3 num=${4:-10} steps=${5:-100}
+shift $(( $# < 5 ? $# : 5 ))
+bin=${BIN:-target/release/anytop}
+rm -rf "$out" && mkdir -p "$out/gen" "$out/tmp"
+python3 - "$model" "$data" <<'EOF' > "$out/skeletons.tsv"
+import json, os, sys
+model, data = sys.argv[1], sys.argv[2]
+trained = set(json.load(open(os.path.join(model, "config.json")))["skeletons"])
+for s in json.load(open(os.path.join(data, "dataset.json")))["skeletons"]:
+    print(s["name"], "seen" if s["name"] in trained else "held-out", s["rest_pose"], sep="\t")
+EOF
+while IFS=$'\t' read -r name kind rest; do
+  if [ "$kind" = seen ]; then skel=$name; else skel=$rest; fi
+  rm -rf "$out/tmp" && mkdir -p "$out/tmp"
+  "$bin" sample --model "$model" --skeleton "$skel" --frames 120 --num "$num" --steps "$steps" --out "$out/tmp" --quiet "$@" >/dev/null
+  k=0
+  for f in "$out"/tmp/*_sample[0-9][0-9].npy; do
+    cp "$f" "$out/gen/${name}_sample$(printf %02d $k).npy"; k=$((k + 1))
+  done
+  echo "$name ($kind): $k samples"
+done < "$out/skeletons.tsv"
+rm -rf "$out/tmp"
+"$bin" eval --gt "$data" --gen "$out/gen" --json "$out/eval.json" > "$out/eval.txt"
+echo "figures in $out/eval.txt and $out/eval.json"

@@ -1,0 +1,138 @@
+//! Training demonstrably learns: the `cpu-small` model overfits two clips of one generated rig (the biped's
+//! Walk and Run) and samples them back, judged by the body-relative figures of `eval` — coverage @ 4 % of the
+//! rig's height ≥ 80 % and energy 0.7–1.3 (a held pose scores 0 energy; the paper's coverage cannot tell).
+//! If this fails, look for a bug in normalisation, masks, the loss, the crops or the sampler first.
+
+use anytop::candle_core::Device;
+use anytop::eval::{evaluate, metrics::Mode, EvalOptions};
+use anytop::model::{Engine, Inference, WeightSet};
+use anytop::text::TextEncoder;
+use std::path::Path;
+
+fn sample(run: &Path, out: &Path, weights: WeightSet) {
+    let so = anytop::sample::SampleOptions {
+        model: run.to_path_buf(),
+        skeleton: "biped".into(),
+        frames: 120,
+        num: 4,
+        seed: 7,
+        steps: None,
+        out: out.to_path_buf(),
+        stats_from: None,
+        face_joints: None,
+        preview: false,
+        original_units: false,
+        progress: false,
+        device: Device::Cpu,
+        inference: Inference { engine: Engine::Fast, weights },
+        clean_feet: false,
+    };
+    anytop::sample::sample(&so).unwrap();
+}
+
+#[test]
+fn cpu_small_overfits_two_clips_and_samples_them_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bvh = tmp.path().join("bvh");
+    let files = anytop::synth::write_corpus(&bvh).unwrap();
+    let two: Vec<_> = files.into_iter().filter(|p| p.ends_with("biped__Walk.bvh") || p.ends_with("biped__Run.bvh")).collect();
+    assert_eq!(two.len(), 2);
+    let ds = tmp.path().join("ds");
+    anytop::dataset::preprocess(&anytop::dataset::PreprocessOptions::new(two, ds.clone())).unwrap();
+    let run = tmp.path().join("run");
+    let opts = anytop::train::TrainOptions {
+        data: ds.clone(),
+        out: run.clone(),
+        preset: "cpu-small".into(),
+        steps: Some(3000),
+        batch_size: None,
+        seed: Some(1),
+        save_every: Some(1000),
+        text_encoder: TextEncoder::HashNgram { dim: 32 },
+        resume: false,
+        progress: false,
+        device: Device::Cpu,
+        engine: Engine::Fast,
+        hold_out: vec![],
+    };
+    anytop::train::train(&opts).unwrap();
+    assert!(run.join(anytop::train::EMA_FILE).exists(), "the run keeps its averaged weights");
+    let mut figures = Vec::new();
+    for (name, weights) in [("ema", WeightSet::Ema), ("raw", WeightSet::Raw)] {
+        let gen = tmp.path().join(name);
+        sample(&run, &gen, weights);
+        let r = evaluate(&EvalOptions { gt: ds.clone(), gen, skeletons: None, mode: Mode::Loc, seed: 10, repetitions: 10, draws: None }).unwrap();
+        let q = &r.quality["biped"];
+        let g = &q.generated;
+        println!(
+            "{name}: coverage@4% {:?}, per-clip {:?}, energy {:?}, root speed {:?}, floor coverage {:?}",
+            g.coverage_rel, g.per_clip_coverage, g.energy, g.root_speed_ratio, q.floor.coverage_rel
+        );
+        figures.push((g.coverage_rel.unwrap(), g.energy.unwrap(), q.floor.coverage_rel.unwrap()));
+    }
+    // the default (averaged) weights must meet the bar; the raw ones are printed for comparison
+    let (coverage, energy, floor) = figures[0];
+    assert!(coverage >= 80.0, "coverage @ 4 % {coverage:.1} % < 80 % (held pose: {floor:.1} %)");
+    assert!((0.7..=1.3).contains(&energy), "energy {energy:.3} outside 0.7-1.3");
+    long_clip_has_no_visible_seams(&run, &tmp.path().join("long"));
+}
+
+/// Mean per-joint displacement from each frame to the next (world positions, root trajectory included),
+/// and the root's own.
+fn displacements(clip: &ndarray::Array3<f32>) -> (Vec<f64>, Vec<f64>) {
+    let nj = clip.shape()[1];
+    let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+    let pos = anytop::motion::recover::positions_from_features(&feats, nj).unwrap();
+    let frames = pos.len() / nj;
+    let step = |f: usize, j: usize| anytop::math::norm(anytop::math::sub(pos[(f + 1) * nj + j], pos[f * nj + j]));
+    let all = (0..frames - 1).map(|f| (0..nj).map(|j| step(f, j)).sum::<f64>() / nj as f64).collect();
+    let root = (0..frames - 1).map(|f| step(f, 0)).collect();
+    (all, root)
+}
+
+/// `sample --frames 600` (20 s at 30 fps) from overlapping windows: at every seam the per-frame displacement
+/// stays within 2x the clip's typical (median) one, and the root trajectory runs on without a jump.
+fn long_clip_has_no_visible_seams(run: &Path, out: &Path) {
+    let so = anytop::sample::SampleOptions {
+        model: run.to_path_buf(),
+        skeleton: "biped".into(),
+        frames: 600,
+        num: 2,
+        seed: 11,
+        steps: Some(25),
+        out: out.to_path_buf(),
+        stats_from: None,
+        face_joints: None,
+        preview: false,
+        original_units: false,
+        progress: false,
+        device: Device::Cpu,
+        inference: Inference::default(),
+        clean_feet: false,
+    };
+    let rep = anytop::sample::sample(&so).unwrap();
+    let spans = anytop::sample::windows(600);
+    assert!(spans.len() >= 6, "{spans:?}");
+    let median = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2]
+    };
+    for npy in rep.files.iter().filter(|p| p.extension().unwrap() == "npy") {
+        let clip: ndarray::Array3<f32> = anytop::io::read_npy_f32(npy).unwrap().into_dimensionality().unwrap();
+        assert_eq!(clip.shape()[0], 600);
+        let (all, root) = displacements(&clip);
+        let (typical, typical_root) = (median(&all), median(&root));
+        assert!(typical > 0.0, "the clip moves");
+        for w in spans.windows(2) {
+            let (start, prev_end) = (w[1].0, w[0].1);
+            // the frames where the new window takes over: the blend zone of the overlap and just after it
+            let from = prev_end.saturating_sub(anytop::sample::SEAM_BLEND + 1).max(start);
+            let seam = all[from..(prev_end + 1).min(all.len())].iter().copied().fold(0.0, f64::max);
+            let seam_root = root[from..(prev_end + 1).min(root.len())].iter().copied().fold(0.0, f64::max);
+            println!("{}: seam at {prev_end}: {:.2}x typical displacement, root {:.2}x", npy.display(), seam / typical, seam_root / typical_root.max(1e-9));
+            assert!(seam <= 2.0 * typical, "{}: displacement {seam:.4} at the seam ending at frame {prev_end} > 2x the typical {typical:.4}", npy.display());
+            assert!(seam_root <= 2.0 * typical_root.max(1e-3 * typical), "{}: root jumps {seam_root:.4} at frame {prev_end} (typical {typical_root:.4})", npy.display());
+        }
+    }
+}
