@@ -2,7 +2,7 @@
 //!
 //! Rooms: [`bvh`] (read/write), [`skeleton`] (hierarchy, topology, names), [`motion`] (the 13-feature
 //! representation and its inverse), [`dataset`] (processed datasets, `preprocess`), [`augment`] (joint
-//! removal / insertion), [`model`] and [`diffusion`] (the denoiser), [`train`], [`sample`], [`dift`]
+//! removal / insertion), [`model`] and [`diffusion`] (the denoiser), [`train`], [`inference`] (checkpoints, skeletons and clips for a trained model), [`sample`], [`dift`]
 //! (diffusion features, correspondence), [`segment`], [`inpaint`] (editing), [`eval`]. Shared helpers: [`math`], [`io`], [`error`].
 
 // Index loops over several parallel arrays are kept as written where they mirror the formulas they
@@ -17,6 +17,7 @@ pub mod dift;
 pub mod error;
 pub mod eval;
 pub mod import;
+pub mod inference;
 pub mod inpaint;
 pub mod io;
 pub mod math;

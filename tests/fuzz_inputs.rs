@@ -599,6 +599,16 @@ fn model_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")
 }
 
+/// The shipped model embeds the joint names of a new rig with its text encoder: skip (with a note) where its
+/// weights are missing (`make data-minilm`).
+fn shipped_model_usable() -> bool {
+    let ok = anytop::train::RunConfig::read(&model_dir()).unwrap().text_encoder.is_available();
+    if !ok {
+        eprintln!("note: the shipped model's joint-name encoder weights are missing (make data-minilm): skipping");
+    }
+    ok
+}
+
 fn sample_opts(model: &Path, skeleton: &str, out: &Path) -> anytop::sample::SampleOptions {
     anytop::sample::SampleOptions {
         model: model.to_path_buf(),
@@ -624,6 +634,9 @@ fn sample_opts(model: &Path, skeleton: &str, out: &Path) -> anytop::sample::Samp
 
 #[test]
 fn fuzz_bvh_reader_preprocess_and_sample() {
+    if !shipped_model_usable() {
+        return;
+    }
     let mut fz = Fuzz::new("bvh");
     let tmp = tempfile::tempdir().unwrap();
     let mut sources = synth_corpus(&tmp.path().join("corpus"));
@@ -910,6 +923,9 @@ fn fuzz_recorded_draws_through_eval() {
 
 #[test]
 fn fuzz_checkpoints_through_load_and_sample() {
+    if !shipped_model_usable() {
+        return;
+    }
     let mut fz = Fuzz::new("checkpoint");
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
@@ -942,7 +958,7 @@ fn fuzz_checkpoints_through_load_and_sample() {
         let label = format!("{i}-{}-{desc}", tail(f, 2));
         let names = vec![tail(f, 2)];
         let engine = if i % 5 == 0 { anytop::model::Engine::Candle } else { anytop::model::Engine::Fast };
-        let loaded = fz.call(&format!("load:{label}"), f, &names, || anytop::sample::Checkpoint::load_with(&run, &Device::Cpu, engine)).is_some();
+        let loaded = fz.call(&format!("load:{label}"), f, &names, || anytop::inference::Checkpoint::load_with(&run, &Device::Cpu, engine)).is_some();
         if loaded && (k >= 2 || i % 4 == 0) {
             let out = outs.join(format!("s{i}"));
             let mut opts = sample_opts(&run, "horse", &out);
@@ -968,6 +984,9 @@ fn fuzz_checkpoints_through_load_and_sample() {
 
 #[test]
 fn fuzz_runs_through_train_resume() {
+    if !shipped_model_usable() {
+        return;
+    }
     let mut fz = Fuzz::new("train-resume");
     let tmp = tempfile::tempdir().unwrap();
     let corpus = tmp.path().join("corpus");
@@ -1147,6 +1166,9 @@ fn skinned_rig() -> (serde_json::Value, Vec<u8>) {
 
 #[test]
 fn fuzz_gltf_through_import_and_sample() {
+    if !shipped_model_usable() {
+        return;
+    }
     let mut fz = Fuzz::new("gltf");
     let tmp = tempfile::tempdir().unwrap();
     let (json, bin) = skinned_rig();
@@ -1234,6 +1256,9 @@ fn fuzz_gltf_through_import_and_sample() {
 
 #[test]
 fn numeric_options_are_validated_by_the_library() {
+    if !shipped_model_usable() {
+        return;
+    }
     let mut fz = Fuzz::new("options");
     let tmp = tempfile::tempdir().unwrap();
     let corpus = tmp.path().join("corpus");

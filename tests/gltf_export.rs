@@ -6,7 +6,8 @@
 
 use anytop::candle_core::Device;
 use anytop::import::{import_gltf, ImportOptions};
-use anytop::sample::{generate, resolve_skeleton, write_clip, Checkpoint, SkeletonSpec};
+use anytop::inference::{resolve_skeleton, Checkpoint, SkeletonSpec};
+use anytop::sample::{generate, write_clip};
 use std::path::{Path, PathBuf};
 
 fn glb_dir() -> Option<PathBuf> {
@@ -25,9 +26,16 @@ const PNG: &[u8] = &[
     192, 0, 0, 3, 1, 1, 0, 201, 254, 146, 239, 0, 0, 0, 0, 73, 69, 78, 68, 174, 66, 96, 130,
 ];
 
-fn model() -> Checkpoint {
-    let dir = anytop::sample::model_dir(Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))).unwrap();
-    Checkpoint::load(&dir, &Device::Cpu).unwrap()
+/// The shipped model, or `None` (with a note) where its joint-name encoder's weights are missing: a new
+/// rig's names cannot be embedded then (`make data-minilm`).
+fn model() -> Option<Checkpoint> {
+    let dir = anytop::inference::model_dir(Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))).unwrap();
+    let ck = Checkpoint::load(&dir, &Device::Cpu).unwrap();
+    if !ck.config.text_encoder.is_available() {
+        eprintln!("note: the shipped model's joint-name encoder weights are missing (make data-minilm), skipping");
+        return None;
+    }
+    Some(ck)
 }
 
 /// The JSON and binary chunks of a `.glb`.
@@ -118,7 +126,7 @@ fn check_round_trip(ck: &Checkpoint, file: &Path, out: &Path) -> (PathBuf, f64) 
 #[test]
 fn animated_glb_round_trips_on_every_quaternius_animal() {
     let Some(dir) = glb_dir() else { return };
-    let ck = model();
+    let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "glb")).collect();
     files.sort();
@@ -159,14 +167,14 @@ fn animated_glb_round_trips_on_every_quaternius_animal() {
 #[test]
 fn bvh_clips_of_a_gltf_rig_are_processed_like_its_own() {
     let Some(dir) = glb_dir() else { return };
-    let ck = model();
+    let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let glb = dir.join("fox.glb");
     let (files, _) = anytop::import::import_files(std::slice::from_ref(&glb), tmp.path(), &ImportOptions::default()).unwrap();
     let walk = files.iter().find(|f| f.to_string_lossy().ends_with("fox__Walk.bvh")).unwrap();
     let spec = SkeletonSpec { skeleton: glb.display().to_string(), ..Default::default() };
     let (_, own) = resolve_skeleton(&ck, &spec).unwrap();
-    let clip = anytop::sample::load_clip(&ck, std::slice::from_ref(walk), &spec).unwrap();
+    let clip = anytop::inference::load_clip(&ck, std::slice::from_ref(walk), &spec).unwrap();
     assert!(clip.target.gltf.is_some());
     assert!(own.contains(&clip.motion), "the Walk clip's features differ from the rig's own processing");
 }
@@ -174,7 +182,7 @@ fn bvh_clips_of_a_gltf_rig_are_processed_like_its_own() {
 #[test]
 fn gltf_with_external_buffer_becomes_an_animated_glb() {
     let Some(dir) = glb_dir() else { return };
-    let ck = model();
+    let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
     // horse.glb as horse.gltf + horse.bin
     let (mut json, bin) = chunks(&std::fs::read(dir.join("horse.glb")).unwrap());
@@ -215,7 +223,7 @@ fn gltf_with_external_buffer_becomes_an_animated_glb() {
 #[test]
 fn bad_gltf_files_give_short_errors() {
     let tmp = tempfile::tempdir().unwrap();
-    let ck = model();
+    let Some(ck) = model() else { return };
     // a truncated GLB, a GLB whose JSON is broken, binary junk named .bvh
     let mut cases = Vec::new();
     if let Some(dir) = glb_dir() {

@@ -5,8 +5,8 @@
 
 mod common;
 use anytop::dift::{joint_correspondence, layer_features, DiftOptions};
+use anytop::inference::{load_clip, Checkpoint, SkeletonSpec};
 use anytop::model::{AnyTop, Conditions, Denoiser, ModelConfig};
-use anytop::sample::{load_clip, Checkpoint, SkeletonSpec};
 use candle_core::{DType, Device, Tensor};
 use std::path::{Path, PathBuf};
 
@@ -60,6 +60,10 @@ fn real() -> Option<Real> {
     let shared = common::shared()?;
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let ck = Checkpoint::load(&model, &Device::Cpu).unwrap();
+    if !ck.config.text_encoder.is_available() {
+        eprintln!("note: the shipped model's joint-name encoder weights are missing (make data-minilm), skipping");
+        return None;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("quaternius");
     let mut po = anytop::dataset::PreprocessOptions::new(vec![shared.join("data/quaternius")], data.clone());

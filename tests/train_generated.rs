@@ -130,7 +130,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
     let before = train::validation_loss(&anytop::model::Denoiser::Candle(m0), &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 300);
-    let ck = anytop::sample::Checkpoint::load(&run, &Device::Cpu).unwrap();
+    let ck = anytop::inference::Checkpoint::load(&run, &Device::Cpu).unwrap();
     let after = train::validation_loss(&ck.model, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
     assert!(after < 0.6 * before, "validation loss {before} -> {after}");
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
@@ -214,4 +214,29 @@ fn resume_reproduces_an_uninterrupted_run() {
     o.resume = true;
     let e = train::train(&o).err().unwrap().to_string();
     assert!(e.contains("model.safetensors"), "{e}");
+}
+
+/// The topology comes from the dataset: `preprocess --d-max 2` clips the graph distances the model sees
+/// (the model's own `d_max` is 5), where a default dataset's reach further.
+#[test]
+fn preprocess_d_max_reaches_the_training_batches() {
+    let max_distance = |d_max: Option<usize>| -> u32 {
+        let tmp = tempfile::tempdir().unwrap();
+        let bvh = tmp.path().join("bvh");
+        anytop::synth::write_corpus(&bvh).unwrap();
+        let ds = tmp.path().join("ds");
+        let mut po = anytop::dataset::PreprocessOptions::new(vec![bvh], ds.clone());
+        if let Some(d) = d_max {
+            po.d_max = d;
+        }
+        anytop::dataset::preprocess(&po).unwrap();
+        let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
+        let (mcfg, tcfg) = train::preset("tiny", 16).unwrap();
+        assert_eq!(mcfg.d_max, 5);
+        let cfg = train::TrainConfig { augment: false, batch_size: 8, ..tcfg };
+        let (batch, ..) = train::step_inputs(&data, &cfg, &mcfg, &Diffusion::cosine(100), 0, &Device::Cpu).unwrap();
+        batch.cond.graph_dist.flatten_all().unwrap().to_vec1::<u32>().unwrap().into_iter().max().unwrap()
+    };
+    assert_eq!(max_distance(Some(2)), 2);
+    assert_eq!(max_distance(None), 5);
 }

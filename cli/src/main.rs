@@ -194,8 +194,8 @@ struct ClipSkeletonArgs {
 }
 
 impl ClipSkeletonArgs {
-    fn spec(&self, skeleton: Option<String>) -> anytop::sample::SkeletonSpec {
-        anytop::sample::SkeletonSpec {
+    fn spec(&self, skeleton: Option<String>) -> anytop::inference::SkeletonSpec {
+        anytop::inference::SkeletonSpec {
             skeleton: skeleton.or_else(|| self.skeleton.clone()).unwrap_or_default(),
             data: self.data.clone(),
             stats_from: self.stats_from.clone(),
@@ -658,7 +658,7 @@ fn train(a: TrainArgs) -> Result<()> {
 
 fn sample(a: SampleArgs) -> Result<()> {
     let opts = anytop::sample::SampleOptions {
-        model: anytop::sample::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.model)?,
         skeleton: a.skeleton,
         frames: a.frames,
         num: a.num,
@@ -732,7 +732,7 @@ fn dift(a: DiftArgs) -> Result<()> {
     let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
     let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
     let req = anytop::dift::DiftRequest {
-        model: anytop::sample::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.model)?,
         target: (a.tgt, a.skel.spec(None)),
         reference: (!a.reference.is_empty()).then(|| (a.reference, a.skel.spec(Some(a.ref_skeleton.unwrap_or_default())))),
         correspond,
@@ -760,7 +760,7 @@ fn dift(a: DiftArgs) -> Result<()> {
 
 fn segment(a: SegmentArgs) -> Result<()> {
     let req = anytop::segment::SegmentRequest {
-        model: anytop::sample::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
@@ -787,7 +787,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         m => anyhow::bail!("--mode must be inbetween or body-part, not '{m}'"),
     };
     let req = anytop::inpaint::InpaintRequest {
-        model: anytop::sample::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         mode,

@@ -548,7 +548,7 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
         warnings: warnings.clone(),
     };
     let embeddings = match &opts.text_encoder {
-        Some(enc) => Some(processed.iter().map(|p| crate::train::name_embeddings(&p.cond, enc)).collect::<Result<Vec<_>>>()?),
+        Some(enc) => Some(processed.iter().map(|p| crate::text::name_embeddings(&p.cond.joint_names, enc)).collect::<Result<Vec<_>>>()?),
         None => None,
     };
     // the cached embeddings go into the staging folder with the rest: the dataset appears complete or not at all

@@ -9,8 +9,8 @@
 
 use crate::diffusion::Diffusion;
 use crate::error::{Error, Result};
+use crate::inference::{conditions, normalise, Checkpoint, Target};
 use crate::model::{Conditions, Denoiser};
-use crate::sample::{conditions, normalise, Checkpoint, Target};
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3, Axis};
 use rand::SeedableRng;
@@ -166,9 +166,9 @@ pub enum Correspond {
 pub struct DiftRequest {
     pub model: std::path::PathBuf,
     /// The clip whose features are written (the target of a correspondence).
-    pub target: (Vec<std::path::PathBuf>, crate::sample::SkeletonSpec),
+    pub target: (Vec<std::path::PathBuf>, crate::inference::SkeletonSpec),
     /// The reference clip of a correspondence.
-    pub reference: Option<(Vec<std::path::PathBuf>, crate::sample::SkeletonSpec)>,
+    pub reference: Option<(Vec<std::path::PathBuf>, crate::inference::SkeletonSpec)>,
     pub correspond: Option<Correspond>,
     pub opts: DiftOptions,
     pub out: std::path::PathBuf,
@@ -196,7 +196,7 @@ fn stem(p: &std::path::Path) -> String {
 /// (`joint_correspondence.json` / `frame_correspondence.json`).
 pub fn run(req: &DiftRequest) -> Result<DiftReport> {
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
-    let tgt = crate::sample::load_clip(&ck, &req.target.0, &req.target.1)?;
+    let tgt = crate::inference::load_clip(&ck, &req.target.0, &req.target.1)?;
     let tf = features(&ck, &tgt.target, &tgt.motion, &req.opts, &req.device)?;
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
     let mut files = Vec::new();
@@ -206,7 +206,7 @@ pub fn run(req: &DiftRequest) -> Result<DiftReport> {
     let mut matches = Vec::new();
     let mut reference_name = None;
     if let Some((rin, rspec)) = &req.reference {
-        let rc = crate::sample::load_clip(&ck, rin, rspec)?;
+        let rc = crate::inference::load_clip(&ck, rin, rspec)?;
         let rf = features(&ck, &rc.target, &rc.motion, &req.opts, &req.device)?;
         let p = req.out.join(format!("{}_dift.npy", stem(&rin[0])));
         crate::io::write_npy(&p, &rf)?;

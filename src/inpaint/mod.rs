@@ -7,7 +7,8 @@
 //! mean pose after de-normalisation) instead of the input clip; here the real, normalised input is used.
 
 use crate::error::{Error, Result};
-use crate::sample::{generate_with, normalise, Checkpoint, ClipInput, Inpainting};
+use crate::inference::{normalise, Checkpoint, ClipInput};
+use crate::sample::{generate_with, Inpainting};
 use candle_core::Device;
 use ndarray::{Array2, Array3};
 
@@ -88,7 +89,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed:
 pub struct InpaintRequest {
     pub model: std::path::PathBuf,
     pub inputs: Vec<std::path::PathBuf>,
-    pub skeleton: crate::sample::SkeletonSpec,
+    pub skeleton: crate::inference::SkeletonSpec,
     pub mode: Mode,
     pub num: usize,
     pub seed: u64,
@@ -107,7 +108,7 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
         crate::error::check_count("--steps", s as u64, 100_000)?;
     }
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
-    let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
+    let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
     let outs = inpaint(&ck, &clip, &req.mode, req.num, req.seed, req.steps, req.progress, &req.device)?;
     // written into a staging folder, moved into --out once complete
     let staging = crate::io::Staging::new(&req.out)?;

@@ -11,4 +11,4 @@ pub mod stats;
 pub mod retarget;
 pub use animation::{slerp, Animation};
 pub use process::{FaceJoints, Placement, RestPose, FEATURE_LEN};
-pub use stats::{compute_stats, Stats};
+pub use stats::{compute_stats, denormalise_value, normalise_value, Stats, STD_EPS};

@@ -59,3 +59,25 @@ pub fn compute_stats(clips: &[&[f64]], nj: usize) -> Stats {
     }
     Stats { mean, std, zero_variance: all_zero }
 }
+
+/// Added to a skeleton's std before dividing (the reference's dataset normalisation; `std.npy` is stored
+/// without it).
+pub const STD_EPS: f32 = 1e-6;
+
+/// The one normalisation of a feature value: `(x - mean) / (std + STD_EPS)`, non-finite → 0 (zero-variance
+/// channels of a skeleton).
+#[inline]
+pub fn normalise_value(x: f32, mean: f32, std: f32) -> f32 {
+    let v = (x - mean) / (std + STD_EPS);
+    if v.is_finite() {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// Inverse of [`normalise_value`].
+#[inline]
+pub fn denormalise_value(v: f32, mean: f32, std: f32) -> f32 {
+    v * (std + STD_EPS) + mean
+}

@@ -206,7 +206,7 @@ pub fn segment_frames(frames: &Array2<f32>, opts: &SegmentOptions) -> Result<Seg
 pub struct SegmentRequest {
     pub model: std::path::PathBuf,
     pub inputs: Vec<std::path::PathBuf>,
-    pub skeleton: crate::sample::SkeletonSpec,
+    pub skeleton: crate::inference::SkeletonSpec,
     pub dift: crate::dift::DiftOptions,
     pub opts: SegmentOptions,
     pub out: std::path::PathBuf,
@@ -225,8 +225,8 @@ pub struct SegmentReport {
 
 /// `anytop segment`: `<stem>_segments.json` (labels, segments, settings) and `<stem>_labels.npy` (i64).
 pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
-    let ck = crate::sample::Checkpoint::load_with(&req.model, &req.device, req.inference)?;
-    let clip = crate::sample::load_clip(&ck, &req.inputs, &req.skeleton)?;
+    let ck = crate::inference::Checkpoint::load_with(&req.model, &req.device, req.inference)?;
+    let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
     let f = crate::dift::features(&ck, &clip.target, &clip.motion, &req.dift, &req.device)?;
     let seg = segment_frames(&crate::dift::frame_descriptors(&f), &req.opts)?;
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;

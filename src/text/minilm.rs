@@ -7,7 +7,29 @@ use candle_core::{DType, Device, Tensor};
 use candle_transformers::models::bert::{BertModel, Config};
 use std::path::Path;
 
+/// Embeddings already computed in this process, per weights folder and text (a rig's names are embedded
+/// again by every command that samples it; loading BERT and running it per name is the cost).
+type Cache = std::sync::Mutex<std::collections::HashMap<(std::path::PathBuf, String), Vec<f32>>>;
+static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
+
 pub fn encode(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
+    let cache = CACHE.get_or_init(Default::default);
+    let key = |t: &String| (dir.to_path_buf(), t.clone());
+    if let Ok(c) = cache.lock() {
+        if let Some(hit) = texts.iter().map(|t| c.get(&key(t)).cloned()).collect::<Option<Vec<_>>>() {
+            return Ok(hit);
+        }
+    }
+    let out = encode_uncached(dir, texts)?;
+    if let Ok(mut c) = cache.lock() {
+        for (t, v) in texts.iter().zip(&out) {
+            c.insert(key(t), v.clone());
+        }
+    }
+    Ok(out)
+}
+
+fn encode_uncached(dir: &Path, texts: &[String]) -> Result<Vec<Vec<f32>>> {
     let file = |n: &str| {
         let p = dir.join(n);
         if p.exists() {

@@ -33,7 +33,26 @@ pub enum TextEncoder {
     T5 { dir: String, dim: usize },
 }
 
+/// `(J, dim)` embeddings of a skeleton's joint names, cleaned first (`Bip01_R_Thigh` → `Right Thigh`,
+/// [`crate::skeleton::clean_joint_name`]): the model's name condition.
+pub fn name_embeddings(joint_names: &[String], enc: &TextEncoder) -> Result<ndarray::Array2<f32>> {
+    let texts: Vec<String> = joint_names.iter().map(|n| crate::skeleton::clean_joint_name(n)).collect();
+    let v = enc.encode(&texts)?;
+    Ok(ndarray::Array2::from_shape_vec((v.len(), enc.dim()), v.into_iter().flatten().collect()).expect("shape"))
+}
+
 impl TextEncoder {
+    /// Whether this encoder can run here: its weights folder is present (always, for `hash-ngram`).
+    pub fn is_available(&self) -> bool {
+        match self {
+            TextEncoder::HashNgram { .. } => true,
+            #[cfg(feature = "minilm")]
+            TextEncoder::Minilm { dir } | TextEncoder::T5 { dir, .. } => weights_dir(dir).join("model.safetensors").exists(),
+            #[cfg(not(feature = "minilm"))]
+            TextEncoder::Minilm { .. } | TextEncoder::T5 { .. } => false,
+        }
+    }
+
     pub fn dim(&self) -> usize {
         match self {
             TextEncoder::HashNgram { dim } => *dim,
@@ -84,7 +103,7 @@ impl TextEncoder {
             #[cfg(feature = "minilm")]
             TextEncoder::Minilm { dir } => minilm::encode(&weights_dir(dir), texts),
             #[cfg(feature = "minilm")]
-            TextEncoder::T5 { dir, .. } => t5::encode(std::path::Path::new(dir), texts),
+            TextEncoder::T5 { dir, .. } => t5::encode(&weights_dir(dir), texts),
             #[cfg(not(feature = "minilm"))]
             TextEncoder::Minilm { .. } | TextEncoder::T5 { .. } => Err(Error::invalid("this build has no transformer text encoders (build with the `minilm` feature)")),
         }

@@ -26,9 +26,20 @@ pub struct Batch {
     pub std: Tensor,
 }
 
-/// Draw one training sample: skeleton, clip, crop, augmentation. Returns the (possibly augmented) sample,
-/// its valid length, crop start.
-pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, augment_on: bool, rng: &mut R) -> crate::Result<(Sample, usize, usize)> {
+/// One drawn training sample.
+pub struct Drawn {
+    /// The (possibly augmented) sample.
+    pub sample: Sample,
+    /// Valid frames and crop start.
+    pub len: usize,
+    pub start: usize,
+    /// The skeleton's stored `(graph distances, relations)` (`J x J`, from the dataset) when the sample was
+    /// not augmented; an augmented sample's topology is recomputed.
+    pub stored_topology: Option<(Array2<f32>, Array2<f32>)>,
+}
+
+/// Draw one training sample: skeleton, clip, crop, augmentation.
+pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
     let sk = &data[rng.random_range(0..data.len())];
     let clip = &sk.clips[rng.random_range(0..sk.clips.len())];
     let nf = clip.shape()[0];
@@ -47,40 +58,45 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, augment_on: bool, rng: &
         name_embeddings: Some(sk.names.clone()),
         foot_joints: c.foot_joints.clone(),
     };
-    let sample = if augment_on {
+    let (sample, augmented) = if augment_on {
         // none / remove / add, uniformly, as the reference
-        augment::random_augment(&sample, &[Kind::Remove, Kind::Add], true, false, rng)?.0
+        let (s, kind) = augment::random_augment(&sample, &[Kind::Remove, Kind::Add], true, false, rng)?;
+        (s, kind != "none")
     } else {
-        sample
+        (sample, false)
     };
-    Ok((sample, len, start))
+    let stored_topology = (!augmented).then(|| (c.graph_distances.clone(), c.joint_relations.clone()));
+    Ok(Drawn { sample, len, start, stored_topology })
 }
 
 /// Normalise and pad samples into a batch of `crop` frames and the batch's maximum joint count.
-pub fn collate(samples: &[(Sample, usize, usize)], crop: usize, d_max: usize, device: &Device) -> Result<Batch> {
+/// Features per joint and frame.
+const FL: usize = crate::motion::FEATURE_LEN;
+
+/// Graph distances are clipped at the model's `d_max` (the dataset's are clipped at `preprocess --d-max`).
+pub fn collate(samples: &[Drawn], crop: usize, d_max: usize, device: &Device) -> Result<Batch> {
     let b = samples.len();
-    let nj = samples.iter().map(|s| s.0.parents.len()).max().unwrap_or(1);
-    let e = samples[0].0.name_embeddings.as_ref().map(|n| n.ncols()).unwrap_or(0);
-    let mut x0 = vec![0f32; b * crop * nj * 13];
-    let mut tpos = vec![0f32; b * nj * 13];
+    let nj = samples.iter().map(|s| s.sample.parents.len()).max().unwrap_or(1);
+    let e = samples[0].sample.name_embeddings.as_ref().map(|n| n.ncols()).unwrap_or(0);
+    let mut x0 = vec![0f32; b * crop * nj * FL];
+    let mut tpos = vec![0f32; b * nj * FL];
     let mut names = vec![0f32; b * nj * e];
     let mut dist = vec![0u32; b * nj * nj];
     let mut rel = vec![0u32; b * nj * nj];
-    let mut mean = vec![0f32; b * nj * 13];
-    let mut std = vec![1f32; b * nj * 13];
+    let mut mean = vec![0f32; b * nj * FL];
+    let mut std = vec![1f32; b * nj * FL];
     let (mut n_joints, mut lengths, mut crop_start) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, (s, len, start)) in samples.iter().enumerate() {
+    for (k, d) in samples.iter().enumerate() {
+        let (s, len, start) = (&d.sample, &d.len, &d.start);
         let j = s.parents.len();
         for jj in 0..j {
-            for c in 0..13 {
-                let (m, sd) = (s.mean[[jj, c]], s.std[[jj, c]] + 1e-6);
-                mean[(k * nj + jj) * 13 + c] = m;
-                std[(k * nj + jj) * 13 + c] = sd;
-                let v = (s.tpos[[jj, c]] - m) / sd;
-                tpos[(k * nj + jj) * 13 + c] = if v.is_finite() { v } else { 0.0 };
+            for c in 0..FL {
+                let (m, sd) = (s.mean[[jj, c]], s.std[[jj, c]]);
+                mean[(k * nj + jj) * FL + c] = m;
+                std[(k * nj + jj) * FL + c] = sd + crate::motion::STD_EPS;
+                tpos[(k * nj + jj) * FL + c] = crate::motion::normalise_value(s.tpos[[jj, c]], m, sd);
                 for f in 0..*len {
-                    let v = (s.motion[[f, jj, c]] - m) / sd;
-                    x0[((k * crop + f) * nj + jj) * 13 + c] = if v.is_finite() { v } else { 0.0 };
+                    x0[((k * crop + f) * nj + jj) * FL + c] = crate::motion::normalise_value(s.motion[[f, jj, c]], m, sd);
                 }
             }
             if let Some(ne) = &s.name_embeddings {
@@ -89,11 +105,17 @@ pub fn collate(samples: &[(Sample, usize, usize)], crop: usize, d_max: usize, de
                 }
             }
         }
-        let topo = augment::topology(&s.parents, d_max);
+        let (distances, relations): (Vec<u32>, Vec<u32>) = match &d.stored_topology {
+            Some((gd, jr)) => (gd.iter().map(|&v| (v as u32).min(d_max as u32)).collect(), jr.iter().map(|&v| v as u32).collect()),
+            None => {
+                let topo = augment::topology(&s.parents, d_max);
+                (topo.distances.iter().map(|&v| v as u32).collect(), topo.relations.iter().map(|&v| v as u32).collect())
+            }
+        };
         for a in 0..j {
             for bb in 0..j {
-                dist[(k * nj + a) * nj + bb] = topo.distances[a * j + bb] as u32;
-                rel[(k * nj + a) * nj + bb] = topo.relations[a * j + bb] as u32;
+                dist[(k * nj + a) * nj + bb] = distances[a * j + bb];
+                rel[(k * nj + a) * nj + bb] = relations[a * j + bb];
             }
         }
         n_joints.push(j);
@@ -101,7 +123,7 @@ pub fn collate(samples: &[(Sample, usize, usize)], crop: usize, d_max: usize, de
         crop_start.push(*start);
     }
     let cond = Conditions {
-        tpos: Tensor::from_vec(tpos, (b, nj, 13), device)?,
+        tpos: Tensor::from_vec(tpos, (b, nj, FL), device)?,
         names: Tensor::from_vec(names, (b, nj, e), device)?,
         graph_dist: Tensor::from_vec(dist, (b, nj, nj), device)?,
         relations: Tensor::from_vec(rel, (b, nj, nj), device)?,
@@ -110,9 +132,9 @@ pub fn collate(samples: &[(Sample, usize, usize)], crop: usize, d_max: usize, de
         crop_start,
     };
     Ok(Batch {
-        x0: Tensor::from_vec(x0, (b, crop, nj, 13), device)?,
+        x0: Tensor::from_vec(x0, (b, crop, nj, FL), device)?,
         cond,
-        mean: Tensor::from_vec(mean, (b, 1, nj, 13), device)?,
-        std: Tensor::from_vec(std, (b, 1, nj, 13), device)?,
+        mean: Tensor::from_vec(mean, (b, 1, nj, FL), device)?,
+        std: Tensor::from_vec(std, (b, 1, nj, FL), device)?,
     })
 }

@@ -12,7 +12,7 @@ pub use checks::{MAX_BATCH, MAX_STEPS};
 pub mod fast;
 mod optim;
 
-pub use batch::{collate, draw, Batch, SkeletonData};
+pub use batch::{collate, draw, Batch, Drawn, SkeletonData};
 pub use optim::AdamW;
 
 use crate::dataset::{Dataset, SkeletonCond};
@@ -22,7 +22,6 @@ use crate::model::{AnyTop, Denoiser, Dropper, Engine, ModelConfig};
 use crate::text::TextEncoder;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use ndarray::Array2;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -212,13 +211,6 @@ pub fn mix(seed: u64, step: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Name embeddings of a skeleton's cleaned joint names.
-pub fn name_embeddings(cond: &SkeletonCond, enc: &TextEncoder) -> Result<Array2<f32>> {
-    let texts: Vec<String> = cond.joint_names.iter().map(|n| crate::skeleton::clean_joint_name(n)).collect();
-    let v = enc.encode(&texts)?;
-    Ok(Array2::from_shape_vec((v.len(), enc.dim()), v.into_iter().flatten().collect()).expect("shape"))
-}
-
 fn prior_std(skels: &[SkeletonCond]) -> [f32; 6] {
     let mut acc = [0f32; 6];
     for c in skels {
@@ -350,7 +342,7 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
             crate::io::check_finite(&cache, a.as_slice().unwrap_or(&[]))?;
             a.into_dimensionality().expect("checked")
         } else {
-            name_embeddings(cond, enc)?
+            crate::text::name_embeddings(&cond.joint_names, enc)?
         };
         out.push(SkeletonData { names, cond: cond.clone(), clips: clips.clone() });
     }

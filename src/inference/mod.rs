@@ -1,0 +1,475 @@
+//! Inference: what every command that runs a trained model shares — finding and loading a checkpoint
+//! ([`model_dir`], [`Checkpoint`]), turning a skeleton named on the command line into model inputs (a trained
+//! skeleton by name, or any BVH / glTF rig processed on the fly: [`SkeletonSpec`], [`resolve_skeleton`],
+//! [`Target`]), loading clips ([`load_clip`]), normalisation with a skeleton's statistics ([`normalise`],
+//! [`denormalise`]) and the model conditions ([`skeleton_inputs`], [`conditions`]). `sample`, `dift`,
+//! `segment` and `inpaint` build on it.
+//!
+//! Statistics for an unseen rig: from its own motion when the BVH has some; otherwise (a rest pose only,
+//! or a motion with zero variance — which would only ever give a static pose, the reference's issue #12) a
+//! documented prior: mean = the rest pose's features, std = the checkpoint's per-group std averaged over the
+//! training skeletons; or `--stats-from SKELETON` (copied per joint when the joint counts match, else its
+//! per-group stds).
+
+use crate::dataset::{PreprocessOptions, SkeletonCond};
+use crate::error::{Error, Result};
+use crate::model::fast::FastModel;
+use crate::model::{AnyTop, Conditions, Denoiser, Engine, Inference, WeightSet};
+use crate::text::name_embeddings;
+use crate::train::RunConfig;
+use candle_core::{Device, Tensor};
+use ndarray::{Array2, Array3};
+use std::path::{Path, PathBuf};
+
+/// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
+/// directory, else the shipped `models/default` of the source tree this binary was built from.
+pub fn model_dir(given: Option<PathBuf>) -> Result<PathBuf> {
+    if let Some(p) = given {
+        return Ok(p);
+    }
+    if let Some(p) = std::env::var_os("ANYTOP_MODEL") {
+        return Ok(PathBuf::from(p));
+    }
+    let candidates = [PathBuf::from("models/default"), Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")];
+    candidates
+        .iter()
+        .find(|p| p.join("config.json").exists())
+        .cloned()
+        .ok_or_else(|| Error::invalid("no --model given and no default model found (models/default, or set ANYTOP_MODEL)"))
+}
+
+/// A loaded checkpoint.
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub config: RunConfig,
+    pub model: Denoiser,
+    /// The weights file loaded (`ema.safetensors` or `model.safetensors`).
+    pub weights: PathBuf,
+}
+
+impl Checkpoint {
+    /// Load for inference on the default engine (the fast path on the CPU).
+    pub fn load(dir: &Path, device: &Device) -> Result<Checkpoint> {
+        Self::load_with(dir, device, Engine::Fast)
+    }
+
+    /// Load for inference (by default the averaged weights, on the fast path on the CPU). On the candle
+    /// engine the weights are plain tensors (not variables), so no autograd graph is built and every
+    /// intermediate is freed as soon as it is used.
+    pub fn load_with(dir: &Path, device: &Device, inference: impl Into<Inference>) -> Result<Checkpoint> {
+        let inference = inference.into();
+        let config = RunConfig::read(dir)?;
+        let raw = dir.join("model.safetensors");
+        if !raw.exists() {
+            return Err(Error::file(&raw, "missing: not a training run directory (anytop train --out ...)"));
+        }
+        let ema = dir.join(crate::train::EMA_FILE);
+        let weights = if inference.weights == WeightSet::Ema && ema.exists() { ema } else { raw };
+        let model = match Engine::for_device(inference.engine, device) {
+            Engine::Fast => {
+                let fm = FastModel::load(&config.model, &weights).map_err(|e| sizes_from_config(e, &weights, dir))?;
+                if let Some(i) = fm.params.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::file(&weights, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", fm.params[i])));
+                }
+                Denoiser::Fast(fm)
+            }
+            Engine::Candle => {
+                // validate the file first: a truncated or foreign file gets a clear error, not a panic
+                let t = candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::codec(&weights, "corrupted checkpoint", e))?;
+                crate::io::check_finite_tensors(&weights, t.iter().map(|(k, v)| (k.as_str(), v)))?;
+                let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(std::slice::from_ref(&weights), candle_core::DType::F32, device) }
+                    .map_err(|e| Error::codec(&weights, "cannot read weights", e))?;
+                Denoiser::Candle(
+                    AnyTop::new(&config.model, vb).map_err(|e| Error::codec(&weights, format!("weights do not fit the model in {}", dir.join("config.json").display()), e))?,
+                )
+            }
+        };
+        Ok(Checkpoint { dir: dir.to_path_buf(), config, model, weights })
+    }
+
+    /// Conditions and name embeddings of a skeleton the checkpoint knows.
+    pub fn skeleton(&self, name: &str) -> Result<(SkeletonCond, Array2<f32>)> {
+        let dir = self.dir.join("skeletons").join(name);
+        let cond = SkeletonCond::read(&dir)?;
+        let p = dir.join("name_embeddings.npy");
+        let e = crate::io::read_npy_f32(&p)?;
+        crate::io::check_shape(&p, e.shape(), &[Some(cond.num_joints()), Some(self.config.text_encoder.dim())], "name embeddings")?;
+        crate::io::check_finite(&p, e.as_slice().unwrap_or(&[]))?;
+        Ok((cond, e.into_dimensionality().expect("checked")))
+    }
+}
+
+/// A weights file that does not fit the model: say where the model's sizes come from.
+fn sizes_from_config(e: Error, weights: &Path, dir: &Path) -> Error {
+    match e {
+        Error::File { path, msg } if path == weights => {
+            let prefix = format!("{}: ", weights.display());
+            let msg = msg.strip_prefix(&prefix).unwrap_or(&msg);
+            Error::file(path, format!("{msg} (the model's sizes are those of {})", dir.join("config.json").display()))
+        }
+        e => e,
+    }
+}
+
+/// A skeleton ready for generation.
+pub struct Target {
+    pub cond: SkeletonCond,
+    pub names: Array2<f32>,
+    /// How its statistics were obtained.
+    pub stats_source: String,
+    /// Frame rate of the output (the skeleton's training data, or the given BVH's).
+    pub fps: f64,
+    pub warnings: Vec<String>,
+    /// For a rig given as a BVH: its rest-pose file and placement (to write clips on the original rig).
+    pub origin: Option<(PathBuf, crate::motion::Placement)>,
+    /// For a rig given as a glTF / GLB file: the file and its joints (to write `<stem>_animated.glb`).
+    pub gltf: Option<std::sync::Arc<crate::import::export::GltfRig>>,
+}
+
+fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
+    let mut s = Array2::ones((nj, 13));
+    for j in 0..nj {
+        let off = if j == 0 { 0 } else { 3 };
+        for (g, (a, b)) in [(0usize, 3usize), (3, 9), (9, 12)].iter().enumerate() {
+            for c in *a..*b {
+                s[[j, c]] = p[off + g].max(1e-4);
+            }
+        }
+    }
+    s
+}
+
+/// How a skeleton is named on the command line of `sample`, `dift`, `segment` and `inpaint`.
+#[derive(Clone, Debug, Default)]
+pub struct SkeletonSpec {
+    /// A skeleton name (known to the checkpoint, or to `data`), or a BVH file of the rig.
+    pub skeleton: String,
+    /// A processed dataset to look skeleton names up in (e.g. a rig held out of training).
+    pub data: Option<PathBuf>,
+    pub stats_from: Option<String>,
+    pub face_joints: Option<[String; 4]>,
+    /// Rest-pose BVH when `skeleton` is a BVH (default: the BVH's own first frame / the preprocess rules).
+    pub rest_pose: Option<PathBuf>,
+}
+
+/// Resolve a skeleton; for a BVH also return its motion's features (de-normalised, `(F, J, 13)` per clip).
+pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target, Vec<Array3<f32>>)> {
+    let path = Path::new(&spec.skeleton);
+    let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
+    let mut clips = Vec::new();
+    let mut origin = None;
+    let mut gltf = None;
+    let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
+        let (c, n) = ck.skeleton(&spec.skeleton)?;
+        let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
+        (c, n, "training data".to_string(), vec![], fps)
+    } else if let Some(data) = in_data {
+        let c = SkeletonCond::read(&data.join("skeletons").join(&spec.skeleton))?;
+        let manifest = crate::dataset::Manifest::read(data)?;
+        let fps = manifest.skeletons.iter().find(|s| s.name == spec.skeleton).map(|s| s.fps).unwrap_or(ck.config.fps);
+        let n = name_embeddings(&c.joint_names, &ck.config.text_encoder)?;
+        (c, n, format!("dataset {}", data.display()), vec![], fps)
+    } else if path.exists() && !path.is_dir() && is_gltf(path) {
+        let (p, rig) = process_gltf(path, spec, ck.config.model.d_max)?;
+        let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
+        gltf = Some(std::sync::Arc::new(rig));
+        clips = p.clips;
+        let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
+        (p.cond, names, format!("its own motion ({frames} frames of {} clips)", p.entry.clips.len()), p.warnings, p.entry.fps)
+    } else if path.exists() && !path.is_dir() {
+        if !is_bvh_text(path) {
+            return Err(Error::file(path, "--skeleton is neither a BVH file (no HIERARCHY) nor a .glb / .gltf file"));
+        }
+        let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+        po.d_max = ck.config.model.d_max;
+        po.face_joints = spec.face_joints.clone();
+        po.rest_pose = spec.rest_pose.clone();
+        po.allow_no_motion = true;
+        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
+        let name = name.split("__").next().unwrap_or(&name).to_string();
+        let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
+        let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
+        let fps = p.entry.fps;
+        clips = p.clips;
+        let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
+        origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
+        (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
+    } else {
+        return Err(Error::invalid(format!(
+            "--skeleton '{}' is neither a skeleton of this checkpoint ({}){} nor an existing BVH / glTF file",
+            spec.skeleton,
+            ck.config.skeletons.join(", "),
+            spec.data.as_ref().map(|d| format!(", nor of the dataset {}", d.display())).unwrap_or_default()
+        )));
+    };
+    let nj = cond.num_joints();
+    let static_stats = cond.std.iter().take(nj * 13).enumerate().filter(|(i, _)| i % 13 != 12).all(|(_, &s)| s < 1e-6);
+    if let Some(other) = &spec.stats_from {
+        let (oc, _) = ck.skeleton(other)?;
+        if oc.num_joints() == nj {
+            cond.mean = oc.mean.clone();
+            cond.std = oc.std.clone();
+            source = format!("copied from {other}");
+        } else {
+            let p = [0usize, 3, 9].iter().map(|&c| oc.std[[0, c]]).chain([0usize, 3, 9].iter().map(|&c| oc.std[[1.min(oc.num_joints() - 1), c]])).collect::<Vec<_>>();
+            cond.std = prior_std(nj, &[p[0], p[1], p[2], p[3], p[4], p[5]]);
+            cond.mean = cond.tpos_first_frame.clone();
+            source = format!("per-group std of {other}, rest-pose mean");
+        }
+    } else if static_stats {
+        cond.std = prior_std(nj, &ck.config.prior_std);
+        cond.mean = cond.tpos_first_frame.clone();
+        for j in 0..nj {
+            for c in 9..13 {
+                cond.mean[[j, c]] = 0.0;
+            }
+        }
+        source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
+    }
+    Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// A `.glb` / `.gltf` file (by extension, or a binary glTF header).
+pub fn is_gltf(path: &Path) -> bool {
+    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    if matches!(ext.as_deref(), Some("glb") | Some("gltf")) {
+        return true;
+    }
+    let mut head = [0u8; 4];
+    std::fs::File::open(path).and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head)).is_ok() && &head == b"glTF"
+}
+
+/// Whether a file starts like BVH text (after blanks, `HIERARCHY`); checked before parsing so that a binary
+/// file gets a short error.
+fn is_bvh_text(path: &Path) -> bool {
+    let mut head = vec![0u8; 64];
+    let Ok(n) = std::fs::File::open(path).and_then(|mut f| std::io::Read::read(&mut f, &mut head)) else { return true };
+    let text = String::from_utf8_lossy(&head[..n]);
+    let t = text.trim_start_matches('\u{feff}').trim_start();
+    t.len() < 9 || t.as_bytes()[..9].eq_ignore_ascii_case(b"HIERARCHY")
+}
+
+/// Removes a temporary folder when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(what: &str) -> Result<TempDir> {
+        static COUNTER: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!("anytop-{what}-{}-{n}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        Ok(TempDir(dir))
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A glTF rig: imported (`anytop import`'s defaults), its clips processed as the BVH files `import` writes
+/// would be, and the file's joints kept for writing clips back into it.
+fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize) -> Result<(crate::dataset::preprocess::Processed, crate::import::export::GltfRig)> {
+    let im = crate::import::import_gltf(path, &crate::import::ImportOptions::default())?;
+    let name = im.name.split("__").next().unwrap_or(&im.name).to_string();
+    let tmp = TempDir::new("gltf")?;
+    let mut files = Vec::new();
+    for (k, (clip, bvh)) in im.clips.iter().enumerate() {
+        let safe: String = clip.chars().map(|c| if c.is_alphanumeric() || c == '_' || c == '-' { c } else { '_' }).collect();
+        let f = tmp.0.join(format!("{name}__{safe}.bvh"));
+        // two clips with the same cleaned name: keep both
+        let f = if files.contains(&f) { tmp.0.join(format!("{name}__{safe}_{k}.bvh")) } else { f };
+        crate::bvh::write_bvh(bvh, &f)?;
+        files.push(f);
+    }
+    let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+    po.d_max = d_max;
+    po.face_joints = spec.face_joints.clone();
+    po.rest_pose = spec.rest_pose.clone();
+    po.allow_no_motion = true;
+    // messages name the user's file and clip, not the temporary BVH
+    let described: Vec<(String, String)> = files.iter().zip(&im.clips).map(|(f, (clip, _))| (f.display().to_string(), format!("{} (clip '{clip}')", path.display()))).collect();
+    let in_tmp = |s: &str| described.iter().fold(s.to_string(), |s, (f, d)| s.replace(f, d));
+    let mut p = crate::dataset::preprocess::process_files(&name, &files, &po).map_err(|e| Error::invalid(in_tmp(&e.to_string())))?;
+    p.warnings = p.warnings.iter().map(|w| in_tmp(w)).collect();
+    p.warnings.extend(im.warnings.iter().map(|w| format!("{}: {w}", path.display())));
+    let rest = crate::bvh::read_bvh(&p.entry.rest_pose)?;
+    let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
+    let rig = crate::import::export::GltfRig::new(path, &im.rig, rest, &p.cond.joint_names, &p.cond.face_joints, placement)?;
+    p.entry.rest_pose = in_tmp(&p.entry.rest_pose);
+    for c in p.entry.clips.iter_mut() {
+        c.source = in_tmp(&c.source);
+    }
+    Ok((p, rig))
+}
+
+/// A motion given to `dift`, `segment` or `inpaint`: de-normalised features and the skeleton they belong to.
+pub struct ClipInput {
+    pub target: Target,
+    /// `(F, J, 13)` de-normalised features (the `.npy` layout of datasets and `sample`).
+    pub motion: Array3<f32>,
+    /// Where each input file starts in `motion` (several inputs are concatenated in time).
+    pub starts: Vec<usize>,
+}
+
+/// The skeleton an `.npy` clip belongs to when none is given: the dataset manifest that lists it, else the
+/// longest checkpoint skeleton name that prefixes its file name followed by `_`.
+fn infer_skeleton(ck: &Checkpoint, file: &Path, data: Option<&Path>) -> Option<String> {
+    let fname = file.file_name()?.to_string_lossy().into_owned();
+    if let Some(d) = data {
+        if let Ok(m) = crate::dataset::Manifest::read(d) {
+            if let Some(s) = m.skeletons.iter().find(|s| s.clips.iter().any(|c| c.file.ends_with(&fname))) {
+                return Some(s.name.clone());
+            }
+            if let Some(s) = m.skeletons.iter().filter(|s| fname.starts_with(&format!("{}_", s.name))).max_by_key(|s| s.name.len()) {
+                return Some(s.name.clone());
+            }
+        }
+    }
+    ck.config.skeletons.iter().filter(|s| fname.starts_with(&format!("{s}_"))).max_by_key(|s| s.len()).cloned()
+}
+
+/// Load one or more clips of one skeleton (`.npy` features or BVH files), concatenated in time.
+/// `spec.skeleton` may be empty: BVH inputs are then their own rig, `.npy` inputs are looked up by name.
+pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Result<ClipInput> {
+    let first = inputs.first().ok_or_else(|| Error::invalid("no input clip given"))?;
+    let is_bvh = |p: &Path| p.extension().map(|e| e.eq_ignore_ascii_case("bvh")).unwrap_or(false);
+    let mut spec = spec.clone();
+    if spec.skeleton.is_empty() {
+        spec.skeleton = if is_bvh(first) || is_gltf(first) {
+            first.to_string_lossy().into_owned()
+        } else {
+            infer_skeleton(ck, first, spec.data.as_deref()).ok_or_else(|| {
+                Error::file(first, "cannot tell which skeleton this .npy belongs to: pass --skeleton NAME|rig.bvh (and --data DATASET for a rig the model was not trained on)")
+            })?
+        };
+    }
+    let (target, own) = resolve_skeleton(ck, &spec)?;
+    let nj = target.cond.num_joints();
+    // a glTF rig's BVH clips are relative to its rest pose (the imported rest clip)
+    let gltf_rest = match &target.gltf {
+        Some(g) if spec.rest_pose.is_none() && inputs.iter().any(|p| is_bvh(p)) => {
+            let tmp = TempDir::new("rest")?;
+            let f = tmp.0.join(format!("{}__rest.bvh", target.cond.name));
+            crate::bvh::write_bvh(&g.rig.bvh, &f)?;
+            Some((tmp, f))
+        }
+        _ => None,
+    };
+    let mut parts = Vec::new();
+    for (k, p) in inputs.iter().enumerate() {
+        if !p.exists() {
+            return Err(Error::file(p, "no such file"));
+        }
+        let own_clips = k == 0 && Path::new(&spec.skeleton) == p.as_path() && !own.is_empty();
+        let clip = if is_gltf(p) && !is_bvh(p) {
+            if !own_clips {
+                return Err(Error::file(p, "a glTF input must be the rig itself (its own clips, concatenated): pass the other clips as BVH (anytop import) or .npy"));
+            }
+            own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
+        } else if is_bvh(p) {
+            if own_clips {
+                own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
+            } else {
+                let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+                po.face_joints = spec.face_joints.clone();
+                po.rest_pose = spec
+                    .rest_pose
+                    .clone()
+                    .or_else(|| gltf_rest.as_ref().map(|(_, f)| f.clone()))
+                    .or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
+                let pr = crate::dataset::preprocess::process_files(&target.cond.name, std::slice::from_ref(p), &po)?;
+                pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
+            }
+        } else {
+            let a = crate::io::read_npy_f32(p)?;
+            crate::io::check_shape(p, a.shape(), &[None, Some(nj), Some(13)], &format!("motion of '{}' ({} joints)", target.cond.name, nj))?;
+            crate::io::check_finite(p, a.as_slice().unwrap_or(&[]))?;
+            a.into_dimensionality().expect("checked")
+        };
+        if clip.shape()[1] != nj {
+            return Err(Error::file(p, format!("has {} joints, the skeleton '{}' has {}", clip.shape()[1], target.cond.name, nj)));
+        }
+        if clip.shape()[0] == 0 {
+            return Err(Error::file(p, "zero frames"));
+        }
+        parts.push(clip);
+    }
+    let mut starts = Vec::new();
+    let mut n = 0;
+    for p in &parts {
+        starts.push(n);
+        n += p.shape()[0];
+    }
+    let views: Vec<_> = parts.iter().map(|p| p.view()).collect();
+    let motion = ndarray::concatenate(ndarray::Axis(0), &views).expect("same joints");
+    Ok(ClipInput { target, motion, starts })
+}
+
+/// A `(F, J, 13)` clip normalised with the skeleton's statistics ([`crate::motion::normalise_value`]).
+pub fn normalise(cond: &SkeletonCond, motion: &Array3<f32>) -> Array3<f32> {
+    let mut out = motion.clone();
+    for mut frame in out.outer_iter_mut() {
+        ndarray::Zip::from(&mut frame).and(&cond.mean).and(&cond.std).for_each(|v, &m, &s| *v = crate::motion::normalise_value(*v, m, s));
+    }
+    out
+}
+
+/// Inverse of [`normalise`].
+pub fn denormalise(cond: &SkeletonCond, motion: &Array3<f32>) -> Array3<f32> {
+    let mut out = motion.clone();
+    for mut frame in out.outer_iter_mut() {
+        ndarray::Zip::from(&mut frame).and(&cond.mean).and(&cond.std).for_each(|v, &m, &s| *v = crate::motion::denormalise_value(*v, m, s));
+    }
+    out
+}
+
+/// One skeleton's model inputs: normalised rest pose `(J, 13)`, name embeddings `(J, E)`, graph distances
+/// and relations `(J, J)`.
+pub struct SkeletonInputs {
+    pub tpos: Vec<f32>,
+    pub names: Vec<f32>,
+    pub dist: Vec<u32>,
+    pub rel: Vec<u32>,
+}
+
+pub fn skeleton_inputs(ck: &Checkpoint, target: &Target) -> SkeletonInputs {
+    let c = &target.cond;
+    let mut tpos = c.tpos_first_frame.clone();
+    ndarray::Zip::from(&mut tpos).and(&c.mean).and(&c.std).for_each(|v, &m, &s| *v = crate::motion::normalise_value(*v, m, s));
+    // the skeleton's stored topology (from its dataset, or computed when the rig was processed), distances
+    // clipped at the model's d_max
+    let d_max = ck.config.model.d_max as u32;
+    SkeletonInputs {
+        tpos: tpos.iter().copied().collect(),
+        names: target.names.iter().copied().collect(),
+        dist: c.graph_distances.iter().map(|&d| (d as u32).min(d_max)).collect(),
+        rel: c.joint_relations.iter().map(|&d| d as u32).collect(),
+    }
+}
+
+/// The model conditions of `num` copies of one skeleton, `frames` frames each.
+pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, device: &Device) -> Result<Conditions> {
+    let ce = |e: candle_core::Error| Error::compute("building the model conditions failed", e);
+    let nj = target.cond.num_joints();
+    let si = skeleton_inputs(ck, target);
+    let rep = |v: &[f32], w: usize| -> Result<Tensor> {
+        let all: Vec<f32> = (0..num).flat_map(|_| v.iter().copied()).collect();
+        Tensor::from_vec(all, (num, nj, w), device).map_err(ce)
+    };
+    let pairs = |v: &[u32]| -> Result<Tensor> {
+        let all: Vec<u32> = (0..num).flat_map(|_| v.iter().copied()).collect();
+        Tensor::from_vec(all, (num, nj, nj), device).map_err(ce)
+    };
+    Ok(Conditions {
+        tpos: rep(&si.tpos, 13)?,
+        names: rep(&si.names, target.names.ncols())?,
+        graph_dist: pairs(&si.dist)?,
+        relations: pairs(&si.rel)?,
+        n_joints: vec![nj; num],
+        lengths: vec![frames; num],
+        crop_start: vec![0; num],
+    })
+}
