@@ -92,9 +92,9 @@ struct TrainArgs {
     /// Run directory (checkpoints, config, log).
     #[arg(long, short)]
     out: PathBuf,
-    /// Model and schedule sizes: paper, cpu-small or tiny.
-    #[arg(long, default_value = "cpu-small")]
-    preset: String,
+    /// Model and schedule sizes.
+    #[arg(long, value_enum, default_value_t = PresetArg::CpuSmall)]
+    preset: PresetArg,
     /// Total optimisation steps (default: the preset's).
     #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     steps: Option<u64>,
@@ -220,8 +220,8 @@ struct DiftArgs {
     #[arg(long)]
     ref_skeleton: Option<String>,
     /// joints (cosine of temporal means) or frames (cosine of joint means).
-    #[arg(long)]
-    correspond: Option<String>,
+    #[arg(long, value_enum)]
+    correspond: Option<CorrespondArg>,
     /// Diffusion step (default: 2 for joints, 3 for frames, as the paper).
     #[arg(long, value_parser = count::<0, 100_000>)]
     t: Option<usize>,
@@ -284,8 +284,8 @@ struct InpaintArgs {
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
     /// inbetween (keep the start and the end) or body-part (regenerate the subtrees of --joints).
-    #[arg(long)]
-    mode: String,
+    #[arg(long, value_enum)]
+    mode: InpaintModeArg,
     /// In-betweening: frames before this fraction of the clip are kept.
     #[arg(long, default_value_t = 0.25, value_parser = fraction)]
     keep_prefix: f64,
@@ -381,8 +381,8 @@ struct EvalArgs {
     #[arg(long, value_delimiter = ',')]
     skeletons: Option<Vec<String>>,
     /// loc (root-relative positions) or rot (6D rotations, geodesic).
-    #[arg(long, default_value = "loc")]
-    mode: String,
+    #[arg(long, value_enum, default_value_t = EvalModeArg::Loc)]
+    mode: EvalModeArg,
     /// Seed of the official draws (NumPy legacy + CPython random, as `fixseed`).
     #[arg(long, default_value_t = 10)]
     seed: u64,
@@ -424,9 +424,61 @@ struct AugmentArgs {
     /// Random seed.
     #[arg(long, default_value_t = 10)]
     seed: u64,
-    /// Which augmentations: remove, add or both.
-    #[arg(long, default_value = "both")]
-    kind: String,
+    /// Which augmentations.
+    #[arg(long, value_enum, default_value_t = KindArg::Both)]
+    kind: KindArg,
+}
+
+/// `train --preset`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum PresetArg {
+    /// The official sizes (latent 128, 4 layers, FFN 1024, batch 16).
+    Paper,
+    /// Latent 64, 2 layers, FFN 256, batch 8: trainable on a CPU.
+    CpuSmall,
+    /// For demos and tests (seconds).
+    Tiny,
+}
+
+impl PresetArg {
+    fn name(self) -> &'static str {
+        match self {
+            PresetArg::Paper => "paper",
+            PresetArg::CpuSmall => "cpu-small",
+            PresetArg::Tiny => "tiny",
+        }
+    }
+}
+
+/// `augment --kind`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum KindArg {
+    Remove,
+    Add,
+    Both,
+}
+
+/// `eval --mode`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum EvalModeArg {
+    Loc,
+    Rot,
+}
+
+/// `inpaint --mode`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum InpaintModeArg {
+    #[value(alias = "in-between")]
+    Inbetween,
+    #[value(alias = "body_part")]
+    BodyPart,
+}
+
+/// `dift --correspond`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum CorrespondArg {
+    Joints,
+    Frames,
 }
 
 /// A whole-number flag in `MIN..=MAX` (clap names the flag in the error).
@@ -552,11 +604,10 @@ fn preprocess(a: PreprocessArgs) -> Result<()> {
 }
 
 fn augment(a: AugmentArgs) -> Result<()> {
-    let kinds = match a.kind.as_str() {
-        "both" => vec![anytop::augment::Kind::Remove, anytop::augment::Kind::Add],
-        "remove" => vec![anytop::augment::Kind::Remove],
-        "add" => vec![anytop::augment::Kind::Add],
-        k => anyhow::bail!("--kind must be remove, add or both, not '{k}'"),
+    let kinds = match a.kind {
+        KindArg::Both => vec![anytop::augment::Kind::Remove, anytop::augment::Kind::Add],
+        KindArg::Remove => vec![anytop::augment::Kind::Remove],
+        KindArg::Add => vec![anytop::augment::Kind::Add],
     };
     let s = anytop::augment::augment_dataset(&a.data, &a.out, a.variants, &kinds, a.seed).context("augment failed")?;
     for line in &s {
@@ -631,7 +682,7 @@ fn train(a: TrainArgs) -> Result<()> {
     let opts = anytop::train::TrainOptions {
         data: a.data,
         out: a.out.clone(),
-        preset: a.preset,
+        preset: a.preset.name().into(),
         steps: a.steps,
         batch_size: a.batch_size,
         seed: a.seed,
@@ -643,6 +694,8 @@ fn train(a: TrainArgs) -> Result<()> {
         engine: a.compute.engine(),
         hold_out: a.hold_out,
     };
+    // Ctrl-C asks the run to save a checkpoint and stop (the library only exposes the stop request)
+    let _ = ctrlc::set_handler(anytop::train::request_stop);
     let r = anytop::train::train(&opts).context("train failed")?;
     println!(
         "{} at step {}: loss {:.4} -> {:.4}, {:.2} steps/s; run in {}",
@@ -690,10 +743,9 @@ fn sample(a: SampleArgs) -> Result<()> {
 
 fn eval(a: EvalArgs) -> Result<()> {
     use anytop::eval::metrics::Mode;
-    let mode = match a.mode.as_str() {
-        "loc" => Mode::Loc,
-        "rot" => Mode::Rot,
-        m => anyhow::bail!("--mode must be loc or rot, not '{m}'"),
+    let mode = match a.mode {
+        EvalModeArg::Loc => Mode::Loc,
+        EvalModeArg::Rot => Mode::Rot,
     };
     let skeletons = match (&a.benchmark, a.skeletons) {
         (Some(b), _) => {
@@ -723,12 +775,10 @@ fn eval(a: EvalArgs) -> Result<()> {
 
 fn dift(a: DiftArgs) -> Result<()> {
     use anytop::dift::{Correspond, DiftOptions};
-    let correspond = match a.correspond.as_deref() {
-        None => None,
-        Some("joints") => Some(Correspond::Joints),
-        Some("frames") => Some(Correspond::Frames),
-        Some(m) => anyhow::bail!("--correspond must be joints or frames, not '{m}'"),
-    };
+    let correspond = a.correspond.map(|c| match c {
+        CorrespondArg::Joints => Correspond::Joints,
+        CorrespondArg::Frames => Correspond::Frames,
+    });
     let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
     let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
     let req = anytop::dift::DiftRequest {
@@ -781,10 +831,9 @@ fn segment(a: SegmentArgs) -> Result<()> {
 }
 
 fn inpaint(a: InpaintArgs) -> Result<()> {
-    let mode = match a.mode.as_str() {
-        "inbetween" | "in-between" => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix },
-        "body-part" | "body_part" => anytop::inpaint::Mode::BodyPart { joints: a.joints },
-        m => anyhow::bail!("--mode must be inbetween or body-part, not '{m}'"),
+    let mode = match a.mode {
+        InpaintModeArg::Inbetween => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix },
+        InpaintModeArg::BodyPart => anytop::inpaint::Mode::BodyPart { joints: a.joints },
     };
     let req = anytop::inpaint::InpaintRequest {
         model: anytop::inference::model_dir(a.model)?,

@@ -196,7 +196,6 @@ pub struct TrainReport {
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
-static HANDLER: std::sync::Once = std::sync::Once::new();
 
 /// Ask a running `train` to save and stop (what Ctrl-C does).
 pub fn request_stop() {
@@ -540,9 +539,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         ema.values = fm.params;
     }
     STOP.store(false, Ordering::SeqCst);
-    HANDLER.call_once(|| {
-        let _ = ctrlc::set_handler(request_stop);
-    });
     let bar = if opts.progress { indicatif::ProgressBar::new(cfg.steps) } else { indicatif::ProgressBar::hidden() };
     bar.set_style(indicatif::ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} eta {eta}").unwrap().progress_chars("=> "));
     bar.set_position(state.step);
