@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Evaluate a trained model on every skeleton of a processed dataset, the way the model card reports it:
 # NUM samples x 120 frames per skeleton (STEPS denoising steps), skeletons the model was trained on by name,
-# the others (held out) from their rest-pose BVH alone; then `anytop eval` (paper metrics + body-relative
+# the others (held out) from one BVH clip alone (a walk if there is one); then `anytop eval` (paper metrics + body-relative
 # figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt.
 #
 #   scripts/eval-model.sh MODEL DATASET OUT [NUM=10] [STEPS=100] [extra sample flags...]
@@ -15,7 +15,11 @@ import json, os, sys
 model, data = sys.argv[1], sys.argv[2]
 trained = set(json.load(open(os.path.join(model, "config.json")))["skeletons"])
 for s in json.load(open(os.path.join(data, "dataset.json")))["skeletons"]:
-    print(s["name"], "seen" if s["name"] in trained else "held-out", s["rest_pose"], sep="\t")
+    # a held-out rig is given as one of its BVH clips (its statistics come from that clip): a walk if it
+    # has one, else its rest pose's file
+    sources = [c["source"].split(": ", 1)[-1] for c in s["clips"]]
+    walks = [p for p in sources if "walk" in os.path.basename(p).lower()]
+    print(s["name"], "seen" if s["name"] in trained else "held-out", (walks or [s["rest_pose"]])[0], sep="\t")
 EOF
 while IFS=$'\t' read -r name kind rest; do
   if [ "$kind" = seen ]; then skel=$name; else skel=$rest; fi

@@ -119,6 +119,8 @@ struct TrainArgs {
     hold_out: Vec<String>,
     #[command(flatten)]
     compute: ComputeArgs,
+    #[command(flatten)]
+    run: InferenceArgs,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -126,9 +128,6 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct SampleArgs {
-    /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// A skeleton of the checkpoint (by name), or a BVH or glTF / GLB file of any rig (a glTF rig also gets
     /// <stem>_animated.glb: its file with the clip added as an animation).
     #[arg(long)]
@@ -160,7 +159,7 @@ struct SampleArgs {
     #[arg(long)]
     original_units: bool,
     #[command(flatten)]
-    compute: ComputeArgs,
+    run: InferenceArgs,
     /// Pin the feet where the generated contact channel marks them planted (IK on the legs, short blends),
     /// before writing (the default).
     #[arg(long, overrides_with = "no_clean_feet")]
@@ -207,9 +206,6 @@ impl ClipSkeletonArgs {
 
 #[derive(clap::Args)]
 struct DiftArgs {
-    /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else the shipped models/default).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// The clip (.npy features or .bvh) whose features are written; the target of a correspondence.
     #[arg(long, alias = "input", required = true, num_args = 1..)]
     tgt: Vec<PathBuf>,
@@ -239,14 +235,11 @@ struct DiftArgs {
     #[arg(long, short)]
     out: PathBuf,
     #[command(flatten)]
-    compute: ComputeArgs,
+    run: InferenceArgs,
 }
 
 #[derive(clap::Args)]
 struct SegmentArgs {
-    /// Run directory (default: $ANYTOP_MODEL, else the shipped models/default).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
@@ -272,14 +265,11 @@ struct SegmentArgs {
     #[arg(long, short)]
     out: PathBuf,
     #[command(flatten)]
-    compute: ComputeArgs,
+    run: InferenceArgs,
 }
 
 #[derive(clap::Args)]
 struct InpaintArgs {
-    /// Run directory (default: $ANYTOP_MODEL, else the shipped models/default).
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// Clip(s) of one skeleton (.npy features or .bvh); several are concatenated in time.
     #[arg(long, required = true, num_args = 1..)]
     input: Vec<PathBuf>,
@@ -308,7 +298,7 @@ struct InpaintArgs {
     #[arg(long, short)]
     out: PathBuf,
     #[command(flatten)]
-    compute: ComputeArgs,
+    run: InferenceArgs,
     #[arg(long)]
     quiet: bool,
 }
@@ -636,6 +626,17 @@ fn synth(out: PathBuf, unseen: Option<PathBuf>) -> Result<()> {
     Ok(())
 }
 
+/// The trained model and where it runs (sample, dift, segment, inpaint).
+#[derive(clap::Args, Clone)]
+struct InferenceArgs {
+    /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else ./models/default, else the
+    /// shipped models/default).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    compute: ComputeArgs,
+}
+
 /// Where and how the denoiser runs (train, sample, dift, segment, inpaint).
 #[derive(clap::Args, Clone, Copy)]
 struct ComputeArgs {
@@ -711,7 +712,7 @@ fn train(a: TrainArgs) -> Result<()> {
 
 fn sample(a: SampleArgs) -> Result<()> {
     let opts = anytop::sample::SampleOptions {
-        model: anytop::inference::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.run.model)?,
         skeleton: a.skeleton,
         frames: a.frames,
         num: a.num,
@@ -723,8 +724,8 @@ fn sample(a: SampleArgs) -> Result<()> {
         preview: a.preview,
         original_units: a.original_units,
         progress: !a.quiet,
-        device: a.compute.device()?,
-        inference: a.compute.inference(),
+        device: a.run.compute.device()?,
+        inference: a.run.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
@@ -782,15 +783,15 @@ fn dift(a: DiftArgs) -> Result<()> {
     let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
     let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
     let req = anytop::dift::DiftRequest {
-        model: anytop::inference::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.run.model)?,
         target: (a.tgt, a.skel.spec(None)),
         reference: (!a.reference.is_empty()).then(|| (a.reference, a.skel.spec(Some(a.ref_skeleton.unwrap_or_default())))),
         correspond,
         opts,
         out: a.out,
         preview: a.preview,
-        device: a.compute.device()?,
-        inference: a.compute.inference(),
+        device: a.run.compute.device()?,
+        inference: a.run.compute.inference(),
     };
     let r = anytop::dift::run(&req).context("dift failed")?;
     if let Some(rn) = &r.reference_name {
@@ -810,14 +811,14 @@ fn dift(a: DiftArgs) -> Result<()> {
 
 fn segment(a: SegmentArgs) -> Result<()> {
     let req = anytop::segment::SegmentRequest {
-        model: anytop::inference::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.run.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
         opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.seed },
         out: a.out,
-        device: a.compute.device()?,
-        inference: a.compute.inference(),
+        device: a.run.compute.device()?,
+        inference: a.run.compute.inference(),
     };
     let r = anytop::segment::run(&req).context("segment failed")?;
     println!("{} segments (PCA keeps {:.1} % of the variance):", r.segmentation.segments.len(), 100.0 * r.segmentation.explained_variance);
@@ -836,7 +837,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         InpaintModeArg::BodyPart => anytop::inpaint::Mode::BodyPart { joints: a.joints },
     };
     let req = anytop::inpaint::InpaintRequest {
-        model: anytop::inference::model_dir(a.model)?,
+        model: anytop::inference::model_dir(a.run.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
         mode,
@@ -845,8 +846,8 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         steps: a.steps,
         out: a.out,
         progress: !a.quiet,
-        device: a.compute.device()?,
-        inference: a.compute.inference(),
+        device: a.run.compute.device()?,
+        inference: a.run.compute.inference(),
     };
     for f in anytop::inpaint::run(&req).context("inpaint failed")? {
         println!("{}", f.display());
