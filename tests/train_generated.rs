@@ -26,6 +26,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         batch_size: None,
         seed: Some(3),
         save_every: None,
+        lr: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: false,

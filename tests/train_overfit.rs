@@ -48,6 +48,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         batch_size: None,
         seed: Some(1),
         save_every: Some(1000),
+        lr: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: false,

@@ -107,6 +107,9 @@ struct TrainArgs {
     /// Save a checkpoint every N steps (default: the preset's).
     #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     save_every: Option<u64>,
+    /// Base learning rate (default: the preset's); with --resume, the run continues with this one.
+    #[arg(long)]
+    lr: Option<f64>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -119,8 +122,6 @@ struct TrainArgs {
     hold_out: Vec<String>,
     #[command(flatten)]
     compute: ComputeArgs,
-    #[command(flatten)]
-    run: InferenceArgs,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -688,6 +689,7 @@ fn train(a: TrainArgs) -> Result<()> {
         batch_size: a.batch_size,
         seed: a.seed,
         save_every: a.save_every,
+        lr: a.lr,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: !a.quiet,

@@ -23,6 +23,9 @@ impl TrainOptions {
         if let Some(s) = self.save_every {
             check_count("--save-every", s, MAX_STEPS)?;
         }
+        if let Some(lr) = self.lr {
+            check_real("--lr", lr, 0.0, true, 10.0)?;
+        }
         Ok(())
     }
 }

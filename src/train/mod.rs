@@ -175,6 +175,9 @@ pub struct TrainOptions {
     pub batch_size: Option<usize>,
     pub seed: Option<u64>,
     pub save_every: Option<u64>,
+    /// Base learning rate (default: the preset's); with `resume`, replaces the run's from the current step on
+    /// (recorded in `config.json`).
+    pub lr: Option<f64>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     pub progress: bool,
@@ -444,6 +447,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.steps {
             t.steps = s;
         }
+        if let Some(lr) = opts.lr {
+            t.lr = lr;
+            t.validate()?;
+            // the run's record says what it trains with from now on
+            let rc = RunConfig { train: t.clone(), ..rc.clone() };
+            crate::io::write_atomic(&run.join("config.json"), serde_json::to_string_pretty(&rc).expect("json").as_bytes())?;
+        }
         (t, rc.model, rc.text_encoder)
     } else {
         if run.join("state.json").exists() {
@@ -461,6 +471,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         if let Some(s) = opts.save_every {
             t.save_every = s;
+        }
+        if let Some(lr) = opts.lr {
+            t.lr = lr;
         }
         (t, m, opts.text_encoder.clone())
     };
