@@ -1,6 +1,6 @@
 //! anytop: character animation diffusion for skeletons of any topology (AnyTop, SIGGRAPH 2025), in Rust.
 //!
-//! Rooms: [`bvh`] (read/write), [`skeleton`] (hierarchy, topology, names), [`motion`] (the 13-feature
+//! Rooms: [`bvh`] (read/write), [`skeleton`] (hierarchy, topology, names, the one pose type [`skeleton::Animation`]), [`motion`] (the 13-feature
 //! representation and its inverse), [`dataset`] (processed datasets, `preprocess`), [`augment`] (joint
 //! removal / insertion), [`model`] and [`diffusion`] (the denoiser), [`train`], [`inference`] (checkpoints, skeletons and clips for a trained model), [`sample`], [`dift`]
 //! (diffusion features, correspondence), [`segment`], [`inpaint`] (editing), [`eval`]. Shared helpers: [`math`], [`io`], [`error`].

@@ -241,7 +241,7 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 type Detected = (Vec<String>, Result<anytop::skeleton::FoundFace, String>, (Vec<usize>, FootRule));
 
 fn detect(file: &Path) -> Detected {
-    let a = anytop::motion::Animation::from_local_pose(&anytop::bvh::read_bvh(file).unwrap().to_local_pose());
+    let a = anytop::bvh::read_bvh(file).unwrap().to_animation().without_redundant_root();
     let nj = a.num_joints();
     let p0 = a.slice(0, 1).global_positions();
     let face = find_face_joints(&a.names, &a.parents, &p0, &a.positions[..nj]);

@@ -656,7 +656,7 @@ fn fuzz_bvh_reader_preprocess_and_sample() {
         std::fs::write(&input, &bytes).unwrap();
         let label = format!("{i}-{}-{desc}", name_of(&sources[k]));
         let names = vec![name_of(&input)];
-        let parsed = fz.call(&label, &input, &names, || anytop::bvh::read_bvh(&input).map(|b| b.to_local_pose()));
+        let parsed = fz.call(&label, &input, &names, || anytop::bvh::read_bvh(&input).map(|b| b.to_animation()));
         if parsed.is_some() && i % 3 == 0 {
             let out = outs.join(format!("ds{i}"));
             let opts = anytop::dataset::PreprocessOptions::new(vec![input.clone()], out.clone());

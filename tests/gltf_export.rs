@@ -54,8 +54,8 @@ fn chunks(bytes: &[u8]) -> (serde_json::Value, Vec<u8>) {
 
 /// FK positions by joint name of a BVH.
 fn positions(b: &anytop::bvh::Bvh) -> (Vec<String>, Vec<[f64; 3]>) {
-    let pose = b.to_local_pose();
-    let a = anytop::motion::Animation::from_local_pose_as_is(&pose);
+    let pose = b.to_animation();
+    let a = pose.clone();
     (pose.names, a.global_positions())
 }
 

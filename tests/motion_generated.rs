@@ -2,14 +2,15 @@
 
 mod common;
 use anytop::bvh::{format_bvh, parse_bvh};
-use anytop::motion::{process, recover, Animation};
+use anytop::motion::{process, recover};
+use anytop::skeleton::Animation;
 use anytop::skeleton::{detect_face_joints, foot_joints};
 use std::path::Path;
 
 fn synthetic(frames: usize) -> Animation {
     let text = common::synthetic_bvh(frames, 1.0 / 30.0);
     let b = parse_bvh(&text, Path::new("gen.bvh")).unwrap();
-    Animation::from_local_pose(&b.to_local_pose())
+    b.to_animation().without_redundant_root()
 }
 
 fn encode(a: &Animation) -> (Vec<f64>, process::RestPose, [usize; 4]) {
@@ -63,7 +64,7 @@ fn features_to_bvh_and_back() {
     let text = format_bvh(&bvh);
     let back = parse_bvh(&text, Path::new("out.bvh")).unwrap();
     assert!((back.frame_time - 1.0 / 30.0).abs() < 1e-15);
-    let anim = Animation::from_local_pose(&back.to_local_pose());
+    let anim = back.to_animation().without_redundant_root();
     // joint names and order are kept (leaf End Sites are zero, so dropped again)
     assert_eq!(anim.names, a.names);
     let d = max_dist(&anim.global_positions(), &recover::positions_from_features(&feats, nj).unwrap());

@@ -6,8 +6,8 @@ use anytop::motion::retarget::OriginalRig;
 use std::path::Path;
 
 fn positions(b: &anytop::bvh::Bvh) -> (Vec<String>, Vec<[f64; 3]>) {
-    let pose = b.to_local_pose();
-    let a = anytop::motion::Animation::from_local_pose_as_is(&pose);
+    let pose = b.to_animation();
+    let a = pose.clone();
     (pose.names, a.global_positions())
 }
 

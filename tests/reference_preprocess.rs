@@ -67,7 +67,7 @@ fn chicken_ik_intermediates_match() {
     let Some(shared) = shared() else { return };
     let r = shared.join("reference/chicken");
     let bvh = anytop::bvh::read_bvh(r.join("input_bvh/Chicken_TPOSE.bvh")).unwrap();
-    let raw = anytop::motion::Animation::from_local_pose(&bvh.to_local_pose());
+    let raw = bvh.to_animation().without_redundant_root();
     let target = npy_f64(&r.join("intermediate/tpose_positions_global_raw.npy"));
     let fk: Vec<f64> = raw.global_positions().into_iter().flatten().collect();
     let d = fk.iter().zip(&target).map(|(a, b)| (a - b).abs()).fold(0f64, f64::max);

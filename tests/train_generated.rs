@@ -169,7 +169,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
             assert_eq!(ours.num_frames, 60);
             let theirs = bvh_anim::from_bytes(std::fs::read(b).unwrap()).unwrap();
             assert_eq!(theirs.frames().len(), 60);
-            let pose = ours.to_local_pose();
+            let pose = ours.to_animation();
             let expected = if skeleton == "biped" { 19 } else { 16 };
             assert_eq!(pose.names.len(), expected, "{skeleton}");
             // non-static: joint rotations vary over time

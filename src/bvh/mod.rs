@@ -13,6 +13,7 @@ pub use parse::{parse_bvh, read_bvh};
 pub use write::{format_bvh, write_bvh};
 
 use crate::math::{Axis, Quat, Vec3};
+use crate::skeleton::Animation;
 
 /// One channel of a BVH joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -80,19 +81,6 @@ pub struct Bvh {
     pub warnings: Vec<String>,
 }
 
-/// Local joint transforms per frame, the input of forward kinematics: joint `j` at frame `f` has rotation
-/// `rotations[f*J + j]` and translation from its parent `translations[f*J + j]`.
-#[derive(Clone, Debug)]
-pub struct LocalPose {
-    pub names: Vec<String>,
-    pub parents: Vec<i64>,
-    pub offsets: Vec<Vec3>,
-    pub rotations: Vec<Quat>,
-    pub translations: Vec<Vec3>,
-    pub num_frames: usize,
-    pub frame_time: f64,
-}
-
 impl Bvh {
     pub fn num_channels(&self) -> usize {
         self.joints.iter().map(|j| j.channels.len()).sum()
@@ -111,7 +99,7 @@ impl Bvh {
     /// Convert to per-frame local rotations and translations. End Sites with a non-zero offset become
     /// joints (named as in [`BvhJoint::name`]); zero-offset End Sites are dropped. Position channels replace
     /// the corresponding OFFSET component; joints without them use their OFFSET.
-    pub fn to_local_pose(&self) -> LocalPose {
+    pub fn to_animation(&self) -> Animation {
         let keep: Vec<bool> = self.joints.iter().map(|j| !(j.end_site && j.offset == [0.0; 3])).collect();
         let mut new_index = vec![usize::MAX; self.joints.len()];
         let mut names = Vec::new();
@@ -156,13 +144,13 @@ impl Bvh {
                 translations.push(t);
             }
         }
-        LocalPose { names, parents, offsets, rotations, translations, num_frames: self.num_frames, frame_time: self.frame_time }
+        Animation { names, parents, offsets, rotations, positions: translations, num_frames: self.num_frames }
     }
 
     /// Build a BVH from local rotations and translations: every joint gets `Xposition Yposition Zposition`
     /// (root, and any joint whose translation differs from its offset in some frame when `all_positions`)
     /// plus three rotation channels in `order`. Leaves get a zero End Site.
-    pub fn from_local_pose(pose: &LocalPose, order: [Axis; 3], all_positions: bool) -> Bvh {
+    pub fn from_animation(pose: &Animation, frame_time: f64, order: [Axis; 3], all_positions: bool) -> Bvh {
         let nj = pose.names.len();
         let mut has_child = vec![false; nj];
         for &p in &pose.parents {
@@ -212,12 +200,12 @@ impl Bvh {
         for f in 0..pose.num_frames {
             for &j in &order_dfs {
                 if pos_flags[j] {
-                    motion.extend_from_slice(&pose.translations[f * nj + j]);
+                    motion.extend_from_slice(&pose.positions[f * nj + j]);
                 }
                 motion.extend_from_slice(&crate::math::quat_to_euler(&order, pose.rotations[f * nj + j]));
             }
         }
-        Bvh { joints, frame_time: pose.frame_time, num_frames: pose.num_frames, motion, warnings: vec![] }
+        Bvh { joints, frame_time, num_frames: pose.num_frames, motion, warnings: vec![] }
     }
 }
 

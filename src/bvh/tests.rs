@@ -21,14 +21,14 @@ fn parses_channels_end_sites_and_positions() {
     assert_eq!(b.joints[2].name, "Spine_end_site");
     assert!(b.joints[2].end_site);
     assert_eq!(b.joints[3].euler_order(), Some([Axis::Y, Axis::X, Axis::Z]));
-    let pose = b.to_local_pose();
+    let pose = b.to_animation();
     // zero-offset End Site dropped, the non-zero one kept as a joint
     assert_eq!(pose.names, vec!["Hips", "Spine", "Spine_end_site", "Tail"]);
     assert_eq!(pose.parents, vec![-1, 0, 1, 0]);
     // position channels of a non-root joint replace its offset
-    assert_eq!(pose.translations[3], [0.1, 0.2, 0.3]);
-    assert_eq!(pose.translations[1], [0.0, 1.0, 0.0]);
-    assert_eq!(pose.translations[4], [1.5, 2.0, 3.0]);
+    assert_eq!(pose.positions[3], [0.1, 0.2, 0.3]);
+    assert_eq!(pose.positions[1], [0.0, 1.0, 0.0]);
+    assert_eq!(pose.positions[4], [1.5, 2.0, 3.0]);
     // per-joint Euler order: Spine is X Y Z
     let q = pose.rotations[1];
     let e = crate::math::euler_to_quat(&[Axis::X, Axis::Y, Axis::Z], [5.0, 6.0, 7.0]);
@@ -114,16 +114,16 @@ fn write_read_round_trip_is_exact() {
 }
 
 #[test]
-fn from_local_pose_round_trips_rotations() {
+fn from_animation_round_trips_rotations() {
     let b = parse(SMALL).unwrap();
-    let pose = b.to_local_pose();
-    let out = Bvh::from_local_pose(&pose, [Axis::Z, Axis::Y, Axis::X], true);
-    let back = parse(&format_bvh(&out)).unwrap().to_local_pose();
+    let pose = b.to_animation();
+    let out = Bvh::from_animation(&pose, b.frame_time, [Axis::Z, Axis::Y, Axis::X], true);
+    let back = parse(&format_bvh(&out)).unwrap().to_animation();
     assert_eq!(back.names[..4], pose.names[..]);
     for (a, c) in pose.rotations.iter().zip(&back.rotations) {
         assert!((*a - *c).norm().min((*a + *c).norm()) < 1e-9);
     }
-    for (a, c) in pose.translations.iter().zip(&back.translations) {
+    for (a, c) in pose.positions.iter().zip(&back.positions) {
         assert!(crate::math::norm(crate::math::sub(*a, *c)) < 1e-12);
     }
 }

@@ -6,7 +6,8 @@ use super::{to_array2, ClipEntry, Manifest, SkeletonCond, SkeletonEntry, Skeleto
 use crate::bvh::read_bvh;
 use crate::error::{Error, Result};
 use crate::motion::process::{self, FaceJoints};
-use crate::motion::{compute_stats, Animation, FEATURE_LEN};
+use crate::motion::{compute_stats, FEATURE_LEN};
+use crate::skeleton::Animation;
 use crate::skeleton::{self, ChainPolicy, MAX_JOINTS};
 use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::Array3;
@@ -188,7 +189,7 @@ fn split_by_hierarchy(g: SkeletonInput) -> Result<Vec<SkeletonInput>> {
         .files
         .par_iter()
         .map(|f| {
-            let p = read_bvh(f)?.to_local_pose();
+            let p = read_bvh(f)?.to_animation();
             Ok((p.names, p.parents))
         })
         .collect::<Result<Vec<_>>>()?;
@@ -288,8 +289,8 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
         .par_iter()
         .map(|f| {
             let bvh = read_bvh(f)?;
-            let pose = bvh.to_local_pose();
-            let anim = Animation::from_local_pose(&pose);
+            let pose = bvh.to_animation();
+            let anim = pose.clone().without_redundant_root();
             bar.inc(1);
             Ok(Loaded { path: f.clone(), anim, fps: bvh.fps(), warnings: bvh.warnings })
         })

@@ -8,7 +8,7 @@
 //! aligned rest offsets from the bind pose (zero rotations = the bind pose), rotations as world-space
 //! deltas from the bind pose re-expressed per parent, positions in the file's units times `scale`.
 
-use crate::bvh::{Bvh, LocalPose};
+use crate::bvh::Bvh;
 use crate::error::{Error, Result};
 use crate::math::{Quat, Vec3};
 use std::path::{Path, PathBuf};
@@ -124,7 +124,7 @@ impl Track {
         }
         let u = ((t - self.times[k]) / (self.times[k + 1] - self.times[k]).max(1e-12)) as f64;
         if self.kind == 1 {
-            let q = crate::motion::slerp(gltf_quat(a), gltf_quat(b), u);
+            let q = crate::skeleton::slerp(gltf_quat(a), gltf_quat(b), u);
             [q.x as f32, q.y as f32, q.z as f32, q.w as f32]
         } else {
             let mut o = [0.0; 4];
@@ -608,9 +608,9 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
                 }
             }
         }
-        let pose = LocalPose { names: names.clone(), parents: parents.clone(), offsets: offsets.clone(), rotations, translations, num_frames: nf, frame_time: 1.0 / fps };
+        let pose = crate::skeleton::Animation { names: names.clone(), parents: parents.clone(), offsets: offsets.clone(), rotations, positions: translations, num_frames: nf };
         use crate::math::Axis;
-        let mut bvh = Bvh::from_local_pose(&pose, [Axis::Z, Axis::Y, Axis::X], true);
+        let mut bvh = Bvh::from_animation(&pose, 1.0 / fps, [Axis::Z, Axis::Y, Axis::X], true);
         for e in 0..bvh.joints.len() {
             if let (true, Some(p)) = (bvh.joints[e].end_site, bvh.joints[e].parent) {
                 if let Some(j) = names.iter().position(|n| *n == bvh.joints[p].name) {

@@ -26,9 +26,10 @@
 //!   velocity channels become those of the cleaned pose, blended with the clip's own with the same `w`:
 //!   frames away from the contacts keep their features bit for bit.
 
-use super::{ik, recover, Animation, FEATURE_LEN};
+use super::{ik, recover, FEATURE_LEN};
 use crate::error::{Error, Result};
 use crate::math::{add, norm, scale, sub, Quat, Vec3};
+use crate::skeleton::Animation;
 use ndarray::Array3;
 
 /// Settings of the clean-up.

@@ -4,8 +4,8 @@
 //! port; only the cost differs (after updating joint `j` we recompute `j`'s subtree, not the whole skeleton,
 //! which gives the same numbers).
 
-use super::Animation;
 use crate::math::{cross, dot, norm, scale, sub, Quat, Vec3};
+use crate::skeleton::Animation;
 
 /// Result of an IK solve.
 #[derive(Clone, Debug)]

@@ -4,8 +4,9 @@
 //! (all from the rest pose), rotations re-expressed relative to the rest pose, then per frame
 //! `[position (3), 6D rotation of the parent (6), velocity (3), foot contact (1)]`.
 
-use super::{ik, Animation};
+use super::ik;
 use crate::math::{cross, norm, scale, sub, Quat, Vec3};
+use crate::skeleton::Animation;
 
 /// `HML_AVG_BONELEN`: mean SMPL bone length; every skeleton is scaled so its mean offset length is this.
 pub const MEAN_BONE_LENGTH: f64 = 0.2092142857142857;

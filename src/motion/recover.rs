@@ -6,10 +6,11 @@
 //! (`recover_from_bvh_rot_np`, commented out there) applies the inverse heading to the root's world
 //! rotation, which is wrong for any clip that turns; we use the stored world rotation as it is.
 
-use super::{Animation, FEATURE_LEN};
-use crate::bvh::{Bvh, LocalPose};
+use super::FEATURE_LEN;
+use crate::bvh::Bvh;
 use crate::error::{Error, Result};
 use crate::math::{Axis, Quat, Vec3};
+use crate::skeleton::Animation;
 
 fn rot6d(feats: &[f64], f: usize, j: usize, nj: usize) -> Quat {
     let b = (f * nj + j) * FEATURE_LEN + 3;
@@ -88,17 +89,7 @@ pub fn animation_from_features(feats: &[f64], names: &[String], parents: &[i64],
 /// Features → BVH: rest-relative rotations on the world-aligned rest offsets (the reference's processed
 /// BVH convention), `Zrotation Yrotation Xrotation`, positions on the root only, the given frame time.
 pub fn bvh_from_features(feats: &[f64], names: &[String], parents: &[i64], rest_offsets: &[Vec3], frame_time: f64) -> Result<Bvh> {
-    let anim = animation_from_features(feats, names, parents, rest_offsets)?;
-    let pose = LocalPose {
-        names: anim.names.clone(),
-        parents: anim.parents.clone(),
-        offsets: anim.offsets.clone(),
-        rotations: anim.rotations.clone(),
-        translations: anim.positions.clone(),
-        num_frames: anim.num_frames,
-        frame_time,
-    };
-    let mut offsets = pose.offsets.clone();
-    offsets[0] = [0.0; 3];
-    Ok(Bvh::from_local_pose(&LocalPose { offsets, ..pose }, [Axis::Z, Axis::Y, Axis::X], false))
+    let mut anim = animation_from_features(feats, names, parents, rest_offsets)?;
+    anim.offsets[0] = [0.0; 3];
+    Ok(Bvh::from_animation(&anim, frame_time, [Axis::Z, Axis::Y, Axis::X], false))
 }

@@ -12,7 +12,8 @@
 use crate::bvh::{Bvh, Channel};
 use crate::error::{Error, Result};
 use crate::math::{Quat, Vec3};
-use crate::motion::{Animation, FaceJoints, Placement};
+use crate::motion::{FaceJoints, Placement};
+use crate::skeleton::Animation;
 use std::path::Path;
 
 /// The user's rig and how preprocessing placed it.
@@ -32,8 +33,8 @@ impl OriginalRig {
     /// `path`'s frame 0 is the rest pose the features are relative to; `names` are the processed skeleton's.
     pub fn load(path: &Path, names: &[String], face: &FaceJoints, placement: Placement) -> Result<OriginalRig> {
         let bvh = crate::bvh::read_bvh(path)?;
-        let pose = bvh.to_local_pose();
-        let anim = Animation::from_local_pose(&pose);
+        let pose = bvh.to_animation();
+        let anim = pose.clone().without_redundant_root();
         if anim.names != names || pose.names != names {
             return Err(Error::file(path, "preprocessing restructured this rig (a redundant root was merged), so the clip cannot be written on its original hierarchy"));
         }
@@ -43,8 +44,8 @@ impl OriginalRig {
     /// As [`OriginalRig::load`] from a parsed rest-pose BVH, without the hierarchy check: [`OriginalRig::write`]
     /// needs the processed skeleton to be the file's, [`OriginalRig::user_globals`] does not.
     pub fn from_bvh(bvh: Bvh, face: &FaceJoints, placement: Placement) -> OriginalRig {
-        let pose = bvh.to_local_pose();
-        let anim = Animation::from_local_pose(&pose);
+        let pose = bvh.to_animation();
+        let anim = pose.clone().without_redundant_root();
         // the features' rotations are relative to the processed rest pose: the IK refit of this frame on the
         // file's OFFSETs, placed (its global rotations include the facing rotation q)
         // (over all frames of the file, as preprocessing does: the IK stops on the mean error of all frames)

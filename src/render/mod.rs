@@ -78,8 +78,7 @@ impl StickClip {
     /// From a parsed BVH (all joints incl. non-zero End Sites); contacts from height and speed near the
     /// ground of the foot joints (by name, else the leaves that reach the ground).
     pub fn from_bvh(bvh: &crate::bvh::Bvh) -> StickClip {
-        let pose = bvh.to_local_pose();
-        let anim = crate::motion::Animation::from_local_pose_as_is(&pose);
+        let anim = bvh.to_animation();
         let positions = anim.global_positions();
         let mut c = StickClip { bone_colour: chain_colours(&anim.parents), parents: anim.parents.clone(), positions, num_frames: anim.num_frames, fps: bvh.fps(), contacts: None };
         c.contacts = Some(c.detect_contacts(&crate::skeleton::foot_joints(&anim.names, &anim.parents)));
@@ -529,9 +528,8 @@ fn load_clip(input: &Path, skeleton: Option<&Path>) -> Result<StickClip> {
         Some(sk) if sk.is_dir() => (crate::dataset::SkeletonCond::read(sk)?.parents, 30.0),
         Some(sk) => {
             let b = crate::bvh::read_bvh(sk)?;
-            let pose = b.to_local_pose();
             // the processed skeleton drops a redundant root, as preprocessing does
-            (crate::motion::Animation::from_local_pose(&pose).parents, b.fps())
+            (b.to_animation().without_redundant_root().parents, b.fps())
         }
         None => dataset_skeleton(input).ok_or_else(|| {
             Error::file(input, "a .npy clip needs --skeleton (a BVH of the rig, or a dataset's skeletons/<name> folder) unless it lies in a dataset's motions/ folder")

@@ -4,10 +4,12 @@
 //! (§3.8), and the foot and face joints of any rig (by name, by mirrored names, or from the rest pose).
 
 mod names;
+mod pose;
 mod symmetry;
 mod topology;
 
 pub use names::{clean_joint_name, detect_face_joints, foot_joints, mirrored_name_pairs};
+pub use pose::{slerp, Animation};
 pub use symmetry::{find_face_joints, find_foot_joints, FaceRule, FootRule, FoundFace};
 pub use topology::{graph_distances, joint_relations, kinematic_chains, ChainPolicy, Relation};
 

@@ -1,8 +1,8 @@
-//! `Animation`: local rotations and translations per frame over a skeleton, with forward kinematics.
+//! `Animation`: the one skeleton-pose type — local rotations and translations per frame over a skeleton, with
+//! forward kinematics. BVH files read into it ([`crate::bvh::Bvh::to_animation`]) and are written from it.
 //! Mirrors Holden's `Animation` as the reference uses it: every joint's local translation comes from
 //! `positions` (for most joints this equals the offset), the global transform is `G_parent * (R_j, t_j)`.
 
-use crate::bvh::LocalPose;
 use crate::error::{Error, Result};
 use crate::math::{add, Quat, Vec3};
 
@@ -75,23 +75,11 @@ impl Animation {
         }
     }
 
-    /// From a BVH's local pose as it is (no clean-up): the file's own joints, for drawing and comparing.
-    pub fn from_local_pose_as_is(pose: &LocalPose) -> Animation {
-        Animation {
-            names: pose.names.clone(),
-            parents: pose.parents.clone(),
-            offsets: pose.offsets.clone(),
-            rotations: pose.rotations.clone(),
-            positions: pose.translations.clone(),
-            num_frames: pose.num_frames,
-        }
-    }
-
-    /// From a BVH's local pose, with the reference's "redundant root" fix for Truebones rigs: when joint 1 is
-    /// a zero-offset child of the root, a childless joint 1 is dropped, and a root with that single child is
-    /// merged into it (`q1 <- q0 q1`, `t1 <- t0 + q0 t1`), so joint 1 becomes the root.
-    pub fn from_local_pose(pose: &LocalPose) -> Animation {
-        let mut a = Animation::from_local_pose_as_is(pose);
+    /// The reference's "redundant root" fix for Truebones rigs, applied to a pose read from a BVH: when
+    /// joint 1 is a zero-offset child of the root, a childless joint 1 is dropped, and a root with that single
+    /// child is merged into it (`q1 <- q0 q1`, `t1 <- t0 + q0 t1`), so joint 1 becomes the root.
+    pub fn without_redundant_root(self) -> Animation {
+        let mut a = self;
         if a.num_joints() > 1 && a.parents[1] == 0 && a.offsets[1].iter().all(|v| v.abs() < 1e-8) {
             let has_children_1 = a.parents.contains(&1);
             let root_children = a.parents.iter().filter(|&&p| p == 0).count();
