@@ -70,10 +70,10 @@ pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &D
         return Err(Error::invalid("the clip has zero frames"));
     }
     let x0 = normalise(&target.cond, motion);
-    let x0 = Tensor::from_vec(x0.iter().copied().collect::<Vec<f32>>(), (1, nf, nj, 13), device).map_err(ce)?;
+    let x0 = Tensor::from_vec(x0.iter().copied().collect::<Vec<f32>>(), (1, nf, nj, crate::motion::FEATURE_LEN), device).map_err(ce)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
-    let noise: Vec<f32> = (0..nf * nj * 13).map(|_| StandardNormal.sample(&mut rng)).collect();
-    let noise = Tensor::from_vec(noise, (1, nf, nj, 13), device).map_err(ce)?;
+    let noise: Vec<f32> = (0..nf * nj * crate::motion::FEATURE_LEN).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let noise = Tensor::from_vec(noise, (1, nf, nj, crate::motion::FEATURE_LEN), device).map_err(ce)?;
     let x_t = Diffusion::cosine(steps).q_sample(&x0, &[opts.t], &noise).map_err(ce)?;
     let cond = conditions(ck, target, 1, nf, device)?;
     let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer)?;

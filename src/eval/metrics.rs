@@ -29,9 +29,9 @@ impl Clip {
         let mut data = Vec::with_capacity(frames * nj * dims);
         for t in 0..frames {
             // the reference subtracts the root height in the file's precision, then casts to f64
-            let root_y = f[(t * joints) * 13 + 1];
+            let root_y = f[(t * joints) * crate::motion::FEATURE_LEN + 1];
             for j in 1..joints {
-                let b = (t * joints + j) * 13;
+                let b = (t * joints + j) * crate::motion::FEATURE_LEN;
                 match mode {
                     Mode::Loc => {
                         data.push(f[b] as f64);

@@ -208,7 +208,7 @@ type Loaded = (PathBuf, usize, Clip, Kinematics);
 
 fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip, Kinematics)>> {
     let a = crate::io::read_npy_f32(path)?;
-    if a.ndim() != 3 || a.shape()[2] != 13 {
+    if a.ndim() != 3 || a.shape()[2] != crate::motion::FEATURE_LEN {
         return Err(Error::file(path, format!("expected a (frames, joints, 13) feature array, found shape {:?}", a.shape())));
     }
     let (f, j) = (a.shape()[0], a.shape()[1]);
@@ -227,7 +227,7 @@ fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip, Kinematics)
 /// (`tpos_first_frame.npy`).
 fn rest_pose_height(path: &Path, joints: usize) -> Result<f64> {
     let a = crate::io::read_npy_f32(path)?;
-    if a.shape() != [joints, 13] {
+    if a.shape() != [joints, crate::motion::FEATURE_LEN] {
         return Err(Error::file(path, format!("rest-pose features of shape {:?}, expected ({joints}, 13) like the clips", a.shape())));
     }
     let y: Vec<f32> = (0..joints).map(|j| a[[j, 1]]).collect();

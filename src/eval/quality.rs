@@ -61,10 +61,10 @@ impl Kinematics {
         let mut contact_speed = Vec::with_capacity(frames);
         let mut contacts = Vec::with_capacity(frames);
         for t in 0..frames {
-            root_speed.push(horizontal(t * joints * 13));
+            root_speed.push(horizontal(t * joints * crate::motion::FEATURE_LEN));
             let (mut s, mut n) = (0.0, 0);
             for j in 0..joints {
-                let b = (t * joints + j) * 13;
+                let b = (t * joints + j) * crate::motion::FEATURE_LEN;
                 if f[b + 12] > CONTACT_THRESHOLD {
                     s += horizontal(b);
                     n += 1;

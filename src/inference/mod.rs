@@ -127,7 +127,7 @@ pub struct Target {
 }
 
 fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
-    let mut s = Array2::ones((nj, 13));
+    let mut s = Array2::ones((nj, crate::motion::FEATURE_LEN));
     for j in 0..nj {
         let off = if j == 0 { 0 } else { 3 };
         for (g, (a, b)) in [(0usize, 3usize), (3, 9), (9, 12)].iter().enumerate() {
@@ -203,7 +203,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         )));
     };
     let nj = cond.num_joints();
-    let static_stats = cond.std.iter().take(nj * 13).enumerate().filter(|(i, _)| i % 13 != 12).all(|(_, &s)| s < 1e-6);
+    let static_stats = cond.std.iter().take(nj * crate::motion::FEATURE_LEN).enumerate().filter(|(i, _)| i % crate::motion::FEATURE_LEN != 12).all(|(_, &s)| s < 1e-6);
     if let Some(other) = &spec.stats_from {
         let (oc, _) = ck.skeleton(other)?;
         if oc.num_joints() == nj {
@@ -220,7 +220,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         cond.std = prior_std(nj, &ck.config.prior_std);
         cond.mean = cond.tpos_first_frame.clone();
         for j in 0..nj {
-            for c in 9..13 {
+            for c in 9..crate::motion::FEATURE_LEN {
                 cond.mean[[j, c]] = 0.0;
             }
         }
@@ -385,7 +385,7 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
             }
         } else {
             let a = crate::io::read_npy_f32(p)?;
-            crate::io::check_shape(p, a.shape(), &[None, Some(nj), Some(13)], &format!("motion of '{}' ({} joints)", target.cond.name, nj))?;
+            crate::io::check_shape(p, a.shape(), &[None, Some(nj), Some(crate::motion::FEATURE_LEN)], &format!("motion of '{}' ({} joints)", target.cond.name, nj))?;
             crate::io::check_finite(p, a.as_slice().unwrap_or(&[]))?;
             a.into_dimensionality().expect("checked")
         };
@@ -464,7 +464,7 @@ pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, d
         Tensor::from_vec(all, (num, nj, nj), device).map_err(ce)
     };
     Ok(Conditions {
-        tpos: rep(&si.tpos, 13)?,
+        tpos: rep(&si.tpos, crate::motion::FEATURE_LEN)?,
         names: rep(&si.names, target.names.ncols())?,
         graph_dist: pairs(&si.dist)?,
         relations: pairs(&si.rel)?,

@@ -75,7 +75,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed:
         for f in 0..nf {
             for j in 0..nj {
                 if ip.keep[[f, j]] {
-                    for k in 0..13 {
+                    for k in 0..crate::motion::FEATURE_LEN {
                         out[[f, j, k]] = clip.motion[[f, j, k]];
                     }
                 }

@@ -40,7 +40,18 @@ pub struct ModelConfig {
 impl Default for ModelConfig {
     /// The paper's / official sizes.
     fn default() -> Self {
-        ModelConfig { latent_dim: 128, ff_size: 1024, num_layers: 4, num_heads: 4, dropout: 0.1, feature_len: 13, text_dim: 768, temporal_window: 31, d_max: 5, num_relations: 6 }
+        ModelConfig {
+            latent_dim: 128,
+            ff_size: 1024,
+            num_layers: 4,
+            num_heads: 4,
+            dropout: 0.1,
+            feature_len: crate::motion::FEATURE_LEN,
+            text_dim: 768,
+            temporal_window: 31,
+            d_max: 5,
+            num_relations: 6,
+        }
     }
 }
 

@@ -536,7 +536,7 @@ fn load_clip(input: &Path, skeleton: Option<&Path>) -> Result<StickClip> {
         })??,
     };
     let a = crate::io::read_npy_f32(input)?;
-    crate::io::check_shape(input, a.shape(), &[None, Some(parents.len()), Some(13)], "motion features")?;
+    crate::io::check_shape(input, a.shape(), &[None, Some(parents.len()), Some(crate::motion::FEATURE_LEN)], "motion features")?;
     crate::io::check_finite(input, a.as_slice().unwrap_or(&[]))?;
     StickClip::from_features(&a.into_dimensionality().expect("checked"), &parents, sk_fps).map_err(|e| e.in_file(input))
 }
