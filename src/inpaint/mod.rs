@@ -70,7 +70,8 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed:
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
-    let mut outs = generate_with(ck, &clip.target, nf, num, seed, steps, Some(&ip), progress, device)?;
+    let g = crate::sample::Generation { frames: nf, num, seed, steps, progress };
+    let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     for out in outs.iter_mut() {
         for f in 0..nf {
             for j in 0..nj {

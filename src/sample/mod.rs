@@ -114,11 +114,11 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// of the overlap), so memory stays that of one window whatever the length. The features are stitched
 /// before positions are recovered, so the root trajectory (integrated from the root's velocity and
 /// heading) runs on continuously across the seams.
-#[allow(clippy::too_many_arguments)]
-pub fn generate_long(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let Generation { frames, num, seed, steps, progress } = *g;
     let spans = windows(frames);
     if spans.len() == 1 {
-        return generate(ck, target, frames, num, seed, steps, progress, device);
+        return generate(ck, target, g, device);
     }
     let c = &target.cond;
     let nj = c.num_joints();
@@ -131,7 +131,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, frames: usize, num: usize
         let len = end - start;
         let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
         let clips = if k == 0 {
-            generate(ck, target, len, num, wseed, steps, false, device)?
+            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, progress: false }, device)?
         } else {
             // each sample continues its own clip: one call per sample (the known motion differs)
             let overlap = prev_end - start;
@@ -148,7 +148,8 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, frames: usize, num: usize
                 let mut known = Array3::<f32>::zeros((len, nj, fl));
                 known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&out.slice(ndarray::s![start..prev_end, .., ..]));
                 let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
-                res.extend(generate_with(ck, target, len, 1, crate::train::mix(wseed, res.len() as u64), steps, Some(&ip), false, device)?);
+                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, progress: false };
+                res.extend(generate_with(ck, target, &one, Some(&ip), device)?);
             }
             res
         };
@@ -162,25 +163,26 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, frames: usize, num: usize
     Ok(outs)
 }
 
-/// Generate `(num, frames, J, 13)` de-normalised features for a target; with `inpaint`, `frames` must be
-/// its length and the kept entries come out equal to the known motion.
-#[allow(clippy::too_many_arguments)]
-pub fn generate(ck: &Checkpoint, target: &Target, frames: usize, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
-    generate_with(ck, target, frames, num, seed, steps, None, progress, device)
+/// What to generate: `num` clips of `frames` frames, drawn with `seed`, over the full schedule or `steps`
+/// respaced steps, with a progress bar when `progress`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Generation {
+    pub frames: usize,
+    pub num: usize,
+    pub seed: u64,
+    pub steps: Option<usize>,
+    pub progress: bool,
 }
 
-#[allow(clippy::too_many_arguments)]
-pub fn generate_with(
-    ck: &Checkpoint,
-    target: &Target,
-    frames: usize,
-    num: usize,
-    seed: u64,
-    steps: Option<usize>,
-    inpaint: Option<&Inpainting>,
-    progress: bool,
-    device: &Device,
-) -> Result<Vec<Array3<f32>>> {
+/// Generate `(num, frames, J, 13)` de-normalised features for a target, in one denoising pass.
+pub fn generate(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
+    generate_with(ck, target, g, None, device)
+}
+
+/// [`generate`] with inpainting constraints: `g.frames` must be their length, and the kept entries come out
+/// equal to the known motion (weighted by `blend` where given).
+pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: Option<&Inpainting>, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let Generation { frames, num, seed, steps, progress } = *g;
     let ce = |e: candle_core::Error| Error::compute("sampling failed", e);
     let c = &target.cond;
     let nj = c.num_joints();
@@ -309,7 +311,8 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     opts.validate()?;
     let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let mut clips = generate_long(&ck, &target, opts.frames, opts.num, opts.seed, opts.steps, opts.progress, &opts.device)?;
+    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, progress: opts.progress };
+    let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights
         let weights = opts.model.join("model.safetensors");
