@@ -610,23 +610,7 @@ fn shipped_model_usable() -> bool {
 }
 
 fn sample_opts(model: &Path, skeleton: &str, out: &Path) -> anytop::sample::SampleOptions {
-    anytop::sample::SampleOptions {
-        model: model.to_path_buf(),
-        skeleton: skeleton.to_string(),
-        frames: 16,
-        num: 1,
-        seed: 3,
-        steps: Some(2),
-        out: out.to_path_buf(),
-        stats_from: None,
-        face_joints: None,
-        preview: false,
-        original_units: false,
-        progress: false,
-        device: Device::Cpu,
-        inference: anytop::model::Engine::Fast.into(),
-        clean_feet: true,
-    }
+    anytop::sample::SampleOptions { frames: 16, num: 1, seed: 3, steps: Some(2), ..anytop::sample::SampleOptions::new(model, skeleton, out) }
 }
 
 // ------------------------------------------------------------------------------------------------

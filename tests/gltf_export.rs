@@ -277,21 +277,11 @@ fn a_300_frame_clip_on_the_fox_glb() {
     let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let so = anytop::sample::SampleOptions {
-        model: ck.dir.clone(),
-        skeleton: dir.join("fox.glb").display().to_string(),
         frames: 300,
         num: 1,
         seed: 5,
         steps: Some(5),
-        out: tmp.path().join("s"),
-        stats_from: None,
-        face_joints: None,
-        preview: false,
-        original_units: false,
-        progress: false,
-        device: Device::Cpu,
-        inference: Default::default(),
-        clean_feet: true,
+        ..anytop::sample::SampleOptions::new(&ck.dir, dir.join("fox.glb").display().to_string(), tmp.path().join("s"))
     };
     let rep = anytop::sample::sample(&so).unwrap();
     let glb = rep.files.iter().find(|p| p.to_string_lossy().ends_with("_animated.glb")).expect("an animated GLB").clone();

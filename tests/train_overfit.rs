@@ -11,21 +11,11 @@ use std::path::Path;
 
 fn sample(run: &Path, out: &Path, weights: WeightSet) {
     let so = anytop::sample::SampleOptions {
-        model: run.to_path_buf(),
-        skeleton: "biped".into(),
-        frames: 120,
         num: 4,
         seed: 7,
-        steps: None,
-        out: out.to_path_buf(),
-        stats_from: None,
-        face_joints: None,
-        preview: false,
-        original_units: false,
-        progress: false,
-        device: Device::Cpu,
         inference: Inference { engine: Engine::Fast, weights },
         clean_feet: false,
+        ..anytop::sample::SampleOptions::new(run, "biped", out)
     };
     anytop::sample::sample(&so).unwrap();
 }
@@ -94,23 +84,7 @@ fn displacements(clip: &ndarray::Array3<f32>) -> (Vec<f64>, Vec<f64>) {
 /// `sample --frames 600` (20 s at 30 fps) from overlapping windows: at every seam the per-frame displacement
 /// stays within 2x the clip's typical (median) one, and the root trajectory runs on without a jump.
 fn long_clip_has_no_visible_seams(run: &Path, out: &Path) {
-    let so = anytop::sample::SampleOptions {
-        model: run.to_path_buf(),
-        skeleton: "biped".into(),
-        frames: 600,
-        num: 2,
-        seed: 11,
-        steps: Some(25),
-        out: out.to_path_buf(),
-        stats_from: None,
-        face_joints: None,
-        preview: false,
-        original_units: false,
-        progress: false,
-        device: Device::Cpu,
-        inference: Inference::default(),
-        clean_feet: false,
-    };
+    let so = anytop::sample::SampleOptions { frames: 600, num: 2, seed: 11, steps: Some(25), clean_feet: false, ..anytop::sample::SampleOptions::new(run, "biped", out) };
     let rep = anytop::sample::sample(&so).unwrap();
     let spans = anytop::sample::windows(600);
     assert!(spans.len() >= 6, "{spans:?}");

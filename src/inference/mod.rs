@@ -66,13 +66,7 @@ impl Checkpoint {
         let ema = dir.join(crate::train::EMA_FILE);
         let weights = if inference.weights == WeightSet::Ema && ema.exists() { ema } else { raw };
         let model = match Engine::for_device(inference.engine, device) {
-            Engine::Fast => {
-                let fm = FastModel::load(&config.model, &weights).map_err(|e| sizes_from_config(e, &weights, dir))?;
-                if let Some(i) = fm.params.iter().position(|v| !v.is_finite()) {
-                    return Err(Error::file(&weights, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", fm.params[i])));
-                }
-                Denoiser::Fast(fm)
-            }
+            Engine::Fast => Denoiser::Fast(FastModel::load(&config.model, &weights).map_err(|e| sizes_from_config(e, &weights, dir))?),
             Engine::Candle => {
                 // validate the file first: a truncated or foreign file gets a clear error, not a panic
                 let t = candle_core::safetensors::load(&weights, &Device::Cpu).map_err(|e| Error::codec(&weights, "corrupted checkpoint", e))?;

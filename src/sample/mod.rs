@@ -51,6 +51,28 @@ pub const MAX_SAMPLES: usize = 1_000;
 pub const MAX_BATCH_FRAMES: usize = 200_000;
 
 impl SampleOptions {
+    /// The options of `anytop sample --model MODEL --skeleton SKELETON --out OUT` with every other flag at
+    /// its default (120 frames, 3 samples, seed 10, the full schedule, foot clean-up on, the CPU).
+    pub fn new(model: impl Into<PathBuf>, skeleton: impl Into<String>, out: impl Into<PathBuf>) -> SampleOptions {
+        SampleOptions {
+            model: model.into(),
+            skeleton: skeleton.into(),
+            frames: 120,
+            num: 3,
+            seed: 10,
+            steps: None,
+            out: out.into(),
+            stats_from: None,
+            face_joints: None,
+            preview: false,
+            original_units: false,
+            progress: false,
+            device: Device::Cpu,
+            inference: Default::default(),
+            clean_feet: true,
+        }
+    }
+
     /// The numeric options (`--frames`, `--num`, `--steps`); errors name the option.
     pub fn validate(&self) -> Result<()> {
         if self.frames < 2 {

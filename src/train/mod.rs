@@ -545,11 +545,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let ema_path = run.join(EMA_FILE);
     let mut ema = Ema { decay: cfg.ema_decay, values: trainer.flat_weights()? };
     if resuming && ema_path.exists() {
-        let fm = crate::model::fast::FastModel::load(&model_cfg, &ema_path)?;
-        if let Some(i) = fm.params.iter().position(|v| !v.is_finite()) {
-            return Err(Error::file(&ema_path, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", fm.params[i])));
-        }
-        ema.values = fm.params;
+        ema.values = crate::model::fast::FastModel::load(&model_cfg, &ema_path)?.params;
     }
     STOP.store(false, Ordering::SeqCst);
     let bar = if opts.progress { indicatif::ProgressBar::new(cfg.steps) } else { indicatif::ProgressBar::hidden() };

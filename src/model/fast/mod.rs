@@ -252,7 +252,8 @@ impl FastModel {
         Ok(m)
     }
 
-    /// Load weights from a safetensors file with the official key names.
+    /// Load weights from a safetensors file with the official key names; a missing, misshapen or non-finite
+    /// weight is an error naming the file.
     pub fn load(config: &ModelConfig, path: &std::path::Path) -> Result<FastModel> {
         let t = candle_core::safetensors::load(path, &candle_core::Device::Cpu).map_err(|e| Error::codec(path, "corrupted checkpoint", e))?;
         let mut get = |name: &str| -> Option<(Vec<usize>, Vec<f32>)> {
@@ -260,7 +261,11 @@ impl FastModel {
             let v = x.to_dtype(candle_core::DType::F32).and_then(|x| x.flatten_all()).and_then(|x| x.to_vec1::<f32>()).ok()?;
             Some((x.dims().to_vec(), v))
         };
-        FastModel::from_named(config, &mut get, &path.display().to_string()).map_err(|e| e.in_file(path))
+        let m = FastModel::from_named(config, &mut get, &path.display().to_string()).map_err(|e| e.in_file(path))?;
+        if let Some(i) = m.params.iter().position(|v| !v.is_finite()) {
+            return Err(Error::file(path, format!("a non-finite weight ({}) at flat index {i}: corrupted checkpoint", m.params[i])));
+        }
+        Ok(m)
     }
 
     /// From the variables of a candle model built on a `VarMap`.
