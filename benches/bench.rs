@@ -259,12 +259,18 @@ pub fn model_bench() {
     use anytop::model::fast::{self, FastModel, Pass, Workspace};
     let with_candle = std::env::args().any(|a| a == "--candle");
     let profile = std::env::args().any(|a| a == "--profile");
+    let args: Vec<String> = std::env::args().collect();
+    let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
+    let (train_rows, sample_rows) = (!args.iter().any(|a| a == "--sample-only"), !args.iter().any(|a| a == "--train-only"));
     let dev = Device::Cpu;
     let diff = anytop::diffusion::Diffusion::cosine(100);
     let j = 40;
     println!("threads: {}, AVX-512 kernels: {}", rayon::current_num_threads(), fast::kernels::has_avx512());
     let mut rss = None;
     for preset in ["paper", "cpu-small"] {
+        if only.as_deref().is_some_and(|o| o != preset) {
+            continue;
+        }
         let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
         let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
         anytop::train::seeded_init(&vm, 1).unwrap();
@@ -279,36 +285,42 @@ pub fn model_bench() {
         let step_flops = 3.0 * fm.forward_flops(&fb);
         let mut trainer = anytop::train::fast::FastTrainer::new(fm.clone(), 1e-4, 0.0);
         let mut seed = 0;
-        let step = time(5, || {
-            seed += 1;
-            trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
-        });
-        let official = (preset == "paper").then_some(4.8);
-        model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
-        if profile {
-            fast::profile::enable(true);
-            let t0 = Instant::now();
-            for _ in 0..3 {
+        if train_rows {
+            let step = time(5, || {
                 seed += 1;
                 trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
-            }
-            print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
-        }
-        if preset == "paper" {
-            rss = peak_rss();
-            println!("  workspace {:.0} MB, peak RSS so far {:.0} MB", trainer.ws.bytes() as f64 / 1e6, rss.unwrap_or(0) as f64 / 1e6);
-        }
-        if with_candle {
-            let data = vm.data().lock().unwrap();
-            let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-            drop(data);
-            vars.sort_by(|a, b| a.0.cmp(&b.0));
-            let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
-            let dr = anytop::model::Dropper::new(1);
-            let s = time(1, || {
-                anytop::train::train_step(&model, &vars, &mut opt, &diff, &batch, &t, &noise, 1.0, &dr).unwrap();
             });
-            model_row("  same step, candle autograd path", s, step_flops, None);
+            let official = (preset == "paper").then_some(4.8);
+            model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
+            if profile {
+                fast::profile::enable(true);
+                let t0 = Instant::now();
+                for _ in 0..3 {
+                    seed += 1;
+                    trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
+                }
+                print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
+            }
+            if preset == "paper" {
+                rss = peak_rss();
+                println!("  workspace {:.0} MB, peak RSS so far {:.0} MB", trainer.ws.bytes() as f64 / 1e6, rss.unwrap_or(0) as f64 / 1e6);
+            }
+            if with_candle {
+                let data = vm.data().lock().unwrap();
+                let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+                drop(data);
+                vars.sort_by(|a, b| a.0.cmp(&b.0));
+                let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
+                let dr = anytop::model::Dropper::new(1);
+                let s = time(1, || {
+                    anytop::train::train_step(&model, &vars, &mut opt, &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, &dr)
+                        .unwrap();
+                });
+                model_row("  same step, candle autograd path", s, step_flops, None);
+            }
+        }
+        if !sample_rows {
+            continue;
         }
         // sampling: 100 denoising forwards of one 120-frame clip
         let sb = bench_batch(1, 120, j, 384);

@@ -23,6 +23,7 @@ pub mod io;
 pub mod math;
 pub mod model;
 pub mod motion;
+pub mod progress;
 pub mod render;
 pub mod sample;
 pub mod segment;

@@ -168,6 +168,23 @@ fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
         }
     }
     assert!(untouched > 0, "the test needs frames without contact");
+    // contact labels are only ever cleared, and only where the cleaned foot moves (the data's labelling rule)
+    let mut cleared = 0;
+    for f in 0..nf {
+        for j in 0..nj {
+            let (a, b) = (r.clip[[f, j, 12]], out[[f, j, 12]]);
+            assert!(b <= a, "frame {f} joint {}: contact label set by the clean-up", r.names[j]);
+            if b < a {
+                cleared += 1;
+                let (p, q) = if f + 1 < nf { (f, f + 1) } else { (f - 1, f) };
+                let d = anytop::math::sub(after[q * nj + j], after[p * nj + j]);
+                let still = anytop::math::dot(d, d) <= anytop::motion::process::FOOT_CONTACT_VEL_THRESH
+                    && after[q * nj + j][1].abs() <= anytop::motion::process::FOOT_CONTACT_HEIGHT_THRESH;
+                assert!(!still, "frame {f} joint {}: label cleared although the cleaned foot rests", r.names[j]);
+            }
+        }
+    }
+    assert_eq!(cleared, rep.labels_cleared);
     // joints that are no leg or foot never change
     let moved: Vec<bool> = (0..nj).map(|j| (0..nf).any(|f| rep.changed[f * nj + j])).collect();
     for (j, m) in moved.iter().enumerate() {

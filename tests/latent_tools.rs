@@ -69,7 +69,7 @@ fn real() -> Option<Real> {
     let mut po = anytop::dataset::PreprocessOptions::new(vec![shared.join("data/quaternius")], data.clone());
     po.recipe = Some(anytop::dataset::Recipe::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data-recipes/quaternius.json")).unwrap());
     po.fps = Some(30.0);
-    po.progress = false;
+    po.progress = anytop::progress::Progress::none();
     anytop::dataset::preprocess(&po).unwrap();
     Some(Real { ck, data, _tmp: tmp })
 }
@@ -185,7 +185,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     let (nf, nj, _) = input.motion.dim();
     let (a, b) = ((0.25 * nf as f64) as usize, (0.75 * nf as f64) as usize);
     let mode = anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75 };
-    let outs = anytop::inpaint::inpaint(&r.ck, &input, &mode, 2, 3, Some(25), false, &Device::Cpu).unwrap();
+    let outs = anytop::inpaint::inpaint(&r.ck, &input, &mode, &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
     let in_steps = steps_of(&input.motion);
     let typical = in_steps.iter().sum::<f64>() / in_steps.len() as f64;
     for o in &outs {
@@ -207,16 +207,20 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     // body part: the neck's subtree is regenerated, every other joint kept exactly in every frame
     let names = &input.target.cond.joint_names;
     let mode = anytop::inpaint::Mode::BodyPart { joints: vec!["Neck1".into()] };
-    let o = &anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 4, Some(25), false, &Device::Cpu).unwrap()[0];
+    let o = &anytop::inpaint::inpaint(&r.ck, &input, &mode, &draws(1, 4, Some(25)), &Device::Cpu).unwrap()[0];
     let part = anytop::skeleton::subtree(&input.target.cond.parents, names.iter().position(|n| n == "Neck1").unwrap());
     for j in 0..nj {
         let same = o.slice(ndarray::s![.., j, ..]) == input.motion.slice(ndarray::s![.., j, ..]);
         assert_eq!(same, !part.contains(&j), "joint {} kept = {same}", names[j]);
     }
     // error cases
-    let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, 1, 1, Some(2), false, &Device::Cpu).expect_err("refused").to_string();
+    let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, &draws(1, 1, Some(2)), &Device::Cpu).expect_err("refused").to_string();
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec!["Wing.L".into()] }).contains("not in the skeleton"));
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec![names[0].clone()] }).contains("keeps nothing"));
     assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.6, keep_suffix: 0.4 }).contains("prefix < suffix"));
     assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.0, keep_suffix: 1.0 }).contains("keeps nothing"));
+}
+
+fn draws(num: usize, seed: u64, steps: Option<usize>) -> anytop::inpaint::Draws {
+    anytop::inpaint::Draws { num, seed, steps, progress: anytop::progress::Progress::none() }
 }

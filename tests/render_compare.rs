@@ -68,7 +68,7 @@ fn render_files_finds_a_dataset_clips_skeleton() {
     anytop::synth::write_corpus(&bvh).unwrap();
     let data = tmp.path().join("data");
     let mut po = anytop::dataset::PreprocessOptions::new(vec![bvh.clone()], data.clone());
-    po.progress = false;
+    po.progress = anytop::progress::Progress::none();
     anytop::dataset::preprocess(&po).unwrap();
     let m = anytop::dataset::Manifest::read(&data).unwrap();
     let clip = data.join(&m.skeletons[0].clips[0].file);

@@ -3,6 +3,8 @@
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+mod bars;
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -575,7 +577,7 @@ fn preprocess(a: PreprocessArgs) -> Result<()> {
     }
     opts.fps = a.fps;
     opts.d_max = a.d_max;
-    opts.progress = !a.quiet;
+    opts.progress = bars::progress(a.quiet);
     opts.name = a.name;
     opts.text_encoder = a.text_encoder.as_deref().map(anytop::text::TextEncoder::parse).transpose()?;
     let t = std::time::Instant::now();
@@ -692,13 +694,15 @@ fn train(a: TrainArgs) -> Result<()> {
         lr: a.lr,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
-        progress: !a.quiet,
+        progress: bars::progress(a.quiet),
         device: a.compute.device()?,
         engine: a.compute.engine(),
         hold_out: a.hold_out,
+        stop: anytop::progress::StopFlag::new(),
     };
-    // Ctrl-C asks the run to save a checkpoint and stop (the library only exposes the stop request)
-    let _ = ctrlc::set_handler(anytop::train::request_stop);
+    // Ctrl-C asks the run to save a checkpoint and stop
+    let stop = opts.stop.clone();
+    let _ = ctrlc::set_handler(move || stop.request());
     let r = anytop::train::train(&opts).context("train failed")?;
     println!(
         "{} at step {}: loss {:.4} -> {:.4}, {:.2} steps/s; run in {}",
@@ -725,7 +729,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
         preview: a.preview,
         original_units: a.original_units,
-        progress: !a.quiet,
+        progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,
         inference: a.run.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
@@ -847,7 +851,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         seed: a.seed,
         steps: a.steps,
         out: a.out,
-        progress: !a.quiet,
+        progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,
         inference: a.run.compute.inference(),
     };

@@ -7,9 +7,9 @@ use crate::bvh::read_bvh;
 use crate::error::{Error, Result};
 use crate::motion::process::{self, FaceJoints};
 use crate::motion::{compute_stats, FEATURE_LEN};
+use crate::progress::{Progress, Task};
 use crate::skeleton::Animation;
 use crate::skeleton::{self, ChainPolicy, MAX_JOINTS};
-use indicatif::{ProgressBar, ProgressStyle};
 use ndarray::Array3;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -36,8 +36,8 @@ pub struct PreprocessOptions {
     pub max_joints: usize,
     /// Skeleton name (only when the inputs form a single skeleton; default: folder or rig-prefix name).
     pub name: Option<String>,
-    /// Show a progress bar.
-    pub progress: bool,
+    /// Where the count of processed files is reported.
+    pub progress: Progress,
     /// Joint-name encoder whose embeddings are computed once per skeleton and cached with it
     /// (`skeletons/<name>/name_embeddings.npy`); `train` uses them when its encoder is the same.
     pub text_encoder: Option<crate::text::TextEncoder>,
@@ -261,62 +261,18 @@ pub fn process_files(name: &str, files: &[PathBuf], opts: &PreprocessOptions) ->
     if files.is_empty() {
         return Err(Error::invalid(format!("skeleton '{name}': no BVH file given")));
     }
-    let bar = ProgressBar::hidden();
-    process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, true, &bar)
+    let bar = Progress::none().begin("preprocess", 0);
+    process_skeleton(&SkeletonInput { name: name.to_string(), files: files.to_vec(), by_folder: false }, opts, true, bar.as_ref())
 }
 
 /// `single`: this is the only skeleton of the run (an explicit rest pose outside its files then joins it).
-fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: bool, bar: &ProgressBar) -> Result<Processed> {
+fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: bool, bar: &dyn Task) -> Result<Processed> {
     let recipe = opts.recipe.as_ref().map(|r| r.for_skeleton(&input.name)).unwrap_or_default();
-    let mut files: Vec<PathBuf> =
-        input.files.iter().filter(|f| !recipe.exclude.iter().any(|x| f.file_name().map(|n| n.to_string_lossy() == x.as_str()).unwrap_or(false))).cloned().collect();
-    // An explicit rest-pose file outside the input folders joins this skeleton if it is the only one.
-    if let Some(rp) = &opts.rest_pose {
-        if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && single {
-            files.push(rp.clone());
-        }
-    }
-    if files.is_empty() {
-        let what = if input.files.is_empty() { "no BVH files".to_string() } else { format!("the recipe's exclude list leaves none of its {} files", input.files.len()) };
-        let msg = format!("skeleton '{}': {what}; nothing to process (remove it from the inputs or give it a `skip` reason in the recipe)", input.name);
-        return Err(match &opts.recipe_path {
-            Some(r) if !input.files.is_empty() => Error::file(r, msg),
-            _ => Error::invalid(msg),
-        });
-    }
+    let files = skeleton_files(input, opts, single, &recipe)?;
     let mut warnings = Vec::new();
-    let loaded: Vec<Loaded> = files
-        .par_iter()
-        .map(|f| {
-            let bvh = read_bvh(f)?;
-            let pose = bvh.to_animation();
-            let anim = pose.clone().without_redundant_root();
-            bar.inc(1);
-            Ok(Loaded { path: f.clone(), anim, fps: bvh.fps(), warnings: bvh.warnings })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    for l in &loaded {
-        warnings.extend(l.warnings.iter().cloned());
-    }
-    let first = &loaded[0];
-    let nj = first.anim.num_joints();
-    if nj > opts.max_joints {
-        return Err(Error::file(&first.path, format!("{nj} joints: more than the model maximum of {}", opts.max_joints)));
-    }
-    if nj < 2 {
-        return Err(Error::file(&first.path, "a skeleton needs at least two joints"));
-    }
-    first.anim.check_order().map_err(|e| e.in_file(&first.path))?;
-    for l in &loaded[1..] {
-        if l.anim.names != first.anim.names || l.anim.parents != first.anim.parents {
-            return Err(Error::file(
-                &l.path,
-                format!("hierarchy differs from {} (same skeleton '{}'): every clip of a skeleton must share joints and parents", first.path.display(), input.name),
-            ));
-        }
-    }
-    let names = first.anim.names.clone();
-    let parents = first.anim.parents.clone();
+    let loaded = load_clips(&files, input, opts, bar, &mut warnings)?;
+    let (first, nj) = (&loaded[0], loaded[0].anim.num_joints());
+    let (names, parents) = (first.anim.names.clone(), first.anim.parents.clone());
     // rest pose
     let (ri, rule, rest_in_training) = choose_rest(&files, opts.rest_pose.as_deref(), &recipe).expect("non-empty");
     if rule == "first-file" || rule == "idle-clip" {
@@ -324,110 +280,22 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     }
     let source_fps = first.fps;
     let fps = opts.fps.unwrap_or(source_fps);
-    let resample = |a: &Animation, src: f64| if (src - fps).abs() > 1e-3 * fps { a.resample(src, fps) } else { a.clone() };
-    let rest_raw = resample(&loaded[ri].anim, loaded[ri].fps);
-    let p0 = rest_raw.slice(0, 1).global_positions();
-    // face joints: given (flag, recipe), else found by name, mirrored names or the rest pose's symmetry
+    let rest_raw = resampled(&loaded[ri].anim, loaded[ri].fps, fps);
+    let rig =
+        RigContext { name: &input.name, names: &names, parents: &parents, rest_file: &files[ri], p0: rest_raw.slice(0, 1).global_positions(), bind: &rest_raw.positions[..nj] };
     let given_face = opts.face_joints.as_ref().or(recipe.face_joints.as_ref());
-    let face: FaceJoints = if let Some(fj) = given_face {
-        let mut out = [0; 4];
-        for (k, n) in fj.iter().enumerate() {
-            out[k] = joint_index(&names, n, "face", &files[ri])?;
-        }
-        out
-    } else {
-        let found = skeleton::find_face_joints(&names, &parents, &p0, &rest_raw.positions[..nj]).map_err(|why| {
-            Error::file(
-                &files[ri],
-                format!(
-                    "skeleton '{}': cannot detect the face joints (right hip, left hip, right shoulder, left shoulder): {why}; \
-                     pass --face-joints RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER or add a recipe entry",
-                    input.name
-                ),
-            )
-        })?;
-        if found.rule != skeleton::FaceRule::Names {
-            warnings.push(format!("{}: face joints {:?} found by {}", input.name, found.joints.map(|j| &names[j]), found.rule.as_str()));
-        }
-        if let Some(note) = &found.note {
-            warnings.push(format!("{}: {note}", input.name));
-        }
-        found.joints
-    };
-    // foot joints: given (recipe), else by name; with automatic face joints also the limb ends on the ground.
-    // Rigs with given face joints keep the reference's name rule alone (the reference-parity datasets).
-    let foot: Vec<usize> = match &recipe.foot_joints {
-        Some(list) => {
-            let mut roots = Vec::new();
-            for n in list {
-                roots.push(joint_index(&names, n, "foot", &files[ri])?);
-            }
-            let mut all: Vec<usize> = roots.iter().flat_map(|&r| skeleton::subtree(&parents, r)).collect();
-            all.sort_unstable();
-            all.dedup();
-            all
-        }
-        None if given_face.is_some() => skeleton::foot_joints(&names, &parents),
-        None => {
-            let (found, rule) = skeleton::find_foot_joints(&names, &parents, &p0, &rest_raw.positions[..nj]);
-            if rule == skeleton::FootRule::Ground {
-                warnings.push(format!(
-                    "{}: no foot joints by name; using the limb ends on the ground (rest or bind pose): {:?}",
-                    input.name,
-                    found.iter().map(|&j| &names[j]).collect::<Vec<_>>()
-                ));
-            }
-            found
-        }
-    };
-    if foot.is_empty() {
-        warnings.push(format!("{}: no foot joints (names with toe/foot/phalanx/hoof/ashi, or limb ends on the ground): foot contact is always 0", input.name));
-    }
-    let across = crate::math::add(crate::math::sub(p0[face[0]], p0[face[1]]), crate::math::sub(p0[face[2]], p0[face[3]]));
-    let fwd = crate::math::cross([0.0, 1.0, 0.0], across);
-    if crate::math::norm(fwd) < 1e-9 {
-        return Err(Error::file(
-            &files[ri],
-            format!("skeleton '{}': face joints {:?} give no horizontal right-left direction in the rest pose", input.name, face.map(|j| &names[j])),
-        ));
-    }
+    let face = rig.face_joints(given_face, &mut warnings)?;
+    let foot = rig.foot_joints(&recipe, given_face.is_some(), &mut warnings)?;
+    rig.check_facing(&face)?;
     let rest = process::rest_pose(&rest_raw, &face);
     let tpos = process::rest_features(&rest, &face, &foot);
     // clips
-    let mut jobs = Vec::new();
-    for (i, l) in loaded.iter().enumerate() {
-        if i == ri && !rest_in_training {
-            continue;
-        }
-        if (l.fps - source_fps).abs() > 1e-3 * source_fps && opts.fps.is_none() {
-            warnings.push(format!("{}: {:.3} fps while {} has {:.3} fps; pass --fps to resample", l.path.display(), l.fps, first.path.display(), source_fps));
-        }
-        let a = resample(&l.anim, l.fps);
-        if a.num_frames < 2 {
-            warnings.push(format!("{}: fewer than 2 frames, skipped", l.path.display()));
-            continue;
-        }
-        for (b, e) in process::chunks(a.num_frames) {
-            if e - b >= 2 {
-                jobs.push((i, b, e, a.slice(b, e)));
-            }
-        }
-    }
+    let skip = (!rest_in_training).then_some(ri);
+    let jobs = clip_jobs(&loaded, skip, opts.fps, fps, &mut warnings);
     if jobs.is_empty() && !opts.allow_no_motion {
         return Err(Error::file(&files[ri], format!("skeleton '{}': no motion clips besides the rest pose", input.name)));
     }
-    let feats: Vec<Vec<f64>> = jobs.par_iter().map(|(_, _, _, a)| process::clip_features(a, &rest, &face, &foot)).collect();
-    for ((i, _, _, _), f) in jobs.iter().zip(&feats) {
-        if f.iter().any(|v| !v.is_finite()) {
-            return Err(Error::file(&loaded[*i].path, "features contain NaN/inf (degenerate pose: coincident face joints or zero-length bones?)"));
-        }
-        if let Some(v) = f.iter().find(|v| v.abs() > MAX_FEATURE) {
-            return Err(Error::file(
-                &loaded[*i].path,
-                format!("a feature of {v:e} (positions are scaled to a mean bone of {} units): absurd offsets or channel values", process::MEAN_BONE_LENGTH),
-            ));
-        }
-    }
+    let feats = checked_features(&jobs, &loaded, &rest, &face, &foot)?;
     let mut refs: Vec<&[f64]> = feats.iter().map(|v| v.as_slice()).collect();
     if refs.is_empty() {
         refs.push(&tpos);
@@ -454,10 +322,10 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     };
     let mut clips = Vec::new();
     let mut entries = Vec::new();
-    for (k, ((i, b, e, _), f)) in jobs.iter().zip(feats).enumerate() {
+    for (k, (job, f)) in jobs.iter().zip(feats).enumerate() {
         let frames = f.len() / (nj * FEATURE_LEN);
-        let file = format!("motions/{}_{}_{}.npy", input.name, clip_stem(&loaded[*i].path), k + 1);
-        entries.push(ClipEntry { file, source: loaded[*i].path.display().to_string(), source_frames: [*b, *e], frames });
+        let file = format!("motions/{}_{}_{}.npy", input.name, clip_stem(&loaded[job.clip].path), k + 1);
+        entries.push(ClipEntry { file, source: loaded[job.clip].path.display().to_string(), source_frames: [job.start, job.end], frames });
         clips.push(Array3::from_shape_vec((frames, nj, FEATURE_LEN), f.into_iter().map(|v| v as f32).collect()).expect("shape"));
     }
     let entry = SkeletonEntry {
@@ -481,6 +349,209 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
         augmentation: None,
     };
     Ok(Processed { cond, entry, clips, warnings })
+}
+
+/// The skeleton's files after the recipe's exclusions, with an explicit rest pose joined; an error when none is left.
+fn skeleton_files(input: &SkeletonInput, opts: &PreprocessOptions, single: bool, recipe: &SkeletonRecipe) -> Result<Vec<PathBuf>> {
+    let excluded = |f: &PathBuf| recipe.exclude.iter().any(|x| f.file_name().map(|n| n.to_string_lossy() == x.as_str()).unwrap_or(false));
+    let mut files: Vec<PathBuf> = input.files.iter().filter(|f| !excluded(f)).cloned().collect();
+    // An explicit rest-pose file outside the input folders joins this skeleton if it is the only one.
+    if let Some(rp) = &opts.rest_pose {
+        if !files.iter().any(|f| f == rp || f.file_name() == rp.file_name()) && single {
+            files.push(rp.clone());
+        }
+    }
+    if files.is_empty() {
+        let what = if input.files.is_empty() { "no BVH files".to_string() } else { format!("the recipe's exclude list leaves none of its {} files", input.files.len()) };
+        let msg = format!("skeleton '{}': {what}; nothing to process (remove it from the inputs or give it a `skip` reason in the recipe)", input.name);
+        return Err(match &opts.recipe_path {
+            Some(r) if !input.files.is_empty() => Error::file(r, msg),
+            _ => Error::invalid(msg),
+        });
+    }
+    Ok(files)
+}
+
+/// Read every file (in parallel) and check that they share one hierarchy of a size the model takes.
+fn load_clips(files: &[PathBuf], input: &SkeletonInput, opts: &PreprocessOptions, bar: &dyn Task, warnings: &mut Vec<String>) -> Result<Vec<Loaded>> {
+    let loaded: Vec<Loaded> = files
+        .par_iter()
+        .map(|f| {
+            let bvh = read_bvh(f)?;
+            let anim = bvh.to_animation().without_redundant_root();
+            bar.inc(1);
+            Ok(Loaded { path: f.clone(), anim, fps: bvh.fps(), warnings: bvh.warnings })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    for l in &loaded {
+        warnings.extend(l.warnings.iter().cloned());
+    }
+    let first = &loaded[0];
+    let nj = first.anim.num_joints();
+    if nj > opts.max_joints {
+        return Err(Error::file(&first.path, format!("{nj} joints: more than the model maximum of {}", opts.max_joints)));
+    }
+    if nj < 2 {
+        return Err(Error::file(&first.path, "a skeleton needs at least two joints"));
+    }
+    first.anim.check_order().map_err(|e| e.in_file(&first.path))?;
+    for l in &loaded[1..] {
+        if l.anim.names != first.anim.names || l.anim.parents != first.anim.parents {
+            return Err(Error::file(
+                &l.path,
+                format!("hierarchy differs from {} (same skeleton '{}'): every clip of a skeleton must share joints and parents", first.path.display(), input.name),
+            ));
+        }
+    }
+    Ok(loaded)
+}
+
+/// `a` (at `src` fps) at `fps`, or as it is when the rates agree.
+fn resampled(a: &Animation, src: f64, fps: f64) -> Animation {
+    if (src - fps).abs() > 1e-3 * fps {
+        a.resample(src, fps)
+    } else {
+        a.clone()
+    }
+}
+
+/// What the face- and foot-joint rules look at: the skeleton and its rest pose (`p0` global positions,
+/// `bind` the local translations of its first frame).
+struct RigContext<'a> {
+    name: &'a str,
+    names: &'a [String],
+    parents: &'a [i64],
+    rest_file: &'a Path,
+    p0: Vec<crate::math::Vec3>,
+    bind: &'a [crate::math::Vec3],
+}
+
+impl RigContext<'_> {
+    /// Face joints: given (flag, recipe), else found by name, mirrored names or the rest pose's symmetry.
+    fn face_joints(&self, given: Option<&[String; 4]>, warnings: &mut Vec<String>) -> Result<FaceJoints> {
+        if let Some(fj) = given {
+            let mut out = [0; 4];
+            for (k, n) in fj.iter().enumerate() {
+                out[k] = joint_index(self.names, n, "face", self.rest_file)?;
+            }
+            return Ok(out);
+        }
+        let found = skeleton::find_face_joints(self.names, self.parents, &self.p0, self.bind).map_err(|why| {
+            Error::file(
+                self.rest_file,
+                format!(
+                    "skeleton '{}': cannot detect the face joints (right hip, left hip, right shoulder, left shoulder): {why}; \
+                     pass --face-joints RIGHT_HIP LEFT_HIP RIGHT_SHOULDER LEFT_SHOULDER or add a recipe entry",
+                    self.name
+                ),
+            )
+        })?;
+        if found.rule != skeleton::FaceRule::Names {
+            warnings.push(format!("{}: face joints {:?} found by {}", self.name, found.joints.map(|j| &self.names[j]), found.rule.as_str()));
+        }
+        if let Some(note) = &found.note {
+            warnings.push(format!("{}: {note}", self.name));
+        }
+        Ok(found.joints)
+    }
+
+    /// Foot joints: given (recipe), else by name; with automatic face joints also the limb ends on the ground.
+    /// Rigs with given face joints keep the reference's name rule alone (the reference-parity datasets).
+    fn foot_joints(&self, recipe: &SkeletonRecipe, face_given: bool, warnings: &mut Vec<String>) -> Result<Vec<usize>> {
+        let foot = match &recipe.foot_joints {
+            Some(list) => {
+                let mut roots = Vec::new();
+                for n in list {
+                    roots.push(joint_index(self.names, n, "foot", self.rest_file)?);
+                }
+                let mut all: Vec<usize> = roots.iter().flat_map(|&r| skeleton::subtree(self.parents, r)).collect();
+                all.sort_unstable();
+                all.dedup();
+                all
+            }
+            None if face_given => skeleton::foot_joints(self.names, self.parents),
+            None => {
+                let (found, rule) = skeleton::find_foot_joints(self.names, self.parents, &self.p0, self.bind);
+                if rule == skeleton::FootRule::Ground {
+                    warnings.push(format!(
+                        "{}: no foot joints by name; using the limb ends on the ground (rest or bind pose): {:?}",
+                        self.name,
+                        found.iter().map(|&j| &self.names[j]).collect::<Vec<_>>()
+                    ));
+                }
+                found
+            }
+        };
+        if foot.is_empty() {
+            warnings.push(format!("{}: no foot joints (names with toe/foot/phalanx/hoof/ashi, or limb ends on the ground): foot contact is always 0", self.name));
+        }
+        Ok(foot)
+    }
+
+    /// The face joints must give a horizontal right-left direction in the rest pose.
+    fn check_facing(&self, face: &FaceJoints) -> Result<()> {
+        let p0 = &self.p0;
+        let across = crate::math::add(crate::math::sub(p0[face[0]], p0[face[1]]), crate::math::sub(p0[face[2]], p0[face[3]]));
+        let fwd = crate::math::cross([0.0, 1.0, 0.0], across);
+        if crate::math::norm(fwd) < 1e-9 {
+            return Err(Error::file(
+                self.rest_file,
+                format!("skeleton '{}': face joints {:?} give no horizontal right-left direction in the rest pose", self.name, face.map(|j| &self.names[j])),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One piece of a clip to featurise: frames `[start, end)` of clip `clip`, resampled.
+struct ClipJob {
+    clip: usize,
+    start: usize,
+    end: usize,
+    anim: Animation,
+}
+
+/// The pieces of every clip (the rest-pose clip `skip` left out), resampled to `fps`.
+fn clip_jobs(loaded: &[Loaded], skip: Option<usize>, fps_flag: Option<f64>, fps: f64, warnings: &mut Vec<String>) -> Vec<ClipJob> {
+    let (first, source_fps) = (&loaded[0], loaded[0].fps);
+    let mut jobs = Vec::new();
+    for (i, l) in loaded.iter().enumerate() {
+        if Some(i) == skip {
+            continue;
+        }
+        if (l.fps - source_fps).abs() > 1e-3 * source_fps && fps_flag.is_none() {
+            warnings.push(format!("{}: {:.3} fps while {} has {:.3} fps; pass --fps to resample", l.path.display(), l.fps, first.path.display(), source_fps));
+        }
+        let a = resampled(&l.anim, l.fps, fps);
+        if a.num_frames < 2 {
+            warnings.push(format!("{}: fewer than 2 frames, skipped", l.path.display()));
+            continue;
+        }
+        for (b, e) in process::chunks(a.num_frames) {
+            if e - b >= 2 {
+                jobs.push(ClipJob { clip: i, start: b, end: e, anim: a.slice(b, e) });
+            }
+        }
+    }
+    jobs
+}
+
+/// Features of every piece (in parallel); NaN, infinite or absurd values are an error naming the clip.
+fn checked_features(jobs: &[ClipJob], loaded: &[Loaded], rest: &process::RestPose, face: &FaceJoints, foot: &[usize]) -> Result<Vec<Vec<f64>>> {
+    let feats: Vec<Vec<f64>> = jobs.par_iter().map(|j| process::clip_features(&j.anim, rest, face, foot)).collect();
+    for (job, f) in jobs.iter().zip(&feats) {
+        let path = &loaded[job.clip].path;
+        if f.iter().any(|v| !v.is_finite()) {
+            return Err(Error::file(path, "features contain NaN/inf (degenerate pose: coincident face joints or zero-length bones?)"));
+        }
+        if let Some(v) = f.iter().find(|v| v.abs() > MAX_FEATURE) {
+            return Err(Error::file(
+                path,
+                format!("a feature of {v:e} (positions are scaled to a mean bone of {} units): absurd offsets or channel values", process::MEAN_BONE_LENGTH),
+            ));
+        }
+    }
+    Ok(feats)
 }
 
 /// Run the whole preprocessing and write the dataset directory.
@@ -515,11 +586,10 @@ pub fn preprocess(opts: &PreprocessOptions) -> Result<PreprocessSummary> {
         return Err(Error::invalid("no skeleton left to process"));
     }
     let total: usize = groups.iter().map(|g| g.files.len()).sum();
-    let bar = if opts.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{spinner} preprocess [{bar:30}] {pos}/{len} files {elapsed}").unwrap().progress_chars("=> "));
+    let bar = opts.progress.begin("preprocess", total as u64);
     let single = groups.len() == 1;
-    let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, single, &bar)).collect::<Result<Vec<_>>>()?;
-    bar.finish_and_clear();
+    let processed: Vec<Processed> = groups.par_iter().map(|g| process_skeleton(g, opts, single, bar.as_ref())).collect::<Result<Vec<_>>>()?;
+    bar.finish();
     let mut warnings: Vec<String> = skipped;
     warnings.extend(processed.iter().flat_map(|p| p.warnings.clone()));
     let manifest = Manifest {

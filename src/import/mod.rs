@@ -320,28 +320,109 @@ fn uri_path(gltf_file: &Path, uri: &str) -> PathBuf {
 pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
     opts.validate()?;
     let (doc, buffers) = load_document(path)?;
-    let get = |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
-    let skin = doc.skins().next().ok_or_else(|| Error::file(path, "no skin (skeleton) in this glTF file"))?;
     let mut warnings = Vec::new();
+    let skin = choose_skin(&doc, path, &mut warnings)?;
+    let scene = Scene::new(&doc);
+    let sj = choose_joints(&skin, &scene, &buffers, opts.keep_helpers, path)?;
+    let bind = bind_pose(&skin, &scene, &sj.joints, &buffers);
+    let skel = build_skeleton(&scene, &sj, &bind, opts.scale, path, &mut warnings)?;
+    let name = rig_name(path, opts);
+    let sampled = sample_clips(&doc, &scene, &buffers, opts, path, &mut warnings)?;
+    let clips = sampled.into_iter().map(|(clip_name, fps, frames)| (clip_name, clip_bvh(&skel, &frames, fps, opts.scale))).collect();
+    let rig = ImportedRig { names: skel.names, nodes: skel.nodes, bind: skel.bind, scale: opts.scale };
+    Ok(Imported { name, clips, dropped_helpers: sj.dropped, warnings, rig })
+}
+
+/// The glTF node graph and its rest pose (the nodes' default transforms).
+struct Scene<'a> {
+    nodes: Vec<gltf::Node<'a>>,
+    /// Each node's parent node (`usize::MAX` for a root).
+    parent: Vec<usize>,
+    /// The nodes, parents before children.
+    order: Vec<usize>,
+    rest_local: Vec<Mat>,
+    rest_world: Vec<Mat>,
+}
+
+impl<'a> Scene<'a> {
+    /// The nodes of `doc` with their parents, their order and their rest transforms.
+    fn new(doc: &'a gltf::Document) -> Self {
+        let nodes: Vec<gltf::Node> = doc.nodes().collect();
+        let mut parent = vec![usize::MAX; nodes.len()];
+        for n in &nodes {
+            for c in n.children() {
+                parent[c.index()] = n.index();
+            }
+        }
+        let rest_local: Vec<Mat> = nodes
+            .iter()
+            .map(|n| {
+                let (t, r, s) = n.transform().decomposed();
+                trs(t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
+            })
+            .collect();
+        let order = node_order(&parent);
+        let mut scene = Scene { nodes, parent, order, rest_local, rest_world: Vec::new() };
+        scene.rest_world = scene.world_of(&scene.rest_local);
+        scene
+    }
+
+    /// The world matrices of all nodes given their local ones.
+    fn world_of(&self, local: &[Mat]) -> Vec<Mat> {
+        let mut w = vec![[[0.0; 4]; 4]; self.nodes.len()];
+        for &n in &self.order {
+            w[n] = if self.parent[n] == usize::MAX { local[n] } else { mat_mul(&w[self.parent[n]], &local[n]) };
+        }
+        w
+    }
+}
+
+/// The skin's joints and which of them the output skeleton keeps.
+struct SkinJoints {
+    /// The node of each skin joint.
+    joints: Vec<usize>,
+    /// For each node, its index among the skin joints.
+    is_joint: Vec<Option<usize>>,
+    /// Whether each skin joint is kept.
+    keep: Vec<bool>,
+    /// The names of the joints dropped as helpers.
+    dropped: Vec<String>,
+}
+
+/// The skin whose joints make the skeleton: the first one (with a warning when there are several).
+fn choose_skin<'a>(doc: &'a gltf::Document, path: &Path, warnings: &mut Vec<String>) -> Result<gltf::Skin<'a>> {
+    let skin = doc.skins().next().ok_or_else(|| Error::file(path, "no skin (skeleton) in this glTF file"))?;
     if doc.skins().count() > 1 {
         warnings.push(format!("{} skins; using the first ('{}')", doc.skins().count(), skin.name().unwrap_or("")));
     }
-    let nodes: Vec<gltf::Node> = doc.nodes().collect();
-    let nn = nodes.len();
-    let mut node_parent = vec![usize::MAX; nn];
-    for n in &nodes {
-        for c in n.children() {
-            node_parent[c.index()] = n.index();
-        }
-    }
+    Ok(skin)
+}
+
+/// The skin's joints, the helpers among them dropped unless `keep_helpers`.
+fn choose_joints<'a>(skin: &gltf::Skin<'a>, scene: &Scene<'a>, buffers: &'a [Vec<u8>], keep_helpers: bool, path: &Path) -> Result<SkinJoints> {
     let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
     if joints.is_empty() {
         return Err(Error::file(path, "the skin has no joints"));
     }
-    // deforming joints: any vertex weight on them
-    let mut weighted = vec![false; joints.len()];
+    let (weighted, any_mesh) = deforming_joints(skin, scene, buffers, joints.len());
+    let is_joint: Vec<Option<usize>> = {
+        let mut v = vec![None; scene.nodes.len()];
+        for (k, &j) in joints.iter().enumerate() {
+            v[j] = Some(k);
+        }
+        v
+    };
+    let keep = keep_joints(scene, &joints, &is_joint, &weighted, any_mesh, keep_helpers);
+    let dropped: Vec<String> = joints.iter().enumerate().filter(|(k, _)| !keep[*k]).map(|(_, &j)| scene.nodes[j].name().unwrap_or("").to_string()).collect();
+    Ok(SkinJoints { joints, is_joint, keep, dropped })
+}
+
+/// Which skin joints deform (carry vertex weight in a mesh of the skin), and whether the skin has any weighted mesh.
+fn deforming_joints<'a>(skin: &gltf::Skin<'a>, scene: &Scene<'a>, buffers: &'a [Vec<u8>], num_joints: usize) -> (Vec<bool>, bool) {
+    let get = move |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
+    let mut weighted = vec![false; num_joints];
     let mut any_mesh = false;
-    for n in &nodes {
+    for n in &scene.nodes {
         if n.skin().map(|s| s.index()) != Some(skin.index()) {
             continue;
         }
@@ -361,20 +442,18 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
             }
         }
     }
-    let is_joint: Vec<Option<usize>> = {
-        let mut v = vec![None; nn];
-        for (k, &j) in joints.iter().enumerate() {
-            v[j] = Some(k);
-        }
-        v
-    };
+    (weighted, any_mesh)
+}
+
+/// Which skin joints to keep: those at or above a deforming joint, less those named like rig controls.
+fn keep_joints(scene: &Scene, joints: &[usize], is_joint: &[Option<usize>], weighted: &[bool], any_mesh: bool, keep_helpers: bool) -> Vec<bool> {
     // a joint is kept if it or a skin joint below it deforms, and it is not named like a rig control (IK
     // controls get stray weights in some exports)
     let control = |n: &str| {
         let l = n.to_lowercase();
         l.starts_with("ik") || l.contains("_ik") || l.contains(".ik") || ["pole", "target", "ctrl", "control", "handle"].iter().any(|k| l.contains(k))
     };
-    let mut keep = vec![opts.keep_helpers || !any_mesh; joints.len()];
+    let mut keep = vec![keep_helpers || !any_mesh; joints.len()];
     for (k, &j) in joints.iter().enumerate() {
         if weighted[k] {
             let mut n = j;
@@ -382,40 +461,28 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
                 if let Some(kk) = is_joint[n] {
                     keep[kk] = true;
                 }
-                n = node_parent[n];
+                n = scene.parent[n];
             }
         }
     }
-    if !opts.keep_helpers {
+    if !keep_helpers {
         for (k, &j) in joints.iter().enumerate() {
-            if control(nodes[j].name().unwrap_or("")) {
+            if control(scene.nodes[j].name().unwrap_or("")) {
                 keep[k] = false;
             }
         }
     }
-    let dropped_helpers: Vec<String> = joints.iter().enumerate().filter(|(k, _)| !keep[*k]).map(|(_, &j)| nodes[j].name().unwrap_or("").to_string()).collect();
+    keep
+}
 
-    let rest_local: Vec<Mat> = nodes
-        .iter()
-        .map(|n| {
-            let (t, r, s) = n.transform().decomposed();
-            trs(t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
-        })
-        .collect();
-    let order = node_order(&node_parent);
-    let world_of = |local: &[Mat]| -> Vec<Mat> {
-        let mut w = vec![[[0.0; 4]; 4]; nn];
-        for &n in &order {
-            w[n] = if node_parent[n] == usize::MAX { local[n] } else { mat_mul(&w[node_parent[n]], &local[n]) };
-        }
-        w
-    };
-    let rest_world = world_of(&rest_local);
+/// The bind-pose world matrix of each skin joint.
+fn bind_pose<'a>(skin: &gltf::Skin<'a>, scene: &Scene<'a>, joints: &[usize], buffers: &'a [Vec<u8>]) -> Vec<Mat> {
+    let get = move |b: gltf::Buffer| buffers.get(b.index()).map(|v| v.as_slice());
     // bind pose: the skin's inverse bind matrices (in the space of the skinned mesh node), else the nodes'
     // default transforms (they are not always the rest pose: the Quaternius alpaca's are not)
-    let mut bind: Vec<Mat> = joints.iter().map(|&j| rest_world[j]).collect();
+    let mut bind: Vec<Mat> = joints.iter().map(|&j| scene.rest_world[j]).collect();
     if let Some(ibms) = skin.reader(get).read_inverse_bind_matrices() {
-        let mesh_world = nodes.iter().find(|n| n.skin().map(|s| s.index()) == Some(skin.index())).map(|n| rest_world[n.index()]);
+        let mesh_world = scene.nodes.iter().find(|n| n.skin().map(|s| s.index()) == Some(skin.index())).map(|n| scene.rest_world[n.index()]);
         let mesh_world = mesh_world.unwrap_or([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
         for (k, m) in ibms.enumerate().take(joints.len()) {
             let ibm: Mat = [0, 1, 2, 3].map(|r| [0, 1, 2, 3].map(|c| m[c][r] as f64));
@@ -424,74 +491,139 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
             }
         }
     }
+    bind
+}
 
-    // the output skeleton: kept joints, parent = nearest kept ancestor, orphans re-attached by proximity
-    let kept: Vec<usize> = (0..joints.len()).filter(|&k| keep[k]).collect();
-    let mut parent_k: Vec<Option<usize>> = kept
-        .iter()
-        .map(|&k| {
-            let mut n = node_parent[joints[k]];
-            while n != usize::MAX {
-                if let Some(kk) = is_joint[n] {
-                    if keep[kk] {
-                        return Some(kk);
+/// The kept skin joints (skin joint indices) and the parent of each (a skin joint index; `None` for a root).
+struct KeptTree {
+    kept: Vec<usize>,
+    parent: Vec<Option<usize>>,
+}
+
+impl KeptTree {
+    /// The kept joints, each under its nearest kept ancestor.
+    fn new(scene: &Scene, sj: &SkinJoints) -> Self {
+        let kept: Vec<usize> = (0..sj.joints.len()).filter(|&k| sj.keep[k]).collect();
+        let parent: Vec<Option<usize>> = kept
+            .iter()
+            .map(|&k| {
+                let mut n = scene.parent[sj.joints[k]];
+                while n != usize::MAX {
+                    if let Some(kk) = sj.is_joint[n] {
+                        if sj.keep[kk] {
+                            return Some(kk);
+                        }
                     }
+                    n = scene.parent[n];
                 }
-                n = node_parent[n];
-            }
-            None
-        })
-        .collect();
-    let roots: Vec<usize> = (0..kept.len()).filter(|&i| parent_k[i].is_none()).collect();
-    let size_of = |i: usize| -> usize {
-        let mut c = 0;
-        for k in 0..kept.len() {
-            let mut p = Some(kept[k]);
-            while let Some(q) = p {
-                if q == kept[i] {
-                    c += 1;
-                    break;
-                }
-                p = parent_k[kept.iter().position(|&x| x == q).expect("kept")];
-            }
-        }
-        c
-    };
-    let main = *roots.iter().max_by_key(|&&i| size_of(i)).ok_or_else(|| Error::file(path, "the skeleton has no root"))?;
-    // orphans (deforming joints under a dropped control) hang on the nearest leaf of the main tree
-    let in_main = |i: usize, parent_k: &[Option<usize>]| {
-        let mut p = Some(kept[i]);
+                None
+            })
+            .collect();
+        KeptTree { kept, parent }
+    }
+
+    /// The position in `kept` of skin joint `k`.
+    fn index(&self, k: usize) -> usize {
+        self.kept.iter().position(|&x| x == k).expect("kept")
+    }
+
+    /// Whether kept joint `i` is kept joint `root` or below it.
+    fn is_under(&self, i: usize, root: usize) -> bool {
+        let mut p = Some(self.kept[i]);
         while let Some(q) = p {
-            if q == kept[main] {
+            if q == self.kept[root] {
                 return true;
             }
-            p = parent_k[kept.iter().position(|&x| x == q).expect("kept")];
+            p = self.parent[self.index(q)];
         }
         false
+    }
+
+    /// The number of kept joints at or below kept joint `i`.
+    fn subtree_size(&self, i: usize) -> usize {
+        (0..self.kept.len()).filter(|&k| self.is_under(k, i)).count()
+    }
+}
+
+/// The output skeleton, in BVH joint order.
+struct Skeleton {
+    names: Vec<String>,
+    /// The parent of each joint (-1 for the root).
+    parents: Vec<i64>,
+    /// The bind-pose world matrix of each joint.
+    bind: Vec<Mat>,
+    /// The glTF node of each joint.
+    nodes: Vec<usize>,
+    /// The rest offsets, scaled.
+    offsets: Vec<Vec3>,
+    /// The bind-pose world rotation of each joint.
+    bind_rot: Vec<Quat>,
+    /// The End Site offset of each joint (used for the end joints).
+    end_site: Vec<Vec3>,
+}
+
+/// The output skeleton: kept joints, parent = nearest kept ancestor, orphans re-attached by proximity.
+fn build_skeleton(scene: &Scene, sj: &SkinJoints, bind: &[Mat], scale: f64, path: &Path, warnings: &mut Vec<String>) -> Result<Skeleton> {
+    let mut tree = KeptTree::new(scene, sj);
+    let (roots, main) = main_root(&tree, path)?;
+    attach_orphans(&mut tree, &roots, main, bind, |k| scene.nodes[sj.joints[k]].name().unwrap_or(""), warnings);
+    let out_order = depth_first_order(&tree, main);
+    let pos_in_out: Vec<usize> = {
+        let mut v = vec![usize::MAX; tree.kept.len()];
+        for (o, &i) in out_order.iter().enumerate() {
+            v[i] = o;
+        }
+        v
     };
-    let main_tree: Vec<usize> = (0..kept.len()).filter(|&i| in_main(i, &parent_k)).collect();
-    let leaves: Vec<usize> = main_tree.iter().copied().filter(|&i| !parent_k.iter().any(|p| *p == Some(kept[i]))).collect();
-    for &r in &roots {
+    let (kept, joints) = (&tree.kept, &sj.joints);
+    let names: Vec<String> = out_order.iter().map(|&i| scene.nodes[joints[kept[i]]].name().map(String::from).unwrap_or_else(|| format!("joint{}", joints[kept[i]]))).collect();
+    let parents: Vec<i64> = out_order.iter().map(|&i| tree.parent[i].map(|p| pos_in_out[tree.index(p)] as i64).unwrap_or(-1)).collect();
+    let bind_out: Vec<Mat> = out_order.iter().map(|&i| bind[kept[i]]).collect();
+    let node_out: Vec<usize> = out_order.iter().map(|&i| joints[kept[i]]).collect();
+    let offsets = rest_offsets(&bind_out, &parents, scale);
+    let bind_rot: Vec<Quat> = bind_out.iter().map(rotation).collect();
+    // glTF has no bone lengths: an end joint's End Site points along its bone axis (local +Y, Blender's
+    // convention) at half its own offset length, as the converted corpus does
+    let end_site: Vec<Vec3> = (0..out_order.len())
+        .map(|j| {
+            let len = crate::math::norm(offsets[j]) * 0.5;
+            bind_rot[j].rotate([0.0, len, 0.0])
+        })
+        .collect();
+    Ok(Skeleton { names, parents, bind: bind_out, nodes: node_out, offsets, bind_rot, end_site })
+}
+
+/// The roots of the kept joints, and the main one: the root with the most joints at or below it.
+fn main_root(tree: &KeptTree, path: &Path) -> Result<(Vec<usize>, usize)> {
+    let roots: Vec<usize> = (0..tree.kept.len()).filter(|&i| tree.parent[i].is_none()).collect();
+    let main = *roots.iter().max_by_key(|&&i| tree.subtree_size(i)).ok_or_else(|| Error::file(path, "the skeleton has no root"))?;
+    Ok((roots, main))
+}
+
+/// Hangs every root but the main one on the nearest (bind pose) leaf of the main tree, with a warning naming both.
+fn attach_orphans<'n>(tree: &mut KeptTree, roots: &[usize], main: usize, bind: &[Mat], joint_name: impl Fn(usize) -> &'n str, warnings: &mut Vec<String>) {
+    // orphans (deforming joints under a dropped control) hang on the nearest leaf of the main tree
+    let main_tree: Vec<usize> = (0..tree.kept.len()).filter(|&i| tree.is_under(i, main)).collect();
+    let leaves: Vec<usize> = main_tree.iter().copied().filter(|&i| !tree.parent.iter().any(|p| *p == Some(tree.kept[i]))).collect();
+    for &r in roots {
         if r == main {
             continue;
         }
-        let pr = position(&bind[kept[r]]);
+        let pr = position(&bind[tree.kept[r]]);
         let pool = if leaves.is_empty() { &main_tree } else { &leaves };
-        let d = |i: usize| crate::math::norm(crate::math::sub(position(&bind[kept[i]]), pr));
+        let d = |i: usize| crate::math::norm(crate::math::sub(position(&bind[tree.kept[i]]), pr));
         let best = *pool.iter().min_by(|&&a, &&b| d(a).partial_cmp(&d(b)).unwrap_or(std::cmp::Ordering::Equal)).expect("the main root is there");
-        parent_k[r] = Some(kept[best]);
-        warnings.push(format!(
-            "joint '{}' hangs under a dropped helper; attached to the nearest end joint '{}'",
-            nodes[joints[kept[r]]].name().unwrap_or(""),
-            nodes[joints[kept[best]]].name().unwrap_or("")
-        ));
+        tree.parent[r] = Some(tree.kept[best]);
+        warnings.push(format!("joint '{}' hangs under a dropped helper; attached to the nearest end joint '{}'", joint_name(tree.kept[r]), joint_name(tree.kept[best])));
     }
-    // depth-first order from the main root, children in skin order
-    let kidx = |k: usize| kept.iter().position(|&x| x == k).expect("kept");
-    let mut children: Vec<Vec<usize>> = vec![vec![]; kept.len()];
-    for i in 0..kept.len() {
-        if let Some(p) = parent_k[i] {
-            children[kidx(p)].push(i);
+}
+
+/// The kept joints (indices into `tree.kept`) in depth-first order from the main root, children in skin order.
+fn depth_first_order(tree: &KeptTree, main: usize) -> Vec<usize> {
+    let mut children: Vec<Vec<usize>> = vec![vec![]; tree.kept.len()];
+    for i in 0..tree.kept.len() {
+        if let Some(p) = tree.parent[i] {
+            children[tree.index(p)].push(i);
         }
     }
     let mut out_order = Vec::new();
@@ -502,126 +634,120 @@ pub fn import_gltf(path: &Path, opts: &ImportOptions) -> Result<Imported> {
             stack.push(c);
         }
     }
-    let nj = out_order.len();
-    let pos_in_out: Vec<usize> = {
-        let mut v = vec![usize::MAX; kept.len()];
-        for (o, &i) in out_order.iter().enumerate() {
-            v[i] = o;
-        }
-        v
-    };
-    let names: Vec<String> = out_order.iter().map(|&i| nodes[joints[kept[i]]].name().map(String::from).unwrap_or_else(|| format!("joint{}", joints[kept[i]]))).collect();
-    let parents: Vec<i64> = out_order.iter().map(|&i| parent_k[i].map(|p| pos_in_out[kidx(p)] as i64).unwrap_or(-1)).collect();
-    let bind_out: Vec<Mat> = out_order.iter().map(|&i| bind[kept[i]]).collect();
-    let node_out: Vec<usize> = out_order.iter().map(|&i| joints[kept[i]]).collect();
-    let s = opts.scale;
-    let offsets: Vec<Vec3> = (0..nj)
+    out_order
+}
+
+/// The rest offsets of the joints: bind-pose position relative to the parent's (the root's absolute), times `s`.
+fn rest_offsets(bind_out: &[Mat], parents: &[i64], s: f64) -> Vec<Vec3> {
+    (0..bind_out.len())
         .map(|j| {
             let p = position(&bind_out[j]);
             let q = if parents[j] < 0 { [0.0; 3] } else { position(&bind_out[parents[j] as usize]) };
             [(p[0] - q[0]) * s, (p[1] - q[1]) * s, (p[2] - q[2]) * s]
         })
-        .collect();
-    let bind_rot: Vec<Quat> = bind_out.iter().map(rotation).collect();
-    // glTF has no bone lengths: an end joint's End Site points along its bone axis (local +Y, Blender's
-    // convention) at half its own offset length, as the converted corpus does
-    let end_site: Vec<Vec3> = (0..nj)
-        .map(|j| {
-            let len = crate::math::norm(offsets[j]) * 0.5;
-            bind_rot[j].rotate([0.0, len, 0.0])
+        .collect()
+}
+
+/// The rig name: `--name`, else the file stem.
+fn rig_name(path: &Path, opts: &ImportOptions) -> String {
+    opts.name.clone().unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("rig".into()))
+}
+
+/// A clip sampled for every node: its name, its frame rate and the world matrices of each frame.
+type SampledClip = (String, f64, Vec<Vec<Mat>>);
+
+/// Every animation sampled (the bind pose as a one-frame clip, with a warning, when there is none).
+fn sample_clips<'a>(doc: &'a gltf::Document, scene: &Scene<'a>, buffers: &'a [Vec<u8>], opts: &ImportOptions, path: &Path, warnings: &mut Vec<String>) -> Result<Vec<SampledClip>> {
+    let anims: Vec<gltf::Animation> = doc.animations().collect();
+    if anims.is_empty() {
+        warnings.push("no animations: writing the bind pose as a one-frame clip".into());
+        return Ok(vec![("bind_pose".into(), opts.fps.unwrap_or(30.0), vec![scene.rest_world.clone()])]);
+    }
+    anims.iter().enumerate().map(|(ai, a)| sample_clip(ai, a, scene, buffers, opts, path)).collect::<Result<Vec<_>>>()
+}
+
+/// Animation `ai` sampled at `--fps` (else its keyframe rate) from time 0 to its last key.
+fn sample_clip<'a>(ai: usize, a: &gltf::Animation<'a>, scene: &Scene<'a>, buffers: &'a [Vec<u8>], opts: &ImportOptions, path: &Path) -> Result<SampledClip> {
+    let get = move |b: gltf::Buffer<'a>| buffers.get(b.index()).map(|v| v.as_slice());
+    let clip_name = a.name().map(String::from).unwrap_or_else(|| format!("clip{ai}"));
+    let tracks = read_tracks(a, &get);
+    let dur = tracks.iter().filter_map(|t| t.times.last().copied()).fold(0f32, f32::max) as f64;
+    let fps = opts.fps.unwrap_or_else(|| keyframe_rate(&tracks));
+    let frames = dur * fps;
+    if !(frames.is_finite() && frames <= MAX_CLIP_FRAMES as f64) {
+        return Err(Error::file(path, format!("clip '{}' lasts {dur} s at {fps} fps: more than {MAX_CLIP_FRAMES} frames", crate::error::excerpt(&clip_name, 60))));
+    }
+    let nf = frames.round() as usize + 1;
+    let frames = (0..nf).map(|f| sample_frame(scene, &tracks, (f as f64 / fps) as f32)).collect();
+    Ok((clip_name, fps, frames))
+}
+
+/// The world matrices of all nodes at time `t`: animated nodes from their tracks, the others at rest.
+fn sample_frame(scene: &Scene, tracks: &[Track], t: f32) -> Vec<Mat> {
+    let nn = scene.nodes.len();
+    let mut local = scene.rest_local.clone();
+    let mut tr: Vec<([f64; 3], Quat, [f64; 3])> = scene
+        .nodes
+        .iter()
+        .map(|n| {
+            let (t, r, s) = n.transform().decomposed();
+            (t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
         })
         .collect();
-
-    // the clips
-    let name = opts.name.clone().unwrap_or_else(|| path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("rig".into()));
-    let mut clips = Vec::new();
-    let anims: Vec<gltf::Animation> = doc.animations().collect();
-    let sampled: Vec<(String, f64, Vec<Vec<Mat>>)> = if anims.is_empty() {
-        warnings.push("no animations: writing the bind pose as a one-frame clip".into());
-        vec![("bind_pose".into(), opts.fps.unwrap_or(30.0), vec![rest_world.clone()])]
-    } else {
-        anims
-            .iter()
-            .enumerate()
-            .map(|(ai, a)| -> Result<(String, f64, Vec<Vec<Mat>>)> {
-                let clip_name = a.name().map(String::from).unwrap_or_else(|| format!("clip{ai}"));
-                let tracks = read_tracks(a, &get);
-                let dur = tracks.iter().filter_map(|t| t.times.last().copied()).fold(0f32, f32::max) as f64;
-                let fps = opts.fps.unwrap_or_else(|| keyframe_rate(&tracks));
-                let frames = dur * fps;
-                if !(frames.is_finite() && frames <= MAX_CLIP_FRAMES as f64) {
-                    return Err(Error::file(path, format!("clip '{}' lasts {dur} s at {fps} fps: more than {MAX_CLIP_FRAMES} frames", crate::error::excerpt(&clip_name, 60))));
-                }
-                let nf = frames.round() as usize + 1;
-                let frames = (0..nf)
-                    .map(|f| {
-                        let t = (f as f64 / fps) as f32;
-                        let mut local = rest_local.clone();
-                        let mut tr: Vec<([f64; 3], Quat, [f64; 3])> = nodes
-                            .iter()
-                            .map(|n| {
-                                let (t, r, s) = n.transform().decomposed();
-                                (t.map(|v| v as f64), gltf_quat(r), s.map(|v| v as f64))
-                            })
-                            .collect();
-                        let mut touched = vec![false; nn];
-                        for tk in &tracks {
-                            let v = tk.sample(t);
-                            touched[tk.node] = true;
-                            match tk.kind {
-                                0 => tr[tk.node].0 = [v[0] as f64, v[1] as f64, v[2] as f64],
-                                1 => tr[tk.node].1 = gltf_quat(v),
-                                _ => tr[tk.node].2 = [v[0] as f64, v[1] as f64, v[2] as f64],
-                            }
-                        }
-                        for n in 0..nn {
-                            if touched[n] {
-                                local[n] = trs(tr[n].0, tr[n].1, tr[n].2);
-                            }
-                        }
-                        world_of(&local)
-                    })
-                    .collect();
-                Ok((clip_name, fps, frames))
-            })
-            .collect::<Result<Vec<_>>>()?
-    };
-    for (clip_name, fps, frames) in sampled {
-        let nf = frames.len();
-        let mut rotations = Vec::with_capacity(nf * nj);
-        let mut translations = Vec::with_capacity(nf * nj);
-        for w in &frames {
-            // world-space delta from the bind pose, then local per parent
-            let delta: Vec<Quat> = (0..nj).map(|j| (rotation(&w[node_out[j]]) * bind_rot[j].inverse()).normalized()).collect();
-            for j in 0..nj {
-                let p = position(&w[node_out[j]]);
-                if parents[j] < 0 {
-                    rotations.push(delta[j]);
-                    translations.push([p[0] * s, p[1] * s, p[2] * s]);
-                } else {
-                    let pj = parents[j] as usize;
-                    let q = position(&w[node_out[pj]]);
-                    let inv = delta[pj].inverse();
-                    rotations.push((inv * delta[j]).normalized());
-                    let d = inv.rotate([(p[0] - q[0]) * s, (p[1] - q[1]) * s, (p[2] - q[2]) * s]);
-                    translations.push(d);
-                }
-            }
+    let mut touched = vec![false; nn];
+    for tk in tracks {
+        let v = tk.sample(t);
+        touched[tk.node] = true;
+        match tk.kind {
+            0 => tr[tk.node].0 = [v[0] as f64, v[1] as f64, v[2] as f64],
+            1 => tr[tk.node].1 = gltf_quat(v),
+            _ => tr[tk.node].2 = [v[0] as f64, v[1] as f64, v[2] as f64],
         }
-        let pose = crate::skeleton::Animation { names: names.clone(), parents: parents.clone(), offsets: offsets.clone(), rotations, positions: translations, num_frames: nf };
-        use crate::math::Axis;
-        let mut bvh = Bvh::from_animation(&pose, 1.0 / fps, [Axis::Z, Axis::Y, Axis::X], true);
-        for e in 0..bvh.joints.len() {
-            if let (true, Some(p)) = (bvh.joints[e].end_site, bvh.joints[e].parent) {
-                if let Some(j) = names.iter().position(|n| *n == bvh.joints[p].name) {
-                    bvh.joints[e].offset = end_site[j];
-                }
-            }
-        }
-        clips.push((clip_name, bvh));
     }
-    let rig = ImportedRig { names: names.clone(), nodes: node_out.clone(), bind: bind_out.clone(), scale: s };
-    Ok(Imported { name, clips, dropped_helpers, warnings, rig })
+    for n in 0..nn {
+        if touched[n] {
+            local[n] = trs(tr[n].0, tr[n].1, tr[n].2);
+        }
+    }
+    scene.world_of(&local)
+}
+
+/// A sampled clip as BVH on the output skeleton: rotations as world-space deltas from the bind pose, per parent.
+fn clip_bvh(skel: &Skeleton, frames: &[Vec<Mat>], fps: f64, s: f64) -> Bvh {
+    let (names, parents, node_out, bind_rot) = (&skel.names, &skel.parents, &skel.nodes, &skel.bind_rot);
+    let nj = names.len();
+    let nf = frames.len();
+    let mut rotations = Vec::with_capacity(nf * nj);
+    let mut translations = Vec::with_capacity(nf * nj);
+    for w in frames {
+        // world-space delta from the bind pose, then local per parent
+        let delta: Vec<Quat> = (0..nj).map(|j| (rotation(&w[node_out[j]]) * bind_rot[j].inverse()).normalized()).collect();
+        for j in 0..nj {
+            let p = position(&w[node_out[j]]);
+            if parents[j] < 0 {
+                rotations.push(delta[j]);
+                translations.push([p[0] * s, p[1] * s, p[2] * s]);
+            } else {
+                let pj = parents[j] as usize;
+                let q = position(&w[node_out[pj]]);
+                let inv = delta[pj].inverse();
+                rotations.push((inv * delta[j]).normalized());
+                let d = inv.rotate([(p[0] - q[0]) * s, (p[1] - q[1]) * s, (p[2] - q[2]) * s]);
+                translations.push(d);
+            }
+        }
+    }
+    let pose = crate::skeleton::Animation { names: names.clone(), parents: parents.clone(), offsets: skel.offsets.clone(), rotations, positions: translations, num_frames: nf };
+    use crate::math::Axis;
+    let mut bvh = Bvh::from_animation(&pose, 1.0 / fps, [Axis::Z, Axis::Y, Axis::X], true);
+    for e in 0..bvh.joints.len() {
+        if let (true, Some(p)) = (bvh.joints[e].end_site, bvh.joints[e].parent) {
+            if let Some(j) = names.iter().position(|n| *n == bvh.joints[p].name) {
+                bvh.joints[e].offset = skel.end_site[j];
+            }
+        }
+    }
+    bvh
 }
 
 fn read_tracks<'a>(a: &gltf::Animation<'a>, get: &(impl Fn(gltf::Buffer<'a>) -> Option<&'a [u8]> + Clone)) -> Vec<Track> {

@@ -60,9 +60,18 @@ pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &
     Ok(mask)
 }
 
-/// Generate `num` edits of `clip`; de-normalised `(F, J, 13)` each, kept entries copied from the input.
-#[allow(clippy::too_many_arguments)]
-pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed: u64, steps: Option<usize>, progress: bool, device: &Device) -> Result<Vec<Array3<f32>>> {
+/// How many edits to draw and how: `num` clips from `seed`, over the full schedule or `steps` respaced
+/// steps, the denoising steps reported to `progress`.
+#[derive(Clone, Debug)]
+pub struct Draws {
+    pub num: usize,
+    pub seed: u64,
+    pub steps: Option<usize>,
+    pub progress: crate::progress::Progress,
+}
+
+/// Generate `draws.num` edits of `clip`; de-normalised `(F, J, 13)` each, kept entries copied from the input.
+pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, device: &Device) -> Result<Vec<Array3<f32>>> {
     let c = &clip.target.cond;
     let (nf, nj, _) = clip.motion.dim();
     if nf < 2 {
@@ -70,7 +79,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, num: usize, seed:
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
-    let g = crate::sample::Generation { frames: nf, num, seed, steps, progress };
+    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, progress: draws.progress.clone() };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     for out in outs.iter_mut() {
         for f in 0..nf {
@@ -96,7 +105,7 @@ pub struct InpaintRequest {
     pub seed: u64,
     pub steps: Option<usize>,
     pub out: std::path::PathBuf,
-    pub progress: bool,
+    pub progress: crate::progress::Progress,
     pub device: Device,
     /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
     pub inference: crate::model::Inference,
@@ -110,7 +119,8 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     }
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
-    let outs = inpaint(&ck, &clip, &req.mode, req.num, req.seed, req.steps, req.progress, &req.device)?;
+    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, progress: req.progress.clone() };
+    let outs = inpaint(&ck, &clip, &req.mode, &draws, &req.device)?;
     // written into a staging folder, moved into --out once complete
     let staging = crate::io::Staging::new(&req.out)?;
     let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());

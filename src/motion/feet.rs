@@ -25,6 +25,11 @@
 //! - **Features.** The rotation slots of the moved joints change, and the moved joints' position and
 //!   velocity channels become those of the cleaned pose, blended with the clip's own with the same `w`:
 //!   frames away from the contacts keep their features bit for bit.
+//! - **Labels.** A foot joint's contact channel stays 1 only where the cleaned pose passes the rule that
+//!   labelled the training data (`process::features`: squared speed ≤ `FOOT_CONTACT_VEL_THRESH`, height ≤
+//!   `FOOT_CONTACT_HEIGHT_THRESH`); the model's "contact" where the foot still travels (between two
+//!   plants, a run too short or too loose to pin) is cleared, so the label describes the clip it ships
+//!   with and `eval`'s skating measures generated and real feet by the same rule. Labels are never set.
 
 use super::{ik, recover, FEATURE_LEN};
 use crate::error::{Error, Result};
@@ -86,6 +91,8 @@ pub struct FootReport {
     /// Contact frames of the feet, and how many of them are in a plant.
     pub contact_frames: usize,
     pub planted_frames: usize,
+    /// (frame, foot joint) contact labels cleared because the cleaned foot moves or is lifted there.
+    pub labels_cleared: usize,
 }
 
 /// Runs of contact frames `(start, end)` of the joints `joints` taken together (any of them with channel 12
@@ -356,6 +363,11 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
                 }
                 report.changed[i] = true;
             }
+            if is_foot[k] && feats[[f, k, 12]] > 0.5 && !rule_contact(&new_pos, nj, f, k) {
+                out[[f, k, 12]] = 0.0;
+                report.labels_cleared += 1;
+                report.changed[i] = true;
+            }
             let wv = w.max(if f + 1 < nf { w_pos[i + nj] } else { 0.0 });
             if wv > 0.0 && nf >= 2 {
                 let v = if f + 1 < nf { heading[f + 1].rotate(sub(new_pos[i + nj], new_pos[i])) } else { heading[f].rotate(sub(new_pos[i], new_pos[i - nj])) };
@@ -368,6 +380,22 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         }
     }
     Ok((out, report))
+}
+
+/// The training data's contact rule (`process::features`) on world positions `F x J`: joint `k` moves at most
+/// `sqrt(FOOT_CONTACT_VEL_THRESH)` from frame `f` to the next and is that low there (the last frame looks back).
+fn rule_contact(pos: &[Vec3], nj: usize, f: usize, k: usize) -> bool {
+    use super::process::{FOOT_CONTACT_HEIGHT_THRESH, FOOT_CONTACT_VEL_THRESH};
+    let nf = pos.len() / nj;
+    let (a, b) = if f + 1 < nf {
+        (f, f + 1)
+    } else if f > 0 {
+        (f - 1, f)
+    } else {
+        return true;
+    };
+    let d = sub(pos[b * nj + k], pos[a * nj + k]);
+    crate::math::dot(d, d) <= FOOT_CONTACT_VEL_THRESH && pos[b * nj + k][1].abs() <= FOOT_CONTACT_HEIGHT_THRESH
 }
 
 /// One frame's solve: the target positions (`J`) and per foot, if pinned in this frame, its weight, target,

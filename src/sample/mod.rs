@@ -10,6 +10,7 @@ use crate::error::{Error, Result};
 use crate::inference::{conditions, denormalise, normalise, resolve_skeleton, skeleton_inputs, Checkpoint, SkeletonSpec, Target};
 use crate::model::fast;
 use crate::model::Denoiser;
+use crate::progress::Progress;
 use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3};
 use rand::SeedableRng;
@@ -35,7 +36,7 @@ pub struct SampleOptions {
     /// Also write `<stem>_on_rig.bvh`: the clip on the original rig's header, units and facing (needs a BVH
     /// `skeleton`).
     pub original_units: bool,
-    pub progress: bool,
+    pub progress: Progress,
     pub device: Device,
     /// The denoiser implementation and weights (the fast path on the CPU and the averaged weights unless
     /// asked otherwise).
@@ -66,7 +67,7 @@ impl SampleOptions {
             face_joints: None,
             preview: false,
             original_units: false,
-            progress: false,
+            progress: Progress::none(),
             device: Device::Cpu,
             inference: Default::default(),
             clean_feet: true,
@@ -137,7 +138,7 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// before positions are recovered, so the root trajectory (integrated from the root's velocity and
 /// heading) runs on continuously across the seams.
 pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let Generation { frames, num, seed, steps, progress } = *g;
+    let (frames, num, seed, steps, progress) = (g.frames, g.num, g.seed, g.steps, &g.progress);
     let spans = windows(frames);
     if spans.len() == 1 {
         return generate(ck, target, g, device);
@@ -146,14 +147,13 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
     let nj = c.num_joints();
     let fl = crate::motion::FEATURE_LEN;
     let mut outs: Vec<Array3<f32>> = (0..num).map(|_| Array3::zeros((frames, nj, fl))).collect();
-    let bar = if progress { indicatif::ProgressBar::new(spans.len() as u64) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("windows [{bar:30}] {pos}/{len} {elapsed} eta {eta}").unwrap().progress_chars("=> "));
+    let bar = progress.begin("windows", spans.len() as u64);
     let mut prev_end = 0;
     for (k, &(start, end)) in spans.iter().enumerate() {
         let len = end - start;
         let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
         let clips = if k == 0 {
-            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, progress: false }, device)?
+            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, progress: Progress::none() }, device)?
         } else {
             // each sample continues its own clip: one call per sample (the known motion differs)
             let overlap = prev_end - start;
@@ -170,7 +170,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
                 let mut known = Array3::<f32>::zeros((len, nj, fl));
                 known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&out.slice(ndarray::s![start..prev_end, .., ..]));
                 let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
-                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, progress: false };
+                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, progress: Progress::none() };
                 res.extend(generate_with(ck, target, &one, Some(&ip), device)?);
             }
             res
@@ -181,19 +181,19 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
         prev_end = end;
         bar.inc(1);
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok(outs)
 }
 
 /// What to generate: `num` clips of `frames` frames, drawn with `seed`, over the full schedule or `steps`
-/// respaced steps, with a progress bar when `progress`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// respaced steps, its denoising steps (or windows) reported to `progress`.
+#[derive(Clone, Debug)]
 pub struct Generation {
     pub frames: usize,
     pub num: usize,
     pub seed: u64,
     pub steps: Option<usize>,
-    pub progress: bool,
+    pub progress: Progress,
 }
 
 /// Generate `(num, frames, J, 13)` de-normalised features for a target, in one denoising pass.
@@ -204,7 +204,7 @@ pub fn generate(ck: &Checkpoint, target: &Target, g: &Generation, device: &Devic
 /// [`generate`] with inpainting constraints: `g.frames` must be their length, and the kept entries come out
 /// equal to the known motion (weighted by `blend` where given).
 pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: Option<&Inpainting>, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let Generation { frames, num, seed, steps, progress } = *g;
+    let (frames, num, seed, steps, progress) = (g.frames, g.num, g.seed, g.steps, &g.progress);
     let ce = |e: candle_core::Error| Error::compute("sampling failed", e);
     let c = &target.cond;
     let nj = c.num_joints();
@@ -268,8 +268,7 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
         }
     };
     let mut x = randn(n);
-    let bar = if progress { indicatif::ProgressBar::new(diff.num_steps() as u64) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("sample [{bar:30}] {pos}/{len} steps {elapsed} eta {eta}").unwrap().progress_chars("=> "));
+    let bar = progress.begin("sample", diff.num_steps() as u64);
     for i in (0..diff.num_steps()).rev() {
         let mut x0 = predict(&x, diff.timestep_map[i])?;
         if let Some((k, m)) = &known {
@@ -285,7 +284,7 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
         diff.p_sample_slice(&x0, &mut x, i, &z);
         bar.inc(1);
     }
-    bar.finish_and_clear();
+    bar.finish();
     let mut outs = Vec::new();
     for s in 0..num {
         let a = Array3::from_shape_vec((frames, nj, fl), x[s * per..(s + 1) * per].to_vec()).expect("shape");
@@ -333,7 +332,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     opts.validate()?;
     let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, progress: opts.progress };
+    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, progress: opts.progress.clone() };
     let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights
@@ -408,18 +407,19 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
         (n > 0).then(|| speed / n as f64 / height)
     };
     let mut out = Vec::with_capacity(clips.len());
-    let (mut segments, mut drift, mut unpinnable) = (0, 0.0f64, 0);
+    let (mut segments, mut drift, mut unpinnable, mut cleared) = (0, 0.0f64, 0, 0);
     for clip in clips {
         let clip = clip.as_standard_layout().to_owned();
         let (cleaned, rep) = crate::motion::feet::clean_feet(&clip, &c.joint_names, &c.parents, &offsets, &c.foot_joints, &opts)?;
         segments += rep.segments.len();
         unpinnable += rep.unpinnable.len();
         drift = drift.max(rep.max_drift);
+        cleared += rep.labels_cleared;
         out.push(cleaned);
     }
     let fmt = |v: Option<f64>| v.map(|x| format!("{x:.5}")).unwrap_or_else(|| "-".into());
     let mut note = format!(
-        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height); skating {} -> {} rig heights/frame",
+        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
         100.0 * drift / height,
         fmt(skating(clips)),
         fmt(skating(&out))

@@ -27,7 +27,6 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Training hyper-parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -180,7 +179,10 @@ pub struct TrainOptions {
     pub lr: Option<f64>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
-    pub progress: bool,
+    /// Where the step counter, loss and speed are reported.
+    pub progress: crate::progress::Progress,
+    /// Set it to save a checkpoint and stop at the end of the current step.
+    pub stop: crate::progress::StopFlag,
     pub device: Device,
     /// The implementation that trains (the fast path on the CPU unless `Engine::Candle`).
     pub engine: Engine,
@@ -196,13 +198,6 @@ pub struct TrainReport {
     pub last_loss: f64,
     pub interrupted: bool,
     pub steps_per_second: f64,
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-/// Ask a running `train` to save and stop (what Ctrl-C does).
-pub fn request_stop() {
-    STOP.store(true, Ordering::SeqCst);
 }
 
 /// A 64-bit mix of `seed` and `step` (splitmix64): independent per-step seeds from one seed.
@@ -266,7 +261,7 @@ impl Trainer {
     fn step(&mut self, diff: &Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<(f64, f64, f64)> {
         match self {
             Trainer::Fast(tr) => tr.step(diff, batch, t, noise, lambda_geo, drop_seed),
-            Trainer::Candle { model, vars, opt, .. } => train_step(model, vars, opt, diff, batch, t, noise, lambda_geo, &Dropper::new(drop_seed)),
+            Trainer::Candle { model, vars, opt, .. } => train_step(model, vars, opt, &StepInputs { diff, batch, t, noise, lambda_geo }, &Dropper::new(drop_seed)),
         }
     }
 
@@ -354,19 +349,19 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
     Ok((ds, out))
 }
 
-/// One optimisation step on a batch; returns (loss, mse, geodesic) batch means.
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    model: &AnyTop,
-    vars: &[(String, candle_core::Var)],
-    opt: &mut AdamW,
-    diff: &Diffusion,
-    batch: &Batch,
-    t: &[usize],
-    noise: &Tensor,
-    lambda_geo: f64,
-    drop: &Dropper,
-) -> Result<(f64, f64, f64)> {
+/// What one optimisation step learns from: a batch, its diffusion timesteps `t` and noise, the weight of the
+/// geodesic loss.
+pub struct StepInputs<'a> {
+    pub diff: &'a Diffusion,
+    pub batch: &'a Batch,
+    pub t: &'a [usize],
+    pub noise: &'a Tensor,
+    pub lambda_geo: f64,
+}
+
+/// One optimisation step of the candle model on a batch; returns (loss, mse, geodesic) batch means.
+pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut AdamW, step: &StepInputs, drop: &Dropper) -> Result<(f64, f64, f64)> {
+    let StepInputs { diff, batch, t, noise, lambda_geo } = *step;
     let ce = |e: candle_core::Error| Error::compute("training step failed", e);
     let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
     let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
@@ -547,9 +542,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     if resuming && ema_path.exists() {
         ema.values = crate::model::fast::FastModel::load(&model_cfg, &ema_path)?.params;
     }
-    STOP.store(false, Ordering::SeqCst);
-    let bar = if opts.progress { indicatif::ProgressBar::new(cfg.steps) } else { indicatif::ProgressBar::hidden() };
-    bar.set_style(indicatif::ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} eta {eta}").unwrap().progress_chars("=> "));
+    let bar = opts.progress.begin("train", cfg.steps);
     bar.set_position(state.step);
     let t0 = std::time::Instant::now();
     let start_step = state.step;
@@ -557,7 +550,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let mut interrupted = false;
     let mut smooth_loss = f64::NAN;
     while state.step < cfg.steps {
-        if STOP.load(Ordering::SeqCst) {
+        if opts.stop.is_requested() {
             interrupted = true;
             break;
         }
@@ -591,7 +584,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     }
     trainer.save_ema(run, &ema)?;
     trainer.save(run, &state)?;
-    bar.finish_and_clear();
+    bar.finish();
     let done = state.step - start_step;
     Ok(TrainReport { step: state.step, first_loss: first, last_loss: last, interrupted, steps_per_second: done as f64 / t0.elapsed().as_secs_f64().max(1e-9) })
 }

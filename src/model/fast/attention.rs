@@ -62,9 +62,9 @@ pub fn band_len(a: &AttnDims, t: usize) -> usize {
 /// Scratch floats one task of the cores needs.
 pub fn scratch_len(a: &AttnDims, max_joints: usize, max_tokens: usize) -> usize {
     let jp = round16(max_joints);
-    let sp = a.dh * jp + 3 * jp + 2 * max_joints * a.dh;
+    let sp = a.dh * jp + (3 * jp + 2 * max_joints * a.dh).max(MAX_GROUP * jp).max((2 * max_joints + 1) * jp);
     let rw = round16(1 + a.band());
-    let tm = a.dh * (max_tokens + rw) + 4 * rw;
+    let tm = a.dh * (max_tokens + rw) + (3 * MAX_GROUP * rw).max(4 * rw);
     sp.max(tm)
 }
 
@@ -154,6 +154,124 @@ fn weighted_rows<I: Isa, const DH: usize>(dh: usize, w: &[f32], rows: &[f32], rs
     let out = &mut out[..DH];
     for c in 0..DH {
         out[c] = a0[c] + a1[c];
+    }
+}
+
+/// Query rows scored together by the blocked kernels (enough independent accumulators to hide the FMA
+/// latency: `R` rows × up to 3 column blocks, or `R` rows × `DH / 16` value blocks).
+#[inline(always)]
+const fn group_rows(dh: usize) -> usize {
+    if dh == 0 {
+        1
+    } else {
+        4
+    }
+}
+
+/// Scores of `R` query rows against one transposed key block, `NB` 16-column blocks from column `b0`:
+/// `s[r s_rs + b0 + x] = Σ_c q[r q_rs + c] kt[c stride + b0 + x] + Σ_a cf[r cf_rs + a] oh[r oh_rs + a stride + b0 + x]`
+/// for `a < ncf`. The `R × NB` accumulators stay in registers; the key loads are shared by the rows.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn block_scores<I: Isa, const DH: usize, const R: usize, const NB: usize>(
+    q: &[f32],
+    q_rs: usize,
+    kt: &[f32],
+    stride: usize,
+    b0: usize,
+    cf: &[f32],
+    ncf: usize,
+    cf_rs: usize,
+    oh: &[f32],
+    oh_rs: usize,
+    s: &mut [f32],
+    s_rs: usize,
+) {
+    let w = b0 + NB * 16;
+    assert!(DH > 0 && (R - 1) * q_rs + DH <= q.len() && (DH - 1) * stride + w <= kt.len() && (R - 1) * s_rs + w <= s.len());
+    assert!(ncf == 0 || ((R - 1) * cf_rs + ncf <= cf.len() && (R - 1) * oh_rs + (ncf - 1) * stride + w <= oh.len()));
+    let mut acc = [[[0f32; 16]; NB]; R];
+    for c in 0..DH {
+        for nb in 0..NB {
+            // SAFETY: c < DH and b0 + nb * 16 + 16 <= w, so the block is inside kt (asserted above).
+            let k: &[f32; 16] = unsafe { &*(kt.as_ptr().add(c * stride + b0 + nb * 16) as *const [f32; 16]) };
+            for r in 0..R {
+                // SAFETY: r < R and c < DH (asserted above).
+                let qv = unsafe { *q.get_unchecked(r * q_rs + c) };
+                for l in 0..16 {
+                    acc[r][nb][l] = I::madd(qv, k[l], acc[r][nb][l]);
+                }
+            }
+        }
+    }
+    for r in 0..R {
+        for a in 0..ncf {
+            // SAFETY: r < R, a < ncf (asserted above).
+            let cv = unsafe { *cf.get_unchecked(r * cf_rs + a) };
+            for nb in 0..NB {
+                // SAFETY: as above, the block lies inside oh.
+                let row: &[f32; 16] = unsafe { &*(oh.as_ptr().add(r * oh_rs + a * stride + b0 + nb * 16) as *const [f32; 16]) };
+                for l in 0..16 {
+                    acc[r][nb][l] = I::madd(cv, row[l], acc[r][nb][l]);
+                }
+            }
+        }
+        for nb in 0..NB {
+            s[r * s_rs + b0 + nb * 16..r * s_rs + b0 + nb * 16 + 16].copy_from_slice(&acc[r][nb]);
+        }
+    }
+}
+
+/// [`block_scores`] over all `w / 16` column blocks (at most 3 per pass).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn group_scores<I: Isa, const DH: usize, const R: usize>(
+    q: &[f32],
+    q_rs: usize,
+    kt: &[f32],
+    stride: usize,
+    w: usize,
+    cf: &[f32],
+    ncf: usize,
+    cf_rs: usize,
+    oh: &[f32],
+    oh_rs: usize,
+    s: &mut [f32],
+    s_rs: usize,
+) {
+    let mut b0 = 0;
+    while b0 < w {
+        match (w - b0) / 16 {
+            1 => block_scores::<I, DH, R, 1>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
+            2 => block_scores::<I, DH, R, 2>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
+            _ => block_scores::<I, DH, R, 3>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
+        }
+        b0 += 48.min(w - b0);
+    }
+}
+
+/// `out[r out_rs ..][..DH] = Σ_{k < n} w[r w_rs + k w_cs] v[k rs ..][..DH]` for `R` rows at once (the
+/// value loads shared by the rows, the sums in registers). `w_cs = 1` reads weight rows, `w_rs = 1` weight
+/// columns (a transposed product).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn block_weighted<I: Isa, const DH: usize, const R: usize>(w: &[f32], w_rs: usize, w_cs: usize, n: usize, v: &[f32], rs: usize, out: &mut [f32], out_rs: usize) {
+    assert!(DH > 0 && (R - 1) * out_rs + DH <= out.len());
+    assert!(n == 0 || ((R - 1) * w_rs + (n - 1) * w_cs < w.len() && (n - 1) * rs + DH <= v.len()));
+    let mut acc = [[0f32; DH]; R];
+    for k in 0..n {
+        // SAFETY: k < n, so the row lies inside v (asserted above).
+        let vr: &[f32; DH] = unsafe { &*(v.as_ptr().add(k * rs) as *const [f32; DH]) };
+        for r in 0..R {
+            // SAFETY: r < R, k < n (asserted above).
+            let wk = unsafe { *w.get_unchecked(r * w_rs + k * w_cs) };
+            for c in 0..DH {
+                acc[r][c] = I::madd(wk, vr[c], acc[r][c]);
+            }
+        }
+    }
+    for r in 0..R {
+        out[r * out_rs..r * out_rs + DH].copy_from_slice(&acc[r]);
     }
 }
 
@@ -283,40 +401,206 @@ fn spatial_fwd<I: Isa, const DH: usize>(
     scratch: &mut [f32],
     o: &mut [f32],
 ) {
+    let dh = a.dh;
+    let jp = round16(j);
+    let (kt, rest) = scratch.split_at_mut(dh * jp);
+    for h in 0..a.heads {
+        gather_t(dh, qkv, 3 * a.d, a.d + h * dh, j, jp, kt);
+        let mut i = 0;
+        while i < j {
+            const { assert!(group_rows(DH) <= MAX_GROUP) };
+            i += if DH > 0 && j - i >= group_rows(DH) {
+                spatial_group::<I, DH, 4>(a, j, h, i, qkv, coef, oh, drop, coords, p, kt, rest, o)
+            } else {
+                spatial_row::<I, DH>(a, j, h, i, qkv, coef, oh, drop, coords, p, kt, rest, o)
+            };
+        }
+    }
+}
+
+/// Most query rows one blocked group takes.
+const MAX_GROUP: usize = 8;
+
+/// Skeletal attention of query rows `i0 .. i0 + R` of head `h` (keys already gathered in `kt`); returns `R`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn spatial_group<I: Isa, const DH: usize, const R: usize>(
+    a: &AttnDims,
+    j: usize,
+    h: usize,
+    i0: usize,
+    qkv: &[f32],
+    coef: &[f32],
+    oh: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    kt: &[f32],
+    m: &mut [f32],
+    o: &mut [f32],
+) -> usize {
     let (d, dh, na) = (a.d, a.dh, a.na);
     let scale = (dh as f32).powf(-0.5);
     let hna = a.heads * na;
     let jp = round16(j);
     let nr = onehot_rows(a);
-    let (kt, rest) = scratch.split_at_mut(dh * jp);
-    let m = &mut rest[..jp];
+    let mut cf = [0f32; 32 * MAX_GROUP];
+    for r in 0..R {
+        let i = i0 + r;
+        cf[r * 32..r * 32 + na].copy_from_slice(&coef[i * hna + h * na..i * hna + (h + 1) * na]);
+        cf[r * 32 + na] = PAD_COEF;
+    }
+    let rows = &mut p[(h * j + i0) * jp..(h * j + i0 + R) * jp];
+    group_scores::<I, DH, R>(&qkv[i0 * 3 * d + h * dh..], 3 * d, kt, jp, jp, &cf, nr, 32, &oh[i0 * nr * jp..], nr * jp, rows, jp);
+    for r in 0..R {
+        softmax_masked(&mut rows[r * jp..(r + 1) * jp], j, scale);
+    }
+    let w: &[f32] = match drop {
+        Some(dr) => {
+            let m = &mut m[..R * jp];
+            for r in 0..R {
+                let mr = &mut m[r * jp..(r + 1) * jp];
+                mask_row(mr, dr, row_key(dr.key, [coords[0], coords[1], h as u32, (i0 + r) as u32]), |c| c as u32);
+                for (mv, &pv) in mr.iter_mut().zip(&rows[r * jp..(r + 1) * jp]) {
+                    *mv *= pv;
+                }
+            }
+            m
+        }
+        None => rows,
+    };
+    block_weighted::<I, DH, R>(w, jp, 1, j, &qkv[2 * d + h * dh..], 3 * d, &mut o[i0 * d + h * dh..], d);
+    R
+}
+
+/// Skeletal attention of query row `i` alone (the rows a group does not fill); returns 1.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn spatial_row<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    j: usize,
+    h: usize,
+    i: usize,
+    qkv: &[f32],
+    coef: &[f32],
+    oh: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    kt: &[f32],
+    m: &mut [f32],
+    o: &mut [f32],
+) -> usize {
+    let (d, dh, na) = (a.d, a.dh, a.na);
+    let scale = (dh as f32).powf(-0.5);
+    let hna = a.heads * na;
+    let jp = round16(j);
+    let nr = onehot_rows(a);
+    let m = &mut m[..jp];
     let mut cf = [0f32; 32];
     cf[na] = PAD_COEF;
+    cf[..na].copy_from_slice(&coef[i * hna + h * na..i * hna + (h + 1) * na]);
+    let row = &mut p[(h * j + i) * jp..(h * j + i + 1) * jp];
+    row_scores::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], kt, jp, &cf[..nr], &oh[i * nr * jp..(i + 1) * nr * jp], row);
+    softmax_masked(row, j, scale);
+    let w: &[f32] = match drop {
+        Some(dr) => {
+            mask_row(m, dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
+            for (mv, &pv) in m.iter_mut().zip(row.iter()) {
+                *mv *= pv;
+            }
+            &m[..j]
+        }
+        None => &row[..j],
+    };
+    weighted_rows::<I, DH>(dh, w, &qkv[2 * d + h * dh..], 3 * d, &mut o[i * d + h * dh..]);
+    1
+}
+
+/// Backward of the skeletal core. With a known head width the products run blocked over the whole
+/// frame: `dP' = dO V^T`, `dS = softmax'(dP)`, `dQ = dS K`, `dK = dS^T Q`, `dV = P'^T dO` (`P'` the
+/// weights after dropout), each as [`block_scores`] / [`block_weighted`] over groups of rows.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn spatial_bwd<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    j: usize,
+    qkv: &[f32],
+    p: &[f32],
+    oh: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    dout: &[f32],
+    scratch: &mut [f32],
+    dqkv: &mut [f32],
+    dcoef: &mut [f32],
+) {
+    if DH == 0 {
+        return spatial_bwd_rows::<I, DH>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef);
+    }
+    let (d, dh, na) = (a.d, a.dh, a.na);
+    let scale = (dh as f32).powf(-0.5);
+    let hna = a.heads * na;
+    let jp = round16(j);
+    let nr = onehot_rows(a);
+    const R: usize = 4;
+    let (vt, rest) = scratch.split_at_mut(dh * jp);
+    let (ds, rest) = rest.split_at_mut(j * jp);
+    let (pd, rest) = rest.split_at_mut(j * jp);
+    let m = &mut rest[..jp];
     for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * d, d + h * dh, j, jp, kt);
+        let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
+        gather_t(dh, qkv, 3 * d, vo, j, jp, vt);
+        // dP' = dO V^T, all rows
+        let mut i = 0;
+        while i < j {
+            if j - i >= R {
+                group_scores::<I, DH, R>(&dout[i * d + qo..], d, vt, jp, jp, &[], 0, 0, &[], 0, &mut ds[i * jp..], jp);
+                i += R;
+            } else {
+                group_scores::<I, DH, 1>(&dout[i * d + qo..], d, vt, jp, jp, &[], 0, 0, &[], 0, &mut ds[i * jp..], jp);
+                i += 1;
+            }
+        }
         for i in 0..j {
-            cf[..na].copy_from_slice(&coef[i * hna + h * na..i * hna + (h + 1) * na]);
-            let row = &mut p[(h * j + i) * jp..(h * j + i + 1) * jp];
-            row_scores::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], kt, jp, &cf[..nr], &oh[i * nr * jp..(i + 1) * nr * jp], row);
-            softmax_masked(row, j, scale);
-            let w: &[f32] = match drop {
-                Some(dr) => {
-                    mask_row(m, dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
-                    for (mv, &pv) in m.iter_mut().zip(row.iter()) {
-                        *mv *= pv;
-                    }
-                    &m[..j]
-                }
-                None => &row[..j],
-            };
-            weighted_rows::<I, DH>(dh, w, &qkv[2 * d + h * dh..], 3 * d, &mut o[i * d + h * dh..]);
+            let pr = &p[(h * j + i) * jp..(h * j + i + 1) * jp];
+            let (dr, pdr) = (&mut ds[i * jp..(i + 1) * jp], &mut pd[i * jp..(i + 1) * jp]);
+            pdr.copy_from_slice(pr);
+            if let Some(dq) = drop {
+                mask_row(m, dq, row_key(dq.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
+                mask_mul(m, pdr);
+                mask_mul(m, dr);
+            }
+            // dS = P (dP - Σ P dP) / sqrt(dh); the padding has P = 0
+            softmax_backward_row::<I>(pr, dr, scale);
+            // topology coefficients: dC[a] = Σ_k dS_k onehot[a][k]
+            let ohi = &oh[i * nr * jp..(i + 1) * nr * jp];
+            let ci = &mut dcoef[i * hna + h * na..i * hna + (h + 1) * na];
+            for (a_, cv) in ci.iter_mut().enumerate() {
+                *cv = kernels::dot_lanes::<I>(dr, &ohi[a_ * jp..(a_ + 1) * jp]);
+            }
+        }
+        // dQ = dS K ; dK = dS^T Q ; dV = P'^T dO
+        let mut i = 0;
+        while i < j {
+            if j - i >= R {
+                block_weighted::<I, DH, R>(&ds[i * jp..], jp, 1, j, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
+                block_weighted::<I, DH, R>(&ds[i..], 1, jp, j, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
+                block_weighted::<I, DH, R>(&pd[i..], 1, jp, j, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
+                i += R;
+            } else {
+                block_weighted::<I, DH, 1>(&ds[i * jp..], jp, 1, j, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
+                block_weighted::<I, DH, 1>(&ds[i..], 1, jp, j, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
+                block_weighted::<I, DH, 1>(&pd[i..], 1, jp, j, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
+                i += 1;
+            }
         }
     }
 }
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn spatial_bwd<I: Isa, const DH: usize>(
+fn spatial_bwd_rows<I: Isa, const DH: usize>(
     a: &AttnDims,
     j: usize,
     qkv: &[f32],
@@ -423,42 +707,137 @@ fn row_width(a: &AttnDims) -> usize {
 #[inline(always)]
 fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
     let (d, dh) = (a.d, a.dh);
+    let rw = row_width(a);
+    let ts = t + rw;
+    let (kt, rest) = scratch.split_at_mut(dh * ts);
+    const R: usize = 4;
+    for h in 0..a.heads {
+        gather_t(dh, qkv, 3 * d, d + h * dh, t, ts, kt);
+        let mut i = 0;
+        while i < t {
+            // a group scores the union of its rows' bands (one key block shared by the rows)
+            let union = (i + R <= t).then(|| (band_of(i, a.half, t).0, band_of(i + R - 1, a.half, t).1));
+            match union {
+                Some((lo, hi)) if DH > 0 && round16(hi - lo) <= rw => {
+                    temporal_group::<I, DH, R>(a, t, h, i, (lo, hi), qkv, drop, coords, p, kt, rest, o);
+                    i += R;
+                }
+                _ => {
+                    temporal_row::<I, DH>(a, t, h, i, qkv, drop, coords, p, kt, rest, o);
+                    i += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Temporal attention of query rows `i0 .. i0 + R` of head `h`, whose bands lie in `union`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn temporal_group<I: Isa, const DH: usize, const R: usize>(
+    a: &AttnDims,
+    t: usize,
+    h: usize,
+    i0: usize,
+    union: (usize, usize),
+    qkv: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    kt: &[f32],
+    scratch: &mut [f32],
+    o: &mut [f32],
+) {
+    let (d, dh) = (a.d, a.dh);
+    let scale = (dh as f32).powf(-0.5);
+    let rw = row_width(a);
+    let ts = t + rw;
+    let (ko, vo) = (d + h * dh, 2 * d + h * dh);
+    let (lo_u, hi_u) = union;
+    let nu = hi_u - lo_u;
+    let (su, rest) = scratch.split_at_mut(R * rw);
+    let (wb, rest) = rest.split_at_mut(R * rw);
+    let m = &mut rest[..R * rw];
+    group_scores::<I, DH, R>(&qkv[i0 * 3 * d + h * dh..], 3 * d, &kt[lo_u..], ts, round16(nu), &[], 0, 0, &[], 0, su, rw);
+    for r in 0..R {
+        let i = i0 + r;
+        let (lo, hi) = band_of(i, a.half, t);
+        let n = hi - lo;
+        let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
+        row[0] = dot_dh::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], &qkv[ko..]);
+        row[1..1 + n].copy_from_slice(&su[r * rw + lo - lo_u..r * rw + lo - lo_u + n]);
+        softmax_masked(row, 1 + n, scale);
+        let w: &[f32] = match drop {
+            Some(dr) => {
+                let mr = &mut m[r * rw..r * rw + 1 + n];
+                mask_row(mr, dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
+                for (mv, &pv) in mr.iter_mut().zip(row.iter()) {
+                    *mv *= pv;
+                }
+                mr
+            }
+            None => &row[..1 + n],
+        };
+        // the row's band weights at their place in the union, zero elsewhere; token 0's weight aside
+        let wr = &mut wb[r * rw..r * rw + nu];
+        wr.fill(0.0);
+        wr[lo - lo_u..lo - lo_u + n].copy_from_slice(&w[1..1 + n]);
+        su[r * rw] = w[0];
+    }
+    block_weighted::<I, DH, R>(wb, rw, 1, nu, &qkv[lo_u * 3 * d + vo..], 3 * d, &mut o[i0 * d + h * dh..], d);
+    for r in 0..R {
+        let i = i0 + r;
+        axpy_dh::<I, DH>(dh, &mut o[i * d + h * dh..], su[r * rw], &qkv[vo..]);
+    }
+}
+
+/// Temporal attention of query row `i` alone.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn temporal_row<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    t: usize,
+    h: usize,
+    i: usize,
+    qkv: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    kt: &[f32],
+    scratch: &mut [f32],
+    o: &mut [f32],
+) {
+    let (d, dh) = (a.d, a.dh);
     let scale = (dh as f32).powf(-0.5);
     let rw = row_width(a);
     let wb = rw - 16; // band columns scored (a multiple of 16, at least the band)
     let ts = t + rw;
-    let (kt, rest) = scratch.split_at_mut(dh * ts);
-    let (s, rest) = rest.split_at_mut(rw);
+    let (s, rest) = scratch.split_at_mut(rw);
     let m = &mut rest[..rw];
     let mut acc = [0f32; MAX_HEAD_DIM];
-    for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * d, d + h * dh, t, ts, kt);
-        let (ko, vo) = (d + h * dh, 2 * d + h * dh);
-        for i in 0..t {
-            let (lo, hi) = band_of(i, a.half, t);
-            let n = hi - lo;
-            let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
-            let bandw = if wb >= a.band() { wb } else { rw };
-            row_scores::<I, DH>(dh, q, &kt[lo..], ts, &[], &[], &mut s[..bandw]);
-            let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
-            row[0] = dot_dh::<I, DH>(dh, q, &qkv[ko..]);
-            row[1..1 + n].copy_from_slice(&s[..n]);
-            softmax_masked(row, 1 + n, scale);
-            let w: &[f32] = match drop {
-                Some(dr) => {
-                    mask_row(&mut m[..1 + n], dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
-                    for (mv, &pv) in m[..1 + n].iter_mut().zip(row.iter()) {
-                        *mv *= pv;
-                    }
-                    &m[..1 + n]
-                }
-                None => &row[..1 + n],
-            };
-            weighted_rows::<I, DH>(dh, &w[1..], &qkv[lo * 3 * d + vo..], 3 * d, &mut acc);
-            axpy_dh::<I, DH>(dh, &mut acc, w[0], &qkv[vo..]);
-            o[i * d + h * dh..i * d + (h + 1) * dh].copy_from_slice(&acc[..dh]);
+    let (ko, vo) = (d + h * dh, 2 * d + h * dh);
+    let (lo, hi) = band_of(i, a.half, t);
+    let n = hi - lo;
+    let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
+    let bandw = if wb >= a.band() { wb } else { rw };
+    row_scores::<I, DH>(dh, q, &kt[lo..], ts, &[], &[], &mut s[..bandw]);
+    let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
+    row[0] = dot_dh::<I, DH>(dh, q, &qkv[ko..]);
+    row[1..1 + n].copy_from_slice(&s[..n]);
+    softmax_masked(row, 1 + n, scale);
+    let w: &[f32] = match drop {
+        Some(dr) => {
+            mask_row(&mut m[..1 + n], dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
+            for (mv, &pv) in m[..1 + n].iter_mut().zip(row.iter()) {
+                *mv *= pv;
+            }
+            &m[..1 + n]
         }
-    }
+        None => &row[..1 + n],
+    };
+    weighted_rows::<I, DH>(dh, &w[1..], &qkv[lo * 3 * d + vo..], 3 * d, &mut acc);
+    axpy_dh::<I, DH>(dh, &mut acc, w[0], &qkv[vo..]);
+    o[i * d + h * dh..i * d + (h + 1) * dh].copy_from_slice(&acc[..dh]);
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -167,6 +167,11 @@ pub struct Workspace {
     base: Vec<f32>,
     constants: Option<usize>,
     te_cache: Vec<(u32, Vec<f32>)>,
+    /// The layers' linear weights transposed to `(in, out)` (same offsets as the parameters): the forward
+    /// GEMMs read their right operand row-major, which the `gemm` crate packs ~35 % faster than a transposed
+    /// view. Rebuilt every forward unless the pass reuses its constants.
+    wt: Vec<f32>,
+    wt_built: bool,
 }
 
 impl Workspace {
@@ -320,6 +325,23 @@ impl FastModel {
         }
     }
 
+    /// The layers' linear weights `(out, in)` transposed into `wt` at their own offsets.
+    fn build_transposed(&self, wt: &mut Vec<f32>) {
+        let c = &self.config;
+        let (d, ff) = (c.latent_dim, c.ff_size);
+        grow(wt, self.params.len());
+        let mats: Vec<(usize, usize, usize)> =
+            self.layout.layers.iter().flat_map(|lp| [(lp.sqkv_w, 3 * d, d), (lp.so_w, d, d), (lp.tin_w, 3 * d, d), (lp.to_w, d, d), (lp.f1_w, ff, d), (lp.f2_w, d, ff)]).collect();
+        for (off, rows, cols) in mats {
+            let (w, t) = (&self.params[off..off + rows * cols], &mut wt[off..off + rows * cols]);
+            for r in 0..rows {
+                for (k, &v) in w[r * cols..(r + 1) * cols].iter().enumerate() {
+                    t[k * rows + r] = v;
+                }
+            }
+        }
+    }
+
     /// Forward pass; the predicted x0 is in [`Workspace::x0`].
     pub fn forward(&self, ws: &mut Workspace, batch: &Batch, pass: Pass) -> Result<()> {
         self.check_batch(batch)?;
@@ -388,6 +410,10 @@ impl FastModel {
         grow(&mut ws.x0, batch.frame_rows * c.feature_len);
         ws.x0.truncate(batch.frame_rows * c.feature_len);
         self.build_g(&mut ws.g);
+        if !(pass.reuse_constants && ws.wt_built) {
+            self.build_transposed(&mut ws.wt);
+            ws.wt_built = true;
+        }
         profile::timed(0, || self.embed_inputs(ws, batch, pass))?;
         ws.kept.clear();
         for l in 0..c.num_layers {
@@ -570,13 +596,14 @@ impl FastModel {
         };
         let x_in_is_x1 = x_in.is_empty();
         let te = &ws.te;
+        let wt = &ws.wt[..];
         let g = &ws.g;
         // ---- A: x1 = x + te ; qkv = x1 Wqkv^T + b ; coef = [q|k] G
         profile::timed(1, || {
             let x1 = Shared::new(&mut acts.x1);
             let qkv = Shared::new(&mut acts.qkv);
             let coef = Shared::new(&mut acts.coef);
-            let (w, bias) = (self.p(lp.sqkv_w, 3 * d * d), self.p(lp.sqkv_b, 3 * d));
+            let (w, bias) = (&wt[lp.sqkv_w..lp.sqkv_w + 3 * d * d], self.p(lp.sqkv_b, 3 * d));
             (0..nchunks).into_par_iter().for_each(|ci| {
                 for tr in tiles(chunk(batch.tokens, nchunks, ci)) {
                     let nr = tr.len();
@@ -592,7 +619,7 @@ impl FastModel {
                         kernels::add_to(xr, ter);
                         qkvt[k * 3 * d..(k + 1) * 3 * d].copy_from_slice(bias);
                     }
-                    matmul(qkvt, 3 * d, true, View::rows(x1t, nr, d, d), View::transposed(w, d, 3 * d, d), 1);
+                    matmul(qkvt, 3 * d, true, View::rows(x1t, nr, d, d), View::rows(w, d, 3 * d, 3 * d), 1);
                     matmul(coeft, hna, false, View::rows(qkvt, nr, 2 * d, 3 * d), View::rows(g, 2 * d, hna, hna), 1);
                 }
             });
@@ -650,11 +677,11 @@ impl FastModel {
                         )
                     };
                     let s = &mut sc.b[..nr * d];
-                    self.linear_rows(s, &o[tr.start * d..tr.end * d], nr, lp.so_w, lp.so_b, d, d);
+                    self.linear_rows(wt, s, &o[tr.start * d..tr.end * d], nr, lp.so_w, lp.so_b, d, d);
                     self.drop_rows(s, d, batch, tr.clone(), drop, Site::SpatialOut, l);
                     kernels::add_to(s, &x1[tr.start * d..tr.end * d]);
                     kernels::layer_norm_rows(s, d, self.p(lp.n1_g, d), self.p(lp.n1_b, d), LN_EPS, xh, rs, y1t);
-                    self.linear_rows(qt, y1t, nr, lp.tin_w, lp.tin_b, d, 3 * d);
+                    self.linear_rows(wt, qt, y1t, nr, lp.tin_w, lp.tin_b, d, 3 * d);
                 }
             });
         });
@@ -720,7 +747,7 @@ impl FastModel {
                         }
                     };
                     let s = &mut sc.b[..nr * d];
-                    self.linear_rows(s, &ot[tr.start * d..tr.end * d], nr, lp.to_w, lp.to_b, d, d);
+                    self.linear_rows(wt, s, &ot[tr.start * d..tr.end * d], nr, lp.to_w, lp.to_b, d, d);
                     self.drop_rows(s, d, batch, tr.clone(), drop, Site::TemporalOut, l);
                     kernels::add_to(s, &y1[tr.start * d..tr.end * d]);
                     kernels::layer_norm_rows(s, d, self.p(lp.n2_g, d), self.p(lp.n2_b, d), LN_EPS, xh2, rs2, y2t);
@@ -730,12 +757,12 @@ impl FastModel {
                     let act: &[f32] = if store {
                         // SAFETY: as above.
                         let ht = unsafe { h1.range(tr.start * ff, nr * ff) };
-                        self.linear_rows(ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
+                        self.linear_rows(wt, ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
                         kernels::gelu_dropout_rows(ht, ff, keys, thr, scl, &mut sc.a[..nr * ff]);
                         &sc.a[..nr * ff]
                     } else {
                         let ht = &mut sc.a[..nr * ff];
-                        self.linear_rows(ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
+                        self.linear_rows(wt, ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
                         gelu_dropout_in_place(ht, ff, keys, thr, scl);
                         ht
                     };
@@ -743,7 +770,7 @@ impl FastModel {
                     for r in 0..nr {
                         h2[r * d..(r + 1) * d].copy_from_slice(self.p(lp.f2_b, d));
                     }
-                    matmul(h2, d, true, View::rows(act, nr, ff, ff), View::transposed(self.p(lp.f2_w, d * ff), ff, d, ff), 1);
+                    matmul(h2, d, true, View::rows(act, nr, ff, ff), View::rows(&wt[lp.f2_w..lp.f2_w + d * ff], ff, d, d), 1);
                     self.drop_rows(h2, d, batch, tr.clone(), drop, Site::FfnOut, l);
                     kernels::add_to(h2, y2t);
                     kernels::layer_norm_rows(h2, d, self.p(lp.n3_g, d), self.p(lp.n3_b, d), LN_EPS, xh3, rs3, y3t);
@@ -752,14 +779,14 @@ impl FastModel {
         });
     }
 
-    /// `out (nr, o) = x (nr, i) W^T + b` for the weight at `w`, bias at `b`.
+    /// `out (nr, o) = x (nr, i) W^T + b` for the weight at `w` (read from its transpose in `wt`), bias at `b`.
     #[allow(clippy::too_many_arguments)]
-    fn linear_rows(&self, out: &mut [f32], x: &[f32], nr: usize, w: usize, b: usize, i: usize, o: usize) {
+    fn linear_rows(&self, wt: &[f32], out: &mut [f32], x: &[f32], nr: usize, w: usize, b: usize, i: usize, o: usize) {
         let bias = self.p(b, o);
         for r in 0..nr {
             out[r * o..(r + 1) * o].copy_from_slice(bias);
         }
-        matmul(out, o, true, View::rows(x, nr, i, i), View::transposed(self.p(w, o * i), i, o, i), 1);
+        matmul(out, o, true, View::rows(x, nr, i, i), View::rows(&wt[w..w + o * i], i, o, o), 1);
     }
 
     /// Apply a token-site dropout to rows `tr` of width `w`.
