@@ -63,6 +63,13 @@ fn main() {
     unsafe {
         libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1);
     }
+    // the binary's kernel knobs: time the AVX2 / baseline variants on a wider CPU
+    use anytop::model::fast::kernels::{limit_kernels, KernelLevel};
+    if std::env::var_os("ANYTOP_NO_AVX2").is_some() {
+        limit_kernels(KernelLevel::Baseline);
+    } else if std::env::var_os("ANYTOP_NO_AVX512").is_some() {
+        limit_kernels(KernelLevel::Avx2);
+    }
     if std::env::args().nth(1).as_deref() == Some("model") {
         return model_bench();
     }

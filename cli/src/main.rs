@@ -546,6 +546,13 @@ fn main() {
     unsafe {
         libmimalloc_sys::mi_option_set(15 /* mi_option_purge_delay */, -1)
     };
+    // debugging knobs of the fast path's kernels: check the AVX2 / baseline variants on a wider CPU
+    use anytop::model::fast::kernels::{limit_kernels, KernelLevel};
+    if std::env::var_os("ANYTOP_NO_AVX2").is_some() {
+        limit_kernels(KernelLevel::Baseline);
+    } else if std::env::var_os("ANYTOP_NO_AVX512").is_some() {
+        limit_kernels(KernelLevel::Avx2);
+    }
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Preprocess(a) => preprocess(a),
@@ -634,7 +641,7 @@ fn synth(out: PathBuf, unseen: Option<PathBuf>) -> Result<()> {
 struct InferenceArgs {
     /// Run directory written by `anytop train` (default: $ANYTOP_MODEL, else ./models/default, else the
     /// shipped models/default).
-    #[arg(long)]
+    #[arg(long, env = "ANYTOP_MODEL")]
     model: Option<PathBuf>,
     #[command(flatten)]
     compute: ComputeArgs,

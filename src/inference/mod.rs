@@ -21,14 +21,12 @@ use candle_core::{Device, Tensor};
 use ndarray::{Array2, Array3};
 use std::path::{Path, PathBuf};
 
-/// The model to use: the given run directory, else `$ANYTOP_MODEL`, else `models/default` in the working
-/// directory, else the shipped `models/default` of the source tree this binary was built from.
+/// The model to use: the given run directory (the binary's `--model`, or its `$ANYTOP_MODEL`), else
+/// `models/default` in the working directory, else the shipped `models/default` of the source tree this binary
+/// was built from.
 pub fn model_dir(given: Option<PathBuf>) -> Result<PathBuf> {
     if let Some(p) = given {
         return Ok(p);
-    }
-    if let Some(p) = std::env::var_os("ANYTOP_MODEL") {
-        return Ok(PathBuf::from(p));
     }
     let candidates = [PathBuf::from("models/default"), Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")];
     candidates

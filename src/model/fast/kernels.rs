@@ -2,11 +2,30 @@
 //! counter-based dropout masks. Plain loops written so that LLVM vectorises them; every public kernel is
 //! compiled twice (AVX-512 and the baseline target) and picks one at runtime.
 
-/// Whether this CPU runs the AVX-512 versions (detected once).
+use std::sync::atomic::{AtomicU8, Ordering};
+
+/// The widest kernel variant the fast path may pick; lower it to check the fallbacks on a CPU that has more.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum KernelLevel {
+    Baseline = 1,
+    Avx2 = 2,
+    Avx512 = 3,
+}
+
+static LIMIT: AtomicU8 = AtomicU8::new(KernelLevel::Avx512 as u8);
+
+/// Use no kernel variant wider than `level` from now on (e.g. the binary's `ANYTOP_NO_AVX512`).
+pub fn limit_kernels(level: KernelLevel) {
+    LIMIT.store(level as u8, Ordering::Relaxed);
+}
+
+/// Whether the AVX-512 versions run: the CPU has them (detected once) and they are not limited away.
 #[inline]
 pub fn has_avx512() -> bool {
-    use std::sync::atomic::{AtomicU8, Ordering};
     static STATE: AtomicU8 = AtomicU8::new(0);
+    if LIMIT.load(Ordering::Relaxed) < KernelLevel::Avx512 as u8 {
+        return false;
+    }
     match STATE.load(Ordering::Relaxed) {
         1 => false,
         2 => true,
@@ -19,9 +38,6 @@ pub fn has_avx512() -> bool {
 }
 
 fn detect_avx512() -> bool {
-    if std::env::var_os("ANYTOP_NO_AVX512").is_some() {
-        return false;
-    }
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx512f")
@@ -129,14 +145,16 @@ impl Isa for NoFma {
 /// Whether this CPU runs the AVX2 + FMA versions.
 #[inline]
 pub fn has_avx2_fma() -> bool {
-    use std::sync::atomic::{AtomicU8, Ordering};
     static STATE: AtomicU8 = AtomicU8::new(0);
+    if LIMIT.load(Ordering::Relaxed) < KernelLevel::Avx2 as u8 {
+        return false;
+    }
     match STATE.load(Ordering::Relaxed) {
         1 => false,
         2 => true,
         _ => {
             #[cfg(target_arch = "x86_64")]
-            let yes = std::env::var_os("ANYTOP_NO_AVX2").is_none() && std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+            let yes = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
             #[cfg(not(target_arch = "x86_64"))]
             let yes = false;
             STATE.store(if yes { 2 } else { 1 }, Ordering::Relaxed);
