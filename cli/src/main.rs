@@ -141,8 +141,6 @@ struct SampleArgs {
     /// Number of samples (generated in one batch).
     #[arg(long, default_value_t = 3, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
-    #[arg(long, default_value_t = 10)]
-    seed: u64,
     /// Denoising steps: fewer than the checkpoint's 100 uses a respaced schedule (faster; not the paper's).
     #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
@@ -227,8 +225,6 @@ struct DiftArgs {
     /// Layer (default: 0 for joints, 1 for frames, as the paper).
     #[arg(long, value_parser = count::<0, 1_000>)]
     layer: Option<usize>,
-    #[arg(long, default_value_t = 10)]
-    seed: u64,
     /// With --correspond joints: GIFs of both clips, target bones coloured by their matched reference chain.
     #[arg(long)]
     preview: bool,
@@ -261,8 +257,6 @@ struct SegmentArgs {
     /// Layer of the features.
     #[arg(long, default_value_t = 1, value_parser = count::<0, 1_000>)]
     layer: usize,
-    #[arg(long, default_value_t = 10)]
-    seed: u64,
     #[command(flatten)]
     skel: ClipSkeletonArgs,
     #[arg(long, short)]
@@ -291,8 +285,6 @@ struct InpaintArgs {
     /// Number of edits (one batch).
     #[arg(long, default_value_t = 1, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
-    #[arg(long, default_value_t = 10)]
-    seed: u64,
     /// Denoising steps (respaced schedule; default: the full 100).
     #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
@@ -643,6 +635,9 @@ struct InferenceArgs {
     /// shipped models/default).
     #[arg(long, env = "ANYTOP_MODEL")]
     model: Option<PathBuf>,
+    /// Seed of the random draws (the diffusion noise; for segment also the k-means restarts).
+    #[arg(long, default_value_t = 10)]
+    seed: u64,
     #[command(flatten)]
     compute: ComputeArgs,
 }
@@ -729,7 +724,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         skeleton: a.skeleton,
         frames: a.frames,
         num: a.num,
-        seed: a.seed,
+        seed: a.run.seed,
         steps: a.steps,
         out: a.out.clone(),
         stats_from: a.stats_from,
@@ -794,7 +789,7 @@ fn dift(a: DiftArgs) -> Result<()> {
         CorrespondArg::Frames => Correspond::Frames,
     });
     let base = if correspond == Some(Correspond::Frames) { DiftOptions::frames() } else { DiftOptions::joints() };
-    let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.seed };
+    let opts = DiftOptions { t: a.t.unwrap_or(base.t), layer: a.layer.unwrap_or(base.layer), seed: a.run.seed };
     let req = anytop::dift::DiftRequest {
         model: anytop::inference::model_dir(a.run.model)?,
         target: (a.tgt, a.skel.spec(None)),
@@ -827,8 +822,8 @@ fn segment(a: SegmentArgs) -> Result<()> {
         model: anytop::inference::model_dir(a.run.model)?,
         inputs: a.input,
         skeleton: a.skel.spec(None),
-        dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.seed },
-        opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.seed },
+        dift: anytop::dift::DiftOptions { t: a.t, layer: a.layer, seed: a.run.seed },
+        opts: anytop::segment::SegmentOptions { k: a.k, pca_dims: a.pca, restarts: a.restarts, seed: a.run.seed },
         out: a.out,
         device: a.run.compute.device()?,
         inference: a.run.compute.inference(),
@@ -855,7 +850,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         skeleton: a.skel.spec(None),
         mode,
         num: a.num,
-        seed: a.seed,
+        seed: a.run.seed,
         steps: a.steps,
         out: a.out,
         progress: bars::progress(a.quiet),
