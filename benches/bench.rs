@@ -295,7 +295,7 @@ pub fn model_bench() {
         if train_rows {
             let step = time(5, || {
                 seed += 1;
-                trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
+                trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, seed).unwrap();
             });
             let official = (preset == "paper").then_some(4.8);
             model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
@@ -304,7 +304,7 @@ pub fn model_bench() {
                 let t0 = Instant::now();
                 for _ in 0..3 {
                     seed += 1;
-                    trainer.step(&diff, &batch, &t, &noise, 1.0, seed).unwrap();
+                    trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, seed).unwrap();
                 }
                 print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
             }

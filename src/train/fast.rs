@@ -216,9 +216,9 @@ impl FastTrainer {
         FastTrainer { model, opt: FlatAdamW::new(lr, weight_decay, n), ws: fast::Workspace::new(), grads: vec![0.0; n] }
     }
 
-    /// One optimisation step (the fast counterpart of [`super::train_step`]).
-    #[allow(clippy::too_many_arguments)]
-    pub fn step(&mut self, diff: &crate::diffusion::Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<LossValues> {
+    /// One optimisation step (the fast counterpart of [`super::train_step`]), dropout drawn from `drop_seed`.
+    pub fn step(&mut self, step: &super::StepInputs, drop_seed: u64) -> Result<LossValues> {
+        let super::StepInputs { diff, batch, t, noise, lambda_geo } = *step;
         let ce = |e: candle_core::Error| Error::compute("training step failed", e);
         let cfg = &self.model.config;
         let fb = fast::profile::timed(14, || {

@@ -257,11 +257,10 @@ impl Trainer {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn step(&mut self, diff: &Diffusion, batch: &Batch, t: &[usize], noise: &Tensor, lambda_geo: f64, drop_seed: u64) -> Result<(f64, f64, f64)> {
+    fn step(&mut self, step: &StepInputs, drop_seed: u64) -> Result<(f64, f64, f64)> {
         match self {
-            Trainer::Fast(tr) => tr.step(diff, batch, t, noise, lambda_geo, drop_seed),
-            Trainer::Candle { model, vars, opt, .. } => train_step(model, vars, opt, &StepInputs { diff, batch, t, noise, lambda_geo }, &Dropper::new(drop_seed)),
+            Trainer::Fast(tr) => tr.step(step, drop_seed),
+            Trainer::Candle { model, vars, opt, .. } => train_step(model, vars, opt, step, &Dropper::new(drop_seed)),
         }
     }
 
@@ -558,7 +557,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let lr = cfg.lr * cfg.lr_decay.powi((step / cfg.lr_decay_every.max(1)) as i32);
         trainer.set_lr(lr);
         let (batch, t, noise, drop_seed) = step_inputs(&data, &cfg, &model_cfg, &diff, step, &opts.device)?;
-        let (loss, mse, geo) = trainer.step(&diff, &batch, &t, &noise, cfg.lambda_geo, drop_seed)?;
+        let (loss, mse, geo) = trainer.step(&StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: cfg.lambda_geo }, drop_seed)?;
         trainer.update_ema(&mut ema, step)?;
         if !loss.is_finite() {
             return Err(Error::invalid(format!("loss became {loss} at step {step}; lower the learning rate")));
