@@ -385,7 +385,6 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
 /// The training data's contact rule (`process::features`) on world positions `F x J`: joint `k` moves at most
 /// `sqrt(FOOT_CONTACT_VEL_THRESH)` from frame `f` to the next and is that low there (the last frame looks back).
 fn rule_contact(pos: &[Vec3], nj: usize, f: usize, k: usize) -> bool {
-    use super::process::{FOOT_CONTACT_HEIGHT_THRESH, FOOT_CONTACT_VEL_THRESH};
     let nf = pos.len() / nj;
     let (a, b) = if f + 1 < nf {
         (f, f + 1)
@@ -394,8 +393,7 @@ fn rule_contact(pos: &[Vec3], nj: usize, f: usize, k: usize) -> bool {
     } else {
         return true;
     };
-    let d = sub(pos[b * nj + k], pos[a * nj + k]);
-    crate::math::dot(d, d) <= FOOT_CONTACT_VEL_THRESH && pos[b * nj + k][1].abs() <= FOOT_CONTACT_HEIGHT_THRESH
+    super::process::is_contact(sub(pos[b * nj + k], pos[a * nj + k]), pos[b * nj + k][1])
 }
 
 /// One frame's solve: the target positions (`J`) and per foot, if pinned in this frame, its weight, target,

@@ -150,6 +150,12 @@ pub fn heading_rotations(positions: &[Vec3], nj: usize, face: &FaceJoints) -> Ve
     out.into_iter().map(|q| q.expect("filled")).collect()
 }
 
+/// The contact rule of the data: a foot joint is in contact when its step to the next frame `d` is short
+/// (squared length ≤ [`FOOT_CONTACT_VEL_THRESH`]) and it is low there (`|height|` ≤ [`FOOT_CONTACT_HEIGHT_THRESH`]).
+pub fn is_contact(d: Vec3, height: f64) -> bool {
+    crate::math::dot(d, d) <= FOOT_CONTACT_VEL_THRESH && height.abs() <= FOOT_CONTACT_HEIGHT_THRESH
+}
+
 /// Features `(F-1) x J x 13` (frame-major, f64) of an animation already relative to the rest pose.
 pub fn features(anim: &Animation, face: &FaceJoints, foot: &[usize]) -> Vec<f64> {
     let nj = anim.num_joints();
@@ -173,7 +179,7 @@ pub fn features(anim: &Animation, face: &FaceJoints, foot: &[usize]) -> Vec<f64>
             let d = sub(pos[b + nj + j], pos[b + j]);
             out.extend_from_slice(&r_rot[f + 1].rotate(d));
             // 12 contact
-            let c = is_foot[j] && crate::math::dot(d, d) <= FOOT_CONTACT_VEL_THRESH && pos[b + nj + j][1].abs() <= FOOT_CONTACT_HEIGHT_THRESH;
+            let c = is_foot[j] && is_contact(d, pos[b + nj + j][1]);
             out.push(if c { 1.0 } else { 0.0 });
         }
     }

@@ -333,12 +333,7 @@ impl FastModel {
         let mats: Vec<(usize, usize, usize)> =
             self.layout.layers.iter().flat_map(|lp| [(lp.sqkv_w, 3 * d, d), (lp.so_w, d, d), (lp.tin_w, 3 * d, d), (lp.to_w, d, d), (lp.f1_w, ff, d), (lp.f2_w, d, ff)]).collect();
         for (off, rows, cols) in mats {
-            let (w, t) = (&self.params[off..off + rows * cols], &mut wt[off..off + rows * cols]);
-            for r in 0..rows {
-                for (k, &v) in w[r * cols..(r + 1) * cols].iter().enumerate() {
-                    t[k * rows + r] = v;
-                }
-            }
+            transpose_into(&self.params[off..off + rows * cols], rows, cols, &mut wt[off..off + rows * cols]);
         }
     }
 
@@ -1223,12 +1218,17 @@ kernels::multiversion! {
 /// `(rows, cols)` row-major → its transpose.
 fn transpose(w: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     let mut t = vec![0f32; rows * cols];
+    transpose_into(w, rows, cols, &mut t);
+    t
+}
+
+/// `(rows, cols)` row-major → its transpose, written into `t`.
+fn transpose_into(w: &[f32], rows: usize, cols: usize, t: &mut [f32]) {
     for r in 0..rows {
         for c in 0..cols {
             t[c * rows + r] = w[r * cols + c];
         }
     }
-    t
 }
 
 kernels::multiversion! {
