@@ -71,6 +71,9 @@ fn main() {
         limit_kernels(KernelLevel::Avx2);
     }
     if std::env::args().nth(1).as_deref() == Some("model") {
+        if std::env::args().any(|a| a == "--cuda") {
+            return cuda_model_bench();
+        }
         return model_bench();
     }
     if std::env::args().nth(1).as_deref() == Some("attention") {
@@ -223,27 +226,31 @@ fn model_row(what: &str, secs: f64, flops: f64, official: Option<f64>) {
 
 /// A chicken-sized batch (40 joints) of `b` crops of `f` frames for `preset`.
 fn bench_batch(b: usize, f: usize, j: usize, text_dim: usize) -> anytop::train::Batch {
-    use anytop::candle_core::{DType, Device, Tensor};
+    bench_batch_on(b, f, j, text_dim, &anytop::candle_core::Device::Cpu)
+}
+
+/// [`bench_batch`] on `dev`.
+fn bench_batch_on(b: usize, f: usize, j: usize, text_dim: usize, dev: &anytop::candle_core::Device) -> anytop::train::Batch {
+    use anytop::candle_core::{DType, Tensor};
     use anytop::model::Conditions;
-    let dev = Device::Cpu;
     let parents: Vec<i64> = (0..j as i64).map(|k| if k == 0 { -1 } else { (k - 1) / 2 }).collect();
     let topo = anytop::augment::topology(&parents, 5);
     let rep = |v: &[u16]| -> Vec<u32> { (0..b).flat_map(|_| v.iter().map(|&x| x as u32)).collect() };
     let rel: Vec<u16> = topo.relations.iter().map(|&r| r as u16).collect();
     let cond = Conditions {
-        tpos: Tensor::randn(0f32, 1f32, (b, j, 13), &dev).unwrap(),
-        names: Tensor::randn(0f32, 0.1f32, (b, j, text_dim), &dev).unwrap(),
-        graph_dist: Tensor::from_vec(rep(&topo.distances), (b, j, j), &dev).unwrap(),
-        relations: Tensor::from_vec(rep(&rel), (b, j, j), &dev).unwrap(),
+        tpos: Tensor::randn(0f32, 1f32, (b, j, 13), dev).unwrap(),
+        names: Tensor::randn(0f32, 0.1f32, (b, j, text_dim), dev).unwrap(),
+        graph_dist: Tensor::from_vec(rep(&topo.distances), (b, j, j), dev).unwrap(),
+        relations: Tensor::from_vec(rep(&rel), (b, j, j), dev).unwrap(),
         n_joints: vec![j; b],
         lengths: vec![f; b],
         crop_start: vec![0; b],
     };
     anytop::train::Batch {
-        x0: Tensor::randn(0f32, 1f32, (b, f, j, 13), &dev).unwrap(),
+        x0: Tensor::randn(0f32, 1f32, (b, f, j, 13), dev).unwrap(),
         cond,
-        mean: Tensor::zeros((b, 1, j, 13), DType::F32, &dev).unwrap(),
-        std: Tensor::ones((b, 1, j, 13), DType::F32, &dev).unwrap(),
+        mean: Tensor::zeros((b, 1, j, 13), DType::F32, dev).unwrap(),
+        std: Tensor::ones((b, 1, j, 13), DType::F32, dev).unwrap(),
     }
 }
 
@@ -364,6 +371,75 @@ pub fn model_bench() {
     if let Some(r) = rss {
         println!("peak RSS after the paper training steps: {:.0} MB", r as f64 / 1e6);
     }
+}
+
+/// `bench model --cuda`: the same rows on the first CUDA GPU (the candle model with autograd: the fast path
+/// is CPU-only), with the GPU's own sgemm rate as the yardstick. Needs a build with `--features cuda`.
+fn cuda_model_bench() {
+    use anytop::candle_core::{Device, Tensor};
+    let dev = match Device::new_cuda(0) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("bench model --cuda: no CUDA device ({e}); build with `--features cuda` and run on a machine with an NVIDIA GPU");
+            std::process::exit(2);
+        }
+    };
+    let sync = |d: &Device| d.synchronize().expect("CUDA synchronize");
+    let args: Vec<String> = std::env::args().collect();
+    let only = args.iter().position(|a| a == "--only").and_then(|i| args.get(i + 1)).cloned();
+    let diff = anytop::diffusion::Diffusion::cosine(100);
+    let j = 40;
+    println!("device: CUDA GPU 0 (candle engine)");
+    for preset in ["paper", "cpu-small"] {
+        if only.as_deref().is_some_and(|o| o != preset) {
+            continue;
+        }
+        let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
+        let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
+        anytop::train::seeded_init(&vm, 1).unwrap();
+        let b = tcfg.batch_size;
+        let batch = bench_batch_on(b, 40, j, 384, &dev);
+        let noise = Tensor::randn(0f32, 1f32, batch.x0.shape(), &dev).unwrap();
+        let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
+        // the FLOPs of the work, counted on the CPU model of the same shapes
+        let cpu_batch = bench_batch(b, 40, j, 384);
+        let fm = anytop::model::fast::FastModel::from_varmap(&mcfg, &vm).unwrap();
+        let x_t = diff.q_sample(&cpu_batch.x0, &t, &cpu_batch.x0.zeros_like().unwrap()).unwrap();
+        let ts: Vec<u32> = t.iter().map(|&i| i as u32).collect();
+        let fb = anytop::model::fast::Batch::from_padded(&x_t, &ts, &cpu_batch.cond, mcfg.d_max, mcfg.num_relations).unwrap();
+        let step_flops = 3.0 * fm.forward_flops(&fb);
+        let data = vm.data().lock().unwrap();
+        let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        drop(data);
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
+        let dr = anytop::model::Dropper::new(1);
+        let step = time(5, || {
+            anytop::train::train_step(&model, &vars, &mut opt, &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, &dr).unwrap();
+            sync(&dev);
+        });
+        model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, (preset == "paper").then_some(4.8));
+        let sb = bench_batch_on(1, 120, j, 384, &dev);
+        let x = Tensor::randn(0f32, 1f32, (1, 120, j, 13), &dev).unwrap();
+        let cpu_sb = bench_batch(1, 120, j, 384);
+        let sfb = anytop::model::fast::Batch::from_padded(&x.to_device(&Device::Cpu).unwrap(), &[50], &cpu_sb.cond, mcfg.d_max, mcfg.num_relations).unwrap();
+        let fwd_flops = fm.forward_flops(&sfb);
+        let sample = time(2, || {
+            for k in (0..100u32).rev() {
+                std::hint::black_box(model.forward(&x, &[k], &sb.cond, None, false).unwrap());
+            }
+            sync(&dev);
+        });
+        model_row(&format!("100-step sample, {preset}, 1 x 120 frames, 40 joints"), sample, 100.0 * fwd_flops, (preset == "paper").then_some(16.0));
+    }
+    let n = 4096;
+    let a = Tensor::randn(0f32, 1f32, (n, n), &dev).unwrap();
+    let bm = Tensor::randn(0f32, 1f32, (n, n), &dev).unwrap();
+    let t = time(5, || {
+        std::hint::black_box(a.matmul(&bm).unwrap());
+        sync(&dev);
+    });
+    println!("sgemm {n}^3 on this GPU (fp32, candle / cuBLAS): {:.0} GFLOP/s (the model rows' yardstick)", 2.0 * (n * n * n) as f64 / t / 1e9);
 }
 
 /// The attention cores alone, one thread: `bench attention`.

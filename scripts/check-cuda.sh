@@ -19,8 +19,9 @@
 #        scripts/check-cuda.sh --fetch    only fetch, verify and unpack (exit 3 when the wheels cannot be fetched)
 #        scripts/check-cuda.sh --env      print the environment for a manual build (eval "$(... --env)")
 # Environment: ANYTOP_CUDA_CACHE (wheel cache + toolkit), CUDA_COMPUTE_CAP (default 80: PTX for sm_80 and
-# newer, JIT-compiled by the driver on e.g. an H100; 90 for H100-native), CARGO_TARGET_DIR (default
-# target/cuda, kept apart from the CPU build so target/release/anytop stays a CPU binary), CARGO, PYTHON.
+# newer, JIT-compiled by the driver on e.g. an H100; 90 for H100-native), ANYTOP_CUDA_TARGET_DIR (default
+# target/cuda, or $CARGO_TARGET_DIR/cuda when that is set: kept apart from the CPU build so that
+# target/release/anytop stays a CPU binary), CARGO, PYTHON.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -132,7 +133,10 @@ cuda_env() {
   export NVCC=$PREFIX/bin/nvcc
   export PATH=$PREFIX/bin:$PATH
   export CUDA_COMPUTE_CAP=${CUDA_COMPUTE_CAP:-80}
-  export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-target/cuda}
+  # never the CPU build's directory: a CARGO_TARGET_DIR set for the CPU build gets a cuda/ folder inside
+  local dir=${ANYTOP_CUDA_TARGET_DIR:-}
+  [ -n "$dir" ] || dir=${CARGO_TARGET_DIR:+$CARGO_TARGET_DIR/cuda}
+  export CARGO_TARGET_DIR=${dir:-target/cuda}
 }
 
 case "${1:-}" in
@@ -158,8 +162,8 @@ libcuda_stub
 cuda_env
 "$NVCC" --version | tail -n 2
 start=$(date +%s)
-# lib + bench (the command of issue 10), then the CLI with the same features
-"$CARGO" build --release --features cuda
+# the library, the bench and the CLI in one build (separate builds of the root package and the workspace
+# resolve different dependency features and compile candle twice)
 "$CARGO" build --release --workspace --bins --features anytop/cuda
 echo "check-cuda: CUDA build OK in $(($(date +%s) - start)) s (compute cap $CUDA_COMPUTE_CAP, CUDA 13.0, binaries in $CARGO_TARGET_DIR/release)"
 echo "check-cuda: to run them on a GPU machine: LD_LIBRARY_PATH=$PREFIX/lib (or a CUDA 13 install) and an NVIDIA driver >= 580"

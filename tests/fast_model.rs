@@ -10,6 +10,15 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use std::path::Path;
+use std::sync::{Mutex, MutexGuard};
+
+/// The kernel variant is process-wide: tests that run the fast path hold this while they do, so that
+/// the fallback test's limit never leaks into them.
+static KERNELS: Mutex<()> = Mutex::new(());
+
+fn kernels_lock() -> MutexGuard<'static, ()> {
+    KERNELS.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn tensor(p: &Path) -> Tensor {
     let a = anytop::io::read_npy_f32(p).unwrap();
@@ -50,6 +59,7 @@ fn official_case(shared: &Path, case: &str) -> (Tensor, Vec<u32>, Conditions) {
 
 #[test]
 fn fast_forward_matches_the_official_model() {
+    let _k = kernels_lock();
     let Some(shared) = common::shared() else { return };
     let cfg = ModelConfig::default();
     let m = FastModel::load(&cfg, &shared.join("reference/model/anytop_init.safetensors")).unwrap();
@@ -227,6 +237,7 @@ fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], 
 
 #[test]
 fn fast_gradients_match_candle_tiny() {
+    let _k = kernels_lock();
     let (cfg, _) = train::preset("tiny", 24).unwrap();
     // three skeletons, a short clip (padding frames) and a long one (several temporal query blocks)
     check_against_candle(&cfg, &[7, 12, 5], &[70, 31, 9], 70);
@@ -234,6 +245,7 @@ fn fast_gradients_match_candle_tiny() {
 
 #[test]
 fn fast_gradients_match_candle_cpu_small() {
+    let _k = kernels_lock();
     let (cfg, _) = train::preset("cpu-small", 32).unwrap();
     check_against_candle(&cfg, &[9, 14], &[40, 25], 40);
 }
@@ -250,6 +262,7 @@ fn sample_inputs_are_validated() {
 
 #[test]
 fn fast_path_is_deterministic() {
+    let _k = kernels_lock();
     let (cfg, _) = train::preset("cpu-small", 32).unwrap();
     let (_, vm) = candle_model(&cfg, 3);
     let fm = FastModel::from_varmap(&cfg, &vm).unwrap();
@@ -278,6 +291,7 @@ fn fast_path_is_deterministic() {
 
 #[test]
 fn direct_loss_gradient_equals_candle_autograd() {
+    let _k = kernels_lock();
     let (cfg, _) = train::preset("cpu-small", 32).unwrap();
     let case = random_case(&cfg, &[9, 14, 6], &[40, 25, 33], 40, 11);
     let fb = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, cfg.d_max, cfg.num_relations).unwrap();
@@ -293,5 +307,28 @@ fn direct_loss_gradient_equals_candle_autograd() {
         }
         let e = rel_err(&d2, &d1);
         assert!(e < 1e-3, "loss gradient rel err {e} (noise {noise})");
+    }
+}
+
+/// The AVX2 + FMA and the baseline variants of the kernels (which a CPU with AVX-512 never picks by
+/// itself) agree with candle too: forward and every gradient, with and without dropout, on the band
+/// (tiny, 71 tokens) and the dense (cpu-small, 41 tokens) temporal backward.
+#[test]
+fn fallback_kernels_match_candle() {
+    use anytop::model::fast::kernels::{limit_kernels, KernelLevel};
+    let _k = kernels_lock();
+    for level in [KernelLevel::Avx2, KernelLevel::Baseline] {
+        limit_kernels(level);
+        let run = std::panic::catch_unwind(|| {
+            let (tiny, _) = train::preset("tiny", 24).unwrap();
+            check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
+            let (small, _) = train::preset("cpu-small", 32).unwrap();
+            check_against_candle(&small, &[9, 14], &[40, 25], 40);
+        });
+        limit_kernels(KernelLevel::Avx512);
+        if let Err(e) = run {
+            eprintln!("kernel level {level:?}");
+            std::panic::resume_unwind(e);
+        }
     }
 }

@@ -11,9 +11,10 @@
 //!
 //! Padding never exists here (the batch is ragged), so no additive masks are needed. Softmax weights are
 //! stored for the backward pass; dropout masks are recomputed from their counter-based keys. The kernels
-//! are written per query row (scores against a transposed, zero-padded key block, then the weighted sum
-//! of value rows in registers), specialised for the usual head widths and compiled with AVX-512 when the
-//! CPU has it.
+//! score groups of query rows against a transposed, zero-padded key block and sum the weighted value
+//! rows in registers; the backward passes run as blocked products over dense weight rows
+//! ([`dense_bwd_head`]: the skeletal core's rows are dense, the temporal band is unpacked for training
+//! crops). They are specialised for the usual head widths and compiled with AVX-512 when the CPU has it.
 
 use super::kernels::{self, multiversion, row_key, Isa};
 
@@ -65,7 +66,9 @@ pub fn scratch_len(a: &AttnDims, max_joints: usize, max_tokens: usize) -> usize 
     let sp = a.dh * jp + (3 * jp + 2 * max_joints * a.dh).max(MAX_GROUP * jp).max((2 * max_joints + 1) * jp);
     let rw = round16(1 + a.band());
     let tm = a.dh * (max_tokens + rw) + (3 * MAX_GROUP * rw).max(4 * rw);
-    sp.max(tm)
+    let (td, tdp) = (max_tokens.min(DENSE_TOKENS), round16(max_tokens.min(DENSE_TOKENS)));
+    let dense = td * tdp + DenseBufs::len(a.dh, td, tdp);
+    sp.max(tm).max(dense)
 }
 
 /// The band of temporal query `i` of `t` tokens: tokens `[lo, hi)`, `lo >= 1` (token 0 is separate).
@@ -259,7 +262,26 @@ fn block_weighted<I: Isa, const DH: usize, const R: usize>(w: &[f32], w_rs: usiz
     assert!(DH > 0 && (R - 1) * out_rs + DH <= out.len());
     assert!(n == 0 || ((R - 1) * w_rs + (n - 1) * w_cs < w.len() && (n - 1) * rs + DH <= v.len()));
     let mut acc = [[0f32; DH]; R];
-    for k in 0..n {
+    // Heads of one vector or less give only R accumulator chains, too few to hide the FMA latency: sum
+    // the even and the odd keys apart then.
+    let mut odd = [[0f32; DH]; R];
+    let mut k = 0;
+    if DH <= 16 {
+        while k + 2 <= n {
+            // SAFETY: k + 1 < n, so both rows lie inside v (asserted above).
+            let (v0, v1): (&[f32; DH], &[f32; DH]) = unsafe { (&*(v.as_ptr().add(k * rs) as *const [f32; DH]), &*(v.as_ptr().add((k + 1) * rs) as *const [f32; DH])) };
+            for r in 0..R {
+                // SAFETY: r < R, k + 1 < n (asserted above).
+                let (w0, w1) = unsafe { (*w.get_unchecked(r * w_rs + k * w_cs), *w.get_unchecked(r * w_rs + (k + 1) * w_cs)) };
+                for c in 0..DH {
+                    acc[r][c] = I::madd(w0, v0[c], acc[r][c]);
+                    odd[r][c] = I::madd(w1, v1[c], odd[r][c]);
+                }
+            }
+            k += 2;
+        }
+    }
+    while k < n {
         // SAFETY: k < n, so the row lies inside v (asserted above).
         let vr: &[f32; DH] = unsafe { &*(v.as_ptr().add(k * rs) as *const [f32; DH]) };
         for r in 0..R {
@@ -269,8 +291,12 @@ fn block_weighted<I: Isa, const DH: usize, const R: usize>(w: &[f32], w_rs: usiz
                 acc[r][c] = I::madd(wk, vr[c], acc[r][c]);
             }
         }
+        k += 1;
     }
     for r in 0..R {
+        for c in 0..DH {
+            acc[r][c] += odd[r][c];
+        }
         out[r * out_rs..r * out_rs + DH].copy_from_slice(&acc[r]);
     }
 }
@@ -294,32 +320,37 @@ fn dot_dh<I: Isa, const DH: usize>(dh: usize, a: &[f32], b: &[f32]) -> f32 {
 /// Softmax of `row[..valid]` (after `row *= scale`) over a row whose length is a multiple of 16; the
 /// entries from `valid` on become 0. Every step runs on whole 16-lane blocks.
 #[inline(always)]
-fn softmax_masked(row: &mut [f32], valid: usize, scale: f32) {
+fn softmax_masked<I: Isa>(row: &mut [f32], valid: usize, scale: f32) {
+    // each block through a local copy: written in place, LLVM assembled these loops lane by lane
     let mut mx = [f32::NEG_INFINITY; 16];
     for (b, blk) in row.chunks_exact_mut(16).enumerate() {
+        let blk: &mut [f32; 16] = blk.try_into().unwrap();
+        let mut v = *blk;
         for l in 0..16 {
-            let v = if b * 16 + l < valid { blk[l] * scale } else { f32::NEG_INFINITY };
-            blk[l] = v;
-            mx[l] = if v > mx[l] { v } else { mx[l] };
+            v[l] = if b * 16 + l < valid { v[l] * scale } else { f32::NEG_INFINITY };
+            mx[l] = if v[l] > mx[l] { v[l] } else { mx[l] };
         }
+        *blk = v;
     }
-    let mut m = f32::NEG_INFINITY;
-    for &v in &mx {
-        m = if v > m { v } else { m };
-    }
+    let m = kernels::hmax16::<I>(&mx);
     let mut sm = [0f32; 16];
     for (b, blk) in row.chunks_exact_mut(16).enumerate() {
+        let blk: &mut [f32; 16] = blk.try_into().unwrap();
+        let mut v = *blk;
         for l in 0..16 {
-            let e = if b * 16 + l < valid { kernels::exp(blk[l] - m) } else { 0.0 };
-            blk[l] = e;
-            sm[l] += e;
+            v[l] = if b * 16 + l < valid { kernels::exp_with::<I>(v[l] - m) } else { 0.0 };
+            sm[l] += v[l];
         }
+        *blk = v;
     }
-    let inv = 1.0 / kernels::sum_lanes(&sm);
+    let inv = 1.0 / kernels::hsum16::<I>(&sm);
     for blk in row.chunks_exact_mut(16) {
-        for l in 0..16 {
-            blk[l] *= inv;
+        let blk: &mut [f32; 16] = blk.try_into().unwrap();
+        let mut v = *blk;
+        for x in &mut v {
+            *x *= inv;
         }
+        *blk = v;
     }
 }
 
@@ -332,11 +363,15 @@ fn softmax_backward_row<I: Isa>(p: &[f32], dp: &mut [f32], scale: f32) {
             acc[l] = I::madd(pb[l], db[l], acc[l]);
         }
     }
-    let dot = kernels::sum_lanes(&acc);
+    let dot = kernels::hsum16::<I>(&acc);
+    // through a local block: written in place, LLVM kept this loop scalar
     for (pb, db) in p.chunks_exact(16).zip(dp.chunks_exact_mut(16)) {
+        let (pb, db): (&[f32; 16], &mut [f32; 16]) = (pb.try_into().unwrap(), db.try_into().unwrap());
+        let mut x = *db;
         for l in 0..16 {
-            db[l] = pb[l] * (db[l] - dot) * scale;
+            x[l] = pb[l] * (x[l] - dot) * scale;
         }
+        *db = x;
     }
 }
 
@@ -344,9 +379,12 @@ fn softmax_backward_row<I: Isa>(p: &[f32], dp: &mut [f32], scale: f32) {
 #[inline(always)]
 fn mask_mul(m: &[f32], x: &mut [f32]) {
     for (mb, xb) in m.chunks_exact(16).zip(x.chunks_exact_mut(16)) {
+        let (mb, xb): (&[f32; 16], &mut [f32; 16]) = (mb.try_into().unwrap(), xb.try_into().unwrap());
+        let mut v = *xb;
         for l in 0..16 {
-            xb[l] *= mb[l];
+            v[l] *= mb[l];
         }
+        *xb = v;
     }
 }
 
@@ -453,7 +491,7 @@ fn spatial_group<I: Isa, const DH: usize, const R: usize>(
     let rows = &mut p[(h * j + i0) * jp..(h * j + i0 + R) * jp];
     group_scores::<I, DH, R>(&qkv[i0 * 3 * d + h * dh..], 3 * d, kt, jp, jp, &cf, nr, 32, &oh[i0 * nr * jp..], nr * jp, rows, jp);
     for r in 0..R {
-        softmax_masked(&mut rows[r * jp..(r + 1) * jp], j, scale);
+        softmax_masked::<I>(&mut rows[r * jp..(r + 1) * jp], j, scale);
     }
     let w: &[f32] = match drop {
         Some(dr) => {
@@ -502,7 +540,7 @@ fn spatial_row<I: Isa, const DH: usize>(
     cf[..na].copy_from_slice(&coef[i * hna + h * na..i * hna + (h + 1) * na]);
     let row = &mut p[(h * j + i) * jp..(h * j + i + 1) * jp];
     row_scores::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], kt, jp, &cf[..nr], &oh[i * nr * jp..(i + 1) * nr * jp], row);
-    softmax_masked(row, j, scale);
+    softmax_masked::<I>(row, j, scale);
     let w: &[f32] = match drop {
         Some(dr) => {
             mask_row(m, dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
@@ -517,9 +555,8 @@ fn spatial_row<I: Isa, const DH: usize>(
     1
 }
 
-/// Backward of the skeletal core. With a known head width the products run blocked over the whole
-/// frame: `dP' = dO V^T`, `dS = softmax'(dP)`, `dQ = dS K`, `dK = dS^T Q`, `dV = P'^T dO` (`P'` the
-/// weights after dropout), each as [`block_scores`] / [`block_weighted`] over groups of rows.
+/// Backward of the skeletal core: with a known head width, [`dense_bwd_head`] per head over the whole
+/// frame (its softmax rows are dense already), else row by row.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn spatial_bwd<I: Isa, const DH: usize>(
@@ -538,62 +575,125 @@ fn spatial_bwd<I: Isa, const DH: usize>(
     if DH == 0 {
         return spatial_bwd_rows::<I, DH>(a, j, qkv, p, oh, drop, coords, dout, scratch, dqkv, dcoef);
     }
-    let (d, dh, na) = (a.d, a.dh, a.na);
-    let scale = (dh as f32).powf(-0.5);
-    let hna = a.heads * na;
+    let (dh, na) = (a.dh, a.na);
     let jp = round16(j);
     let nr = onehot_rows(a);
-    const R: usize = 4;
-    let (vt, rest) = scratch.split_at_mut(dh * jp);
-    let (ds, rest) = rest.split_at_mut(j * jp);
-    let (pd, rest) = rest.split_at_mut(j * jp);
-    let m = &mut rest[..jp];
+    let (mut bufs, _) = DenseBufs::split(scratch, dh, j, jp);
     for h in 0..a.heads {
-        let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
-        gather_t(dh, qkv, 3 * d, vo, j, jp, vt);
-        // dP' = dO V^T, all rows
-        let mut i = 0;
-        while i < j {
-            if j - i >= R {
-                group_scores::<I, DH, R>(&dout[i * d + qo..], d, vt, jp, jp, &[], 0, 0, &[], 0, &mut ds[i * jp..], jp);
-                i += R;
-            } else {
-                group_scores::<I, DH, 1>(&dout[i * d + qo..], d, vt, jp, jp, &[], 0, 0, &[], 0, &mut ds[i * jp..], jp);
-                i += 1;
-            }
+        let topo = Topology { oh, nr, dcoef: &mut *dcoef, stride: a.heads * na, off: h * na, na };
+        dense_bwd_head::<I, DH>(a, j, h, qkv, &p[h * j * jp..(h + 1) * j * jp], drop, coords, dout, bufs.reborrow(), dqkv, Some(topo));
+    }
+}
+
+/// Scratch of [`dense_bwd_head`]: `V^T` of the head, `dS`, `P'` (rows of `np` columns) and a mask row.
+struct DenseBufs<'a> {
+    vt: &'a mut [f32],
+    ds: &'a mut [f32],
+    pd: &'a mut [f32],
+    m: &'a mut [f32],
+}
+
+impl<'a> DenseBufs<'a> {
+    /// Cut the buffers for `n` rows of `np` columns from the front of `scratch`; returns the rest too.
+    fn split(scratch: &'a mut [f32], dh: usize, n: usize, np: usize) -> (Self, &'a mut [f32]) {
+        let (vt, rest) = scratch.split_at_mut(dh * np);
+        let (ds, rest) = rest.split_at_mut(n * np);
+        let (pd, rest) = rest.split_at_mut(n * np);
+        let (m, rest) = rest.split_at_mut(np);
+        (DenseBufs { vt, ds, pd, m }, rest)
+    }
+
+    fn len(dh: usize, n: usize, np: usize) -> usize {
+        dh * np + 2 * n * np + np
+    }
+
+    fn reborrow(&mut self) -> DenseBufs<'_> {
+        DenseBufs { vt: &mut *self.vt, ds: &mut *self.ds, pd: &mut *self.pd, m: &mut *self.m }
+    }
+}
+
+/// The skeletal core's topology coefficients: per query row `i`, the one-hot rows `oh[i nr ..]` and the
+/// gradient slots `dcoef[i stride + off ..][..na]`.
+struct Topology<'a> {
+    oh: &'a [f32],
+    nr: usize,
+    dcoef: &'a mut [f32],
+    stride: usize,
+    off: usize,
+    na: usize,
+}
+
+/// Backward of head `h` of an attention of `n` query rows over the same `n` key rows (`qkv: (n, 3D)`),
+/// from its softmax weights `p` stored densely (`n` rows of `round16(n)` columns, zero where a row sees
+/// no key): `dP' = dO V^T`, `dS = softmax'(dP)`, `dQ = dS K`, `dK = dS^T Q`, `dV = P'^T dO` (`P'` the
+/// weights after dropout, whose mask counter is the key's index), each as [`block_scores`] /
+/// [`block_weighted`] over groups of rows; with `topo`, also the topology coefficients' gradient.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn dense_bwd_head<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    n: usize,
+    h: usize,
+    qkv: &[f32],
+    p: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    dout: &[f32],
+    bufs: DenseBufs,
+    dqkv: &mut [f32],
+    mut topo: Option<Topology>,
+) {
+    let (d, dh) = (a.d, a.dh);
+    let scale = (dh as f32).powf(-0.5);
+    let np = round16(n);
+    const R: usize = 4;
+    let DenseBufs { vt, ds, pd, m } = bufs;
+    let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
+    gather_t(dh, qkv, 3 * d, vo, n, np, vt);
+    // dP' = dO V^T, all rows
+    let mut i = 0;
+    while i < n {
+        if n - i >= R {
+            group_scores::<I, DH, R>(&dout[i * d + qo..], d, vt, np, np, &[], 0, 0, &[], 0, &mut ds[i * np..], np);
+            i += R;
+        } else {
+            group_scores::<I, DH, 1>(&dout[i * d + qo..], d, vt, np, np, &[], 0, 0, &[], 0, &mut ds[i * np..], np);
+            i += 1;
         }
-        for i in 0..j {
-            let pr = &p[(h * j + i) * jp..(h * j + i + 1) * jp];
-            let (dr, pdr) = (&mut ds[i * jp..(i + 1) * jp], &mut pd[i * jp..(i + 1) * jp]);
-            pdr.copy_from_slice(pr);
-            if let Some(dq) = drop {
-                mask_row(m, dq, row_key(dq.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
-                mask_mul(m, pdr);
-                mask_mul(m, dr);
-            }
-            // dS = P (dP - Σ P dP) / sqrt(dh); the padding has P = 0
-            softmax_backward_row::<I>(pr, dr, scale);
-            // topology coefficients: dC[a] = Σ_k dS_k onehot[a][k]
-            let ohi = &oh[i * nr * jp..(i + 1) * nr * jp];
-            let ci = &mut dcoef[i * hna + h * na..i * hna + (h + 1) * na];
+    }
+    for i in 0..n {
+        let pr = &p[i * np..(i + 1) * np];
+        let (dr, pdr) = (&mut ds[i * np..(i + 1) * np], &mut pd[i * np..(i + 1) * np]);
+        pdr.copy_from_slice(pr);
+        if let Some(dq) = drop {
+            mask_row(m, dq, row_key(dq.key, [coords[0], coords[1], h as u32, i as u32]), |c| c as u32);
+            mask_mul(m, pdr);
+            mask_mul(m, dr);
+        }
+        // dS = P (dP - Σ P dP) / sqrt(dh); P = 0 where the row sees no key
+        softmax_backward_row::<I>(pr, dr, scale);
+        // topology coefficients: dC[a] = Σ_k dS_k onehot[a][k]
+        if let Some(t) = topo.as_mut() {
+            let ohi = &t.oh[i * t.nr * np..(i + 1) * t.nr * np];
+            let ci = &mut t.dcoef[i * t.stride + t.off..i * t.stride + t.off + t.na];
             for (a_, cv) in ci.iter_mut().enumerate() {
-                *cv = kernels::dot_lanes::<I>(dr, &ohi[a_ * jp..(a_ + 1) * jp]);
+                *cv = kernels::dot_lanes::<I>(dr, &ohi[a_ * np..(a_ + 1) * np]);
             }
         }
-        // dQ = dS K ; dK = dS^T Q ; dV = P'^T dO
-        let mut i = 0;
-        while i < j {
-            if j - i >= R {
-                block_weighted::<I, DH, R>(&ds[i * jp..], jp, 1, j, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
-                block_weighted::<I, DH, R>(&ds[i..], 1, jp, j, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
-                block_weighted::<I, DH, R>(&pd[i..], 1, jp, j, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
-                i += R;
-            } else {
-                block_weighted::<I, DH, 1>(&ds[i * jp..], jp, 1, j, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
-                block_weighted::<I, DH, 1>(&ds[i..], 1, jp, j, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
-                block_weighted::<I, DH, 1>(&pd[i..], 1, jp, j, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
-                i += 1;
-            }
+    }
+    // dQ = dS K ; dK = dS^T Q ; dV = P'^T dO
+    let mut i = 0;
+    while i < n {
+        if n - i >= R {
+            block_weighted::<I, DH, R>(&ds[i * np..], np, 1, n, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
+            block_weighted::<I, DH, R>(&ds[i..], 1, np, n, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
+            block_weighted::<I, DH, R>(&pd[i..], 1, np, n, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
+            i += R;
+        } else {
+            block_weighted::<I, DH, 1>(&ds[i * np..], np, 1, n, &qkv[ko..], 3 * d, &mut dqkv[i * 3 * d + qo..], 3 * d);
+            block_weighted::<I, DH, 1>(&ds[i..], 1, np, n, &qkv[qo..], 3 * d, &mut dqkv[i * 3 * d + ko..], 3 * d);
+            block_weighted::<I, DH, 1>(&pd[i..], 1, np, n, &dout[qo..], d, &mut dqkv[i * 3 * d + vo..], 3 * d);
+            i += 1;
         }
     }
 }
@@ -766,7 +866,7 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
         let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
         row[0] = dot_dh::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], &qkv[ko..]);
         row[1..1 + n].copy_from_slice(&su[r * rw + lo - lo_u..r * rw + lo - lo_u + n]);
-        softmax_masked(row, 1 + n, scale);
+        softmax_masked::<I>(row, 1 + n, scale);
         let w: &[f32] = match drop {
             Some(dr) => {
                 let mr = &mut m[r * rw..r * rw + 1 + n];
@@ -824,7 +924,7 @@ fn temporal_row<I: Isa, const DH: usize>(
     let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
     row[0] = dot_dh::<I, DH>(dh, q, &qkv[ko..]);
     row[1..1 + n].copy_from_slice(&s[..n]);
-    softmax_masked(row, 1 + n, scale);
+    softmax_masked::<I>(row, 1 + n, scale);
     let w: &[f32] = match drop {
         Some(dr) => {
             mask_row(&mut m[..1 + n], dr, row_key(dr.key, [coords[0], coords[1], h as u32, i as u32]), |c| if c == 0 { 0 } else { (lo + c - 1) as u32 });
@@ -856,6 +956,9 @@ fn temporal_bwd<I: Isa, const DH: usize>(
     let (d, dh) = (a.d, a.dh);
     let scale = (dh as f32).powf(-0.5);
     let rw = row_width(a);
+    if DH > 0 && t <= DENSE_TOKENS {
+        return temporal_bwd_dense::<I, DH>(a, t, qkv, p, drop, coords, dout, scratch, dqkv);
+    }
     let wb = rw - 16;
     let ts = t + rw;
     dqkv[..t * 3 * d].fill(0.0);
@@ -907,6 +1010,43 @@ fn temporal_bwd<I: Isa, const DH: usize>(
                 axpy_dh::<I, DH>(dh, &mut dqkv[r + vo..], pd[1 + k], doi);
             }
         }
+    }
+}
+
+/// Longest sequence whose temporal backward runs on dense `t x round16(t)` weight rows (the training crops,
+/// 40 frames + the rest-pose token): a few more products than the band alone, all of them blocked.
+const DENSE_TOKENS: usize = 64;
+
+/// [`temporal_bwd`] through [`dense_bwd_head`]: each head's band rows unpacked into dense rows (token 0
+/// in column 0, the band at its tokens, zeros elsewhere), whose dropout counters are then the key
+/// indices the band rows use.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn temporal_bwd_dense<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    t: usize,
+    qkv: &[f32],
+    p: &[f32],
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    dout: &[f32],
+    scratch: &mut [f32],
+    dqkv: &mut [f32],
+) {
+    let rw = row_width(a);
+    let tp = round16(t);
+    let (dense, rest) = scratch.split_at_mut(t * tp);
+    let (mut bufs, _) = DenseBufs::split(rest, a.dh, t, tp);
+    for h in 0..a.heads {
+        for i in 0..t {
+            let (lo, hi) = band_of(i, a.half, t);
+            let row = &p[(h * t + i) * rw..(h * t + i + 1) * rw];
+            let dst = &mut dense[i * tp..(i + 1) * tp];
+            dst.fill(0.0);
+            dst[0] = row[0];
+            dst[lo..hi].copy_from_slice(&row[1..1 + hi - lo]);
+        }
+        dense_bwd_head::<I, DH>(a, t, h, qkv, dense, drop, coords, dout, bufs.reborrow(), dqkv, None);
     }
 }
 

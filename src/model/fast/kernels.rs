@@ -101,6 +101,11 @@ pub fn max_lanes(x: &[f32]) -> f32 {
 /// Dot product with 16 lanes.
 #[inline(always)]
 pub fn dot_lanes<I: Isa>(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX512 {
+        // SAFETY: only the AVX-512 variant of a kernel has `I::AVX512` (the CPU was checked for it).
+        return unsafe { dot_avx512(a, b) };
+    }
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0f32; 16];
@@ -117,16 +122,92 @@ pub fn dot_lanes<I: Isa>(a: &[f32], b: &[f32]) -> f32 {
     s + sum_lanes(&acc)
 }
 
+/// The sum of one 16-lane block (one AVX-512 reduction in that variant).
+#[inline(always)]
+pub fn hsum16<I: Isa>(acc: &[f32; 16]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX512 {
+        // SAFETY: only the AVX-512 variant of a kernel has `I::AVX512` (the CPU was checked for it).
+        return unsafe { std::arch::x86_64::_mm512_reduce_add_ps(std::arch::x86_64::_mm512_loadu_ps(acc.as_ptr())) };
+    }
+    sum_lanes(acc)
+}
+
+/// The maximum of one 16-lane block (one AVX-512 reduction in that variant).
+#[inline(always)]
+pub fn hmax16<I: Isa>(acc: &[f32; 16]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX512 {
+        // SAFETY: as in `hsum16`.
+        return unsafe { std::arch::x86_64::_mm512_reduce_max_ps(std::arch::x86_64::_mm512_loadu_ps(acc.as_ptr())) };
+    }
+    max_lanes(acc)
+}
+
+/// `N` sums over the 16-lane blocks of `x` (its length a multiple of 16): `f(block, acc)` adds one block
+/// into `N` lane accumulators, each reduced by [`hsum16`] at the end. Blocks are passed as arrays:
+/// indexing slices in place, LLVM assembled such loops lane by lane.
+#[inline(always)]
+pub fn block_sums<I: Isa, const N: usize>(x: &[f32], mut f: impl FnMut(&[f32; 16], &mut [[f32; 16]; N])) -> [f32; N] {
+    let mut acc = [[0f32; 16]; N];
+    for b in x.chunks_exact(16) {
+        f(b.try_into().unwrap(), &mut acc);
+    }
+    let mut out = [0f32; N];
+    for (o, a) in out.iter_mut().zip(&acc) {
+        *o = hsum16::<I>(a);
+    }
+    out
+}
+
+/// [`dot_lanes`] in AVX-512 registers: left to itself, LLVM split the 16-lane loop into 2- to 8-lane
+/// pieces around the final horizontal sum.
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn dot_avx512(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let mut acc = _mm512_setzero_ps();
+    let mut k = 0;
+    while k + 16 <= n {
+        // SAFETY: k + 16 <= n, inside both slices
+        acc = unsafe { _mm512_fmadd_ps(_mm512_loadu_ps(a.as_ptr().add(k)), _mm512_loadu_ps(b.as_ptr().add(k)), acc) };
+        k += 16;
+    }
+    let mut s = 0.0;
+    while k < n {
+        s += a[k] * b[k];
+        k += 1;
+    }
+    s + _mm512_reduce_add_ps(acc)
+}
+
 /// How a kernel variant multiplies and adds: with the fused instruction where the variant is compiled
 /// for it (`a.mul_add(b, c)` would call the slow libm `fmaf` elsewhere).
 pub trait Isa {
+    /// Whether the variant is compiled with AVX-512 (and may call AVX-512 intrinsics).
+    const AVX512: bool = false;
     fn madd(a: f32, b: f32, c: f32) -> f32;
 }
 
-/// Variants compiled with FMA.
+/// The AVX-512 variants.
+pub struct WithAvx512;
+/// Variants compiled with AVX2 and FMA.
 pub struct WithFma;
 /// The baseline variant.
 pub struct NoFma;
+
+impl Isa for WithAvx512 {
+    const AVX512: bool = true;
+    #[inline(always)]
+    fn madd(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
 
 impl Isa for WithFma {
     #[inline(always)]
@@ -164,8 +245,8 @@ pub fn has_avx2_fma() -> bool {
 }
 
 /// Define a function compiled three times — with AVX-512, with AVX2 + FMA, and for the baseline target —
-/// that picks one at runtime. Inside the body, `Isa` names the variant's multiply-add ([`WithFma`] or
-/// [`NoFma`]). The body must not use anything that stops inlining (closures passed in, trait objects).
+/// that picks one at runtime. Inside the body, `Isa` names the variant ([`WithAvx512`], [`WithFma`] or
+/// [`NoFma`]: its multiply-add, and whether AVX-512 intrinsics may be called). The body must not use anything that stops inlining (closures passed in, trait objects).
 macro_rules! multiversion {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])*
@@ -177,7 +258,7 @@ macro_rules! multiversion {
                 #[allow(clippy::too_many_arguments)]
                 unsafe fn fast($($arg: $ty),*) $(-> $ret)? {
                     #[allow(dead_code)]
-                    type Isa = $crate::model::fast::kernels::WithFma;
+                    type Isa = $crate::model::fast::kernels::WithAvx512;
                     $body
                 }
                 #[target_feature(enable = "avx2,fma")]
@@ -217,18 +298,24 @@ const ROUND_MAGIC: f32 = 12_582_912.0;
 /// `e^x` to ~2 ulp for x in [-87, 88] (clamped outside; no NaN handling beyond propagation), branch-free.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
+    exp_with::<NoFma>(x)
+}
+
+/// [`exp`] with the variant's multiply-add (fused where the variant has FMA: half the instructions).
+#[inline(always)]
+pub fn exp_with<I: Isa>(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
-    let t = x * LOG2E + ROUND_MAGIC;
+    let t = I::madd(x, LOG2E, ROUND_MAGIC);
     let n = t - ROUND_MAGIC;
-    let r = x - n * LN2_HI - n * LN2_LO;
+    let r = I::madd(-n, LN2_LO, I::madd(-n, LN2_HI, x));
     // minimax polynomial for e^r on [-ln2/2, ln2/2] (Cephes expf)
     let p = 1.987_569_1e-4;
-    let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let e = p * r * r + r + 1.0;
+    let p = I::madd(p, r, 1.398_199_9e-3);
+    let p = I::madd(p, r, 8.333_452e-3);
+    let p = I::madd(p, r, 4.166_579_6e-2);
+    let p = I::madd(p, r, 1.666_666_5e-1);
+    let p = I::madd(p, r, 0.5);
+    let e = I::madd(p * r, r, r) + 1.0;
     let bits = (t.to_bits() as i32).wrapping_sub(0x4B40_0000).wrapping_add(127) << 23;
     e * f32::from_bits(bits as u32)
 }
@@ -236,20 +323,26 @@ pub fn exp(x: f32) -> f32 {
 /// erf(x) as a rational function of x on [-4, 4] (Eigen's / XLA's float erf; 1 outside), no exp.
 #[inline(always)]
 pub fn erf(x: f32) -> f32 {
+    erf_with::<NoFma>(x)
+}
+
+/// [`erf`] with the variant's multiply-add.
+#[inline(always)]
+pub fn erf_with<I: Isa>(x: f32) -> f32 {
     let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
     let p = -2.726_142_3e-10;
-    let p = p * x2 + 2.770_681_4e-8;
-    let p = p * x2 - 2.101_024e-6;
-    let p = p * x2 - 5.692_506_4e-5;
-    let p = p * x2 - 7.349_906_3e-4;
-    let p = p * x2 - 2.954_6e-3;
-    let p = p * x2 - 1.609_603_3e-2;
+    let p = I::madd(p, x2, 2.770_681_4e-8);
+    let p = I::madd(p, x2, -2.101_024e-6);
+    let p = I::madd(p, x2, -5.692_506_4e-5);
+    let p = I::madd(p, x2, -7.349_906_3e-4);
+    let p = I::madd(p, x2, -2.954_6e-3);
+    let p = I::madd(p, x2, -1.609_603_3e-2);
     let q = -1.456_607_2e-5;
-    let q = q * x2 - 2.133_740_6e-4;
-    let q = q * x2 - 1.682_827e-3;
-    let q = q * x2 - 7.373_329_2e-3;
-    let q = q * x2 - 1.426_474e-2;
+    let q = I::madd(q, x2, -2.133_740_6e-4);
+    let q = I::madd(q, x2, -1.682_827e-3);
+    let q = I::madd(q, x2, -7.373_329_2e-3);
+    let q = I::madd(q, x2, -1.426_474e-2);
     x * p / q
 }
 
@@ -260,13 +353,27 @@ const INV_SQRT_2PI: f32 = 0.398_942_3;
 /// Exact (erf) GELU `x Φ(x)`.
 #[inline(always)]
 pub fn gelu(x: f32) -> f32 {
-    0.5 * x * (1.0 + erf(x * INV_SQRT2))
+    gelu_with::<NoFma>(x)
+}
+
+/// [`gelu`] with the variant's multiply-add.
+#[inline(always)]
+pub fn gelu_with<I: Isa>(x: f32) -> f32 {
+    let hx = 0.5 * x;
+    I::madd(hx, erf_with::<I>(x * INV_SQRT2), hx)
 }
 
 /// d/dx of [`gelu`]: `Φ(x) + x φ(x)`.
 #[inline(always)]
 pub fn gelu_grad(x: f32) -> f32 {
-    0.5 * (1.0 + erf(x * INV_SQRT2)) + x * INV_SQRT_2PI * exp(-0.5 * x * x)
+    gelu_grad_with::<NoFma>(x)
+}
+
+/// [`gelu_grad`] with the variant's multiply-add.
+#[inline(always)]
+pub fn gelu_grad_with<I: Isa>(x: f32) -> f32 {
+    let phi = 0.5 * (1.0 + erf_with::<I>(x * INV_SQRT2));
+    I::madd(x * INV_SQRT_2PI, exp_with::<I>(-0.5 * x * x), phi)
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -387,9 +494,9 @@ multiversion! {
         if has_extra {
             m = m.max(x[extra]);
         }
-        let ex = if has_extra { exp(x[extra] - m) } else { 0.0 };
+        let ex = if has_extra { exp_with::<Isa>(x[extra] - m) } else { 0.0 };
         for v in &mut x[lo..hi] {
-            *v = exp(*v - m);
+            *v = exp_with::<Isa>(*v - m);
         }
         let inv = 1.0 / (sum_lanes(&x[lo..hi]) + ex);
         x[..lo].fill(0.0);
@@ -408,7 +515,7 @@ multiversion! {
     pub fn softmax(x: &mut [f32]) {
         let m = max_lanes(x);
         for v in x.iter_mut() {
-            *v = exp(*v - m);
+            *v = exp_with::<Isa>(*v - m);
         }
         let inv = 1.0 / sum_lanes(x);
         for v in x.iter_mut() {
@@ -434,16 +541,20 @@ multiversion! {
         let store = !xhat.is_empty();
         let (g, b) = (&g[..d], &b[..d]);
         for (r, xr) in x.chunks_exact(d).enumerate() {
-            let mean = sum_lanes(xr) / d as f32;
-            let mut acc = [0f32; 16];
-            let mut it = xr.chunks_exact(16);
-            for c in &mut it {
+            // the sums over whole 16-lane blocks (see `block_sums`), the tail apart
+            let (blocks, tail) = xr.split_at(d / 16 * 16);
+            let s = block_sums::<Isa, 1>(blocks, |b, acc| {
                 for k in 0..16 {
-                    acc[k] += (c[k] - mean) * (c[k] - mean);
+                    acc[0][k] += b[k];
                 }
-            }
-            let mut q: f32 = it.remainder().iter().map(|v| (v - mean) * (v - mean)).sum();
-            q += acc.iter().sum::<f32>();
+            });
+            let mean = (s[0] + tail.iter().sum::<f32>()) / d as f32;
+            let sq = block_sums::<Isa, 1>(blocks, |b, acc| {
+                for k in 0..16 {
+                    acc[0][k] += (b[k] - mean) * (b[k] - mean);
+                }
+            });
+            let q = sq[0] + tail.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>();
             let inv = 1.0 / (q / d as f32 + eps).sqrt();
             if !rstd.is_empty() {
                 rstd[r] = inv;
@@ -474,24 +585,25 @@ multiversion! {
         for r in 0..rstd.len() {
             let dyr = &dy[r * d..(r + 1) * d];
             let hr = &xhat[r * d..(r + 1) * d];
-            let (mut a1, mut a2) = ([0f32; 16], [0f32; 16]);
-            let mut c0 = 0;
-            while c0 + 16 <= d {
-                for k in 0..16 {
-                    let dh = dyr[c0 + k] * g[c0 + k];
-                    a1[k] += dh;
-                    a2[k] += dh * hr[c0 + k];
-                }
-                c0 += 16;
-            }
+            let c0 = d / 16 * 16;
             let (mut s1, mut s2) = (0f32, 0f32);
+            if c0 > 0 {
+                let mut acc = [[0f32; 16]; 2];
+                for ((dyb, gb), hb) in dyr[..c0].chunks_exact(16).zip(g[..c0].chunks_exact(16)).zip(hr[..c0].chunks_exact(16)) {
+                    let (dyb, gb, hb): (&[f32; 16], &[f32; 16], &[f32; 16]) = (dyb.try_into().unwrap(), gb.try_into().unwrap(), hb.try_into().unwrap());
+                    for k in 0..16 {
+                        let dh = dyb[k] * gb[k];
+                        acc[0][k] += dh;
+                        acc[1][k] += dh * hb[k];
+                    }
+                }
+                (s1, s2) = (hsum16::<Isa>(&acc[0]), hsum16::<Isa>(&acc[1]));
+            }
             for c in c0..d {
                 let dh = dyr[c] * g[c];
                 s1 += dh;
                 s2 += dh * hr[c];
             }
-            s1 += a1.iter().sum::<f32>();
-            s2 += a2.iter().sum::<f32>();
             for c in 0..d {
                 dg[c] += dyr[c] * hr[c];
                 db[c] += dyr[c];
@@ -516,12 +628,12 @@ multiversion! {
             if drop {
                 let rk = row_keys[r];
                 for c in 0..w {
-                    let g = gelu(hr[c]);
+                    let g = gelu_with::<Isa>(hr[c]);
                     ar[c] = if keep(rk, c as u32, threshold) { g * scale } else { 0.0 };
                 }
             } else {
                 for c in 0..w {
-                    ar[c] = gelu(hr[c]);
+                    ar[c] = gelu_with::<Isa>(hr[c]);
                 }
             }
         }
@@ -539,11 +651,11 @@ multiversion! {
                 let rk = row_keys[r];
                 for c in 0..w {
                     let k = keep(rk, c as u32, threshold);
-                    dr[c] = if k { dr[c] * scale * gelu_grad(hr[c]) } else { 0.0 };
+                    dr[c] = if k { dr[c] * scale * gelu_grad_with::<Isa>(hr[c]) } else { 0.0 };
                 }
             } else {
                 for c in 0..w {
-                    dr[c] *= gelu_grad(hr[c]);
+                    dr[c] *= gelu_grad_with::<Isa>(hr[c]);
                 }
             }
         }
@@ -586,6 +698,7 @@ mod tests {
             let x = k as f32 * 0.01;
             let e = (x as f64).exp();
             worst = worst.max(((exp(x) as f64 - e) / e).abs());
+            worst = worst.max(((exp_with::<WithFma>(x) as f64 - e) / e).abs());
         }
         assert!(worst < 5e-7, "exp rel err {worst}");
         // erf by its Taylor series in f64 (well conditioned for |x| <= 3)
@@ -600,6 +713,7 @@ mod tests {
         for k in -300..300 {
             let x = k as f32 * 0.01;
             assert!((erf(x) as f64 - erf64(x as f64)).abs() < 5e-7, "erf({x}) = {} vs {}", erf(x), erf64(x as f64));
+            assert!((erf_with::<WithFma>(x) as f64 - erf64(x as f64)).abs() < 5e-7, "fused erf({x})");
         }
     }
 
@@ -610,6 +724,8 @@ mod tests {
             let h = 1e-2f64;
             let fd = (gelu((x as f64 + h) as f32) as f64 - gelu((x as f64 - h) as f32) as f64) / (2.0 * h);
             assert!((gelu_grad(x) as f64 - fd).abs() < 2e-3, "gelu'({x}) = {} vs {fd}", gelu_grad(x));
+            assert!((gelu_grad_with::<WithFma>(x) - gelu_grad(x)).abs() < 1e-6, "fused gelu'({x})");
+            assert!((gelu_with::<WithFma>(x) - gelu(x)).abs() < 1e-6, "fused gelu({x})");
         }
     }
 
