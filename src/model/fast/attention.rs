@@ -49,8 +49,9 @@ pub struct AttnDrop {
     pub scale: f32,
 }
 
+/// `n` rounded up to a multiple of 16 (the padded width of score rows).
 #[inline(always)]
-fn round16(n: usize) -> usize {
+pub fn round16(n: usize) -> usize {
     n.div_ceil(16) * 16
 }
 

@@ -389,9 +389,11 @@ impl FastModel {
             ] {
                 grow(v, n * w);
             }
-            grow(&mut acts.p_sp, sp);
-            grow(&mut acts.p_tm, tm);
             if pass.store {
+                // softmax weights are kept for the backward pass only (a forward alone writes them into
+                // per-task scratch, which stays in cache)
+                grow(&mut acts.p_sp, sp);
+                grow(&mut acts.p_tm, tm);
                 for v in [&mut acts.xhat1, &mut acts.xhat2, &mut acts.xhat3] {
                     grow(v, n * d);
                 }
@@ -628,16 +630,18 @@ impl FastModel {
             let groups: Vec<(usize, usize)> = batch.samples.iter().enumerate().flat_map(|(b, s)| (0..s.tokens()).map(move |t| (b, t))).collect();
             let maxj = batch.samples.iter().map(|s| s.joints).max().unwrap_or(1);
             let sp_off = &ws.sp_off;
+            let pw = if store { 0 } else { a.heads * maxj * attention::round16(maxj) };
             groups.par_iter().for_each_init(
-                || vec![0f32; attention::scratch_len(&a, maxj, 1)],
-                |scratch, &(b, t)| {
+                || (vec![0f32; attention::scratch_len(&a, maxj, 1)], vec![0f32; pw]),
+                |(scratch, pscratch), &(b, t)| {
                     let s = &batch.samples[b];
                     let j = s.joints;
                     let r0 = s.row0 + t * j;
                     let jp = s.padded_joints();
                     let oh = &batch.onehot[s.oh0..s.oh0 + j * attention::onehot_rows(&a) * jp];
                     // SAFETY: each (sample, frame) owns its rows and its softmax block.
-                    let (ot, pt) = unsafe { (o.range(r0 * d, j * d), psp.range(sp_off[b] + t * a.heads * j * jp, a.heads * j * jp)) };
+                    let ot = unsafe { o.range(r0 * d, j * d) };
+                    let pt = if store { unsafe { psp.range(sp_off[b] + t * a.heads * j * jp, a.heads * j * jp) } } else { &mut pscratch[..a.heads * j * jp] };
                     attention::spatial_forward(
                         &a,
                         j,
@@ -689,9 +693,10 @@ impl FastModel {
             let seqs: Vec<(usize, usize)> = batch.samples.iter().enumerate().flat_map(|(b, s)| (0..s.joints).map(move |j| (b, j))).collect();
             let maxt = batch.samples.iter().map(|s| s.tokens()).max().unwrap_or(1);
             let tm_off = &ws.tm_off;
+            let pw = if store { 0 } else { a.heads * attention::band_len(&a, maxt) };
             seqs.par_iter().for_each_init(
-                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)]),
-                |(lq, lo, scratch), &(b, j)| {
+                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)], vec![0f32; pw]),
+                |(lq, lo, scratch, pscratch), &(b, j)| {
                     let s = &batch.samples[b];
                     let t = s.tokens();
                     for tt in 0..t {
@@ -700,7 +705,7 @@ impl FastModel {
                     }
                     let bl = attention::band_len(&a, t);
                     // SAFETY: each (sample, joint) owns its softmax block and its rows.
-                    let pt = unsafe { ptm.range(tm_off[b] + j * a.heads * bl, a.heads * bl) };
+                    let pt = if store { unsafe { ptm.range(tm_off[b] + j * a.heads * bl, a.heads * bl) } } else { &mut pscratch[..a.heads * bl] };
                     attention::temporal_forward(&a, t, lq, adrop.as_ref(), [b as u32, j as u32], pt, scratch, lo);
                     for tt in 0..t {
                         let r = s.row0 + tt * s.joints + j;
@@ -749,16 +754,18 @@ impl FastModel {
                     // feed-forward on the tile
                     let keys = self.row_keys(&mut sc.keys, batch, tr.clone(), drop, Site::FfnInner, l);
                     let (thr, scl) = drop.map(|dr| (dr.threshold(), dr.scale())).unwrap_or((0, 1.0));
+                    // the first linear's bias is added in the GELU pass (no bias rows copied for the GEMM)
+                    let (w1, b1) = (&wt[lp.f1_w..lp.f1_w + ff * d], self.p(lp.f1_b, ff));
                     let act: &[f32] = if store {
                         // SAFETY: as above.
                         let ht = unsafe { h1.range(tr.start * ff, nr * ff) };
-                        self.linear_rows(wt, ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
-                        kernels::gelu_dropout_rows(ht, ff, keys, thr, scl, &mut sc.a[..nr * ff]);
+                        matmul(ht, ff, false, View::rows(y2t, nr, d, d), View::rows(w1, d, ff, ff), 1);
+                        kernels::bias_gelu_dropout_rows(ht, b1, ff, keys, thr, scl, &mut sc.a[..nr * ff]);
                         &sc.a[..nr * ff]
                     } else {
                         let ht = &mut sc.a[..nr * ff];
-                        self.linear_rows(wt, ht, y2t, nr, lp.f1_w, lp.f1_b, d, ff);
-                        gelu_dropout_in_place(ht, ff, keys, thr, scl);
+                        matmul(ht, ff, false, View::rows(y2t, nr, d, d), View::rows(w1, d, ff, ff), 1);
+                        gelu_dropout_in_place(ht, b1, ff, keys, thr, scl);
                         ht
                     };
                     let h2 = &mut sc.c[..nr * d];
@@ -1187,28 +1194,26 @@ impl FastModel {
     }
 }
 
-/// `gelu` and dropout in place (inference: the hidden layer is scratch).
-fn gelu_dropout_in_place(x: &mut [f32], w: usize, keys: &[u32], thr: u32, scale: f32) {
-    // `gelu_dropout_rows` reads and writes disjoint slices; do it row by row through a small copy-free
-    // path: compute into the same row using the rows' own values.
+/// `x = gelu(x + bias)` and dropout in place (inference: the hidden layer is scratch).
+fn gelu_dropout_in_place(x: &mut [f32], bias: &[f32], w: usize, keys: &[u32], thr: u32, scale: f32) {
     for r in 0..x.len() / w {
         let row = &mut x[r * w..(r + 1) * w];
-        gelu_row_in_place(row, if keys.is_empty() { None } else { Some(keys[r]) }, thr, scale);
+        gelu_row_in_place(row, &bias[..w], if keys.is_empty() { None } else { Some(keys[r]) }, thr, scale);
     }
 }
 
 kernels::multiversion! {
-    fn gelu_row_in_place(row: &mut [f32], key: Option<u32>, thr: u32, scale: f32) {
+    fn gelu_row_in_place(row: &mut [f32], bias: &[f32], key: Option<u32>, thr: u32, scale: f32) {
         match key {
             Some(rk) => {
-                for (c, v) in row.iter_mut().enumerate() {
-                    let g = kernels::gelu(*v);
+                for (c, (v, &b)) in row.iter_mut().zip(bias).enumerate() {
+                    let g = kernels::gelu_with::<Isa>(*v + b);
                     *v = if kernels::keep(rk, c as u32, thr) { g * scale } else { 0.0 };
                 }
             }
             None => {
-                for v in row.iter_mut() {
-                    *v = kernels::gelu(*v);
+                for (v, &b) in row.iter_mut().zip(bias) {
+                    *v = kernels::gelu_with::<Isa>(*v + b);
                 }
             }
         }
