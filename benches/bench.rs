@@ -254,6 +254,22 @@ fn bench_batch_on(b: usize, f: usize, j: usize, text_dim: usize, dev: &anytop::c
     }
 }
 
+/// A preset's model on `dev`, seeded: its config, batch size, candle model and variables.
+fn preset_model(preset: &str, dev: &anytop::candle_core::Device) -> (anytop::model::ModelConfig, usize, anytop::model::AnyTop, candle_nn::VarMap) {
+    let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
+    let (model, vm) = anytop::train::build_model(&mcfg, dev).unwrap();
+    anytop::train::seeded_init(&vm, 1).unwrap();
+    (mcfg, tcfg.batch_size, model, vm)
+}
+
+/// The model's variables by name (the order the candle training step takes them in).
+fn sorted_vars(vm: &candle_nn::VarMap) -> Vec<(String, anytop::candle_core::Var)> {
+    let data = vm.data().lock().unwrap();
+    let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
 fn print_profile(total: f64, reps: f64) {
     let rows = anytop::model::fast::profile::report();
     let staged: f64 = rows.iter().map(|r| r.1).sum::<f64>() / reps;
@@ -285,10 +301,7 @@ pub fn model_bench() {
         if only.as_deref().is_some_and(|o| o != preset) {
             continue;
         }
-        let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
-        let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
-        anytop::train::seeded_init(&vm, 1).unwrap();
-        let b = tcfg.batch_size;
+        let (mcfg, b, model, vm) = preset_model(preset, &dev);
         let batch = bench_batch(b, 40, j, 384);
         let noise = Tensor::randn(0f32, 1f32, batch.x0.shape(), &dev).unwrap();
         let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
@@ -320,10 +333,7 @@ pub fn model_bench() {
                 println!("  workspace {:.0} MB, peak RSS so far {:.0} MB", trainer.ws.bytes() as f64 / 1e6, rss.unwrap_or(0) as f64 / 1e6);
             }
             if with_candle {
-                let data = vm.data().lock().unwrap();
-                let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-                drop(data);
-                vars.sort_by(|a, b| a.0.cmp(&b.0));
+                let vars = sorted_vars(&vm);
                 let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
                 let dr = anytop::model::Dropper::new(1);
                 let s = time(1, || {
@@ -394,10 +404,7 @@ fn cuda_model_bench() {
         if only.as_deref().is_some_and(|o| o != preset) {
             continue;
         }
-        let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
-        let (model, vm) = anytop::train::build_model(&mcfg, &dev).unwrap();
-        anytop::train::seeded_init(&vm, 1).unwrap();
-        let b = tcfg.batch_size;
+        let (mcfg, b, model, vm) = preset_model(preset, &dev);
         let batch = bench_batch_on(b, 40, j, 384, &dev);
         let noise = Tensor::randn(0f32, 1f32, batch.x0.shape(), &dev).unwrap();
         let t: Vec<usize> = (0..b).map(|i| (i * 7) % 100).collect();
@@ -408,10 +415,7 @@ fn cuda_model_bench() {
         let ts: Vec<u32> = t.iter().map(|&i| i as u32).collect();
         let fb = anytop::model::fast::Batch::from_padded(&x_t, &ts, &cpu_batch.cond, mcfg.d_max, mcfg.num_relations).unwrap();
         let step_flops = 3.0 * fm.forward_flops(&fb);
-        let data = vm.data().lock().unwrap();
-        let mut vars: Vec<(String, anytop::candle_core::Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-        drop(data);
-        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let vars = sorted_vars(&vm);
         let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
         let dr = anytop::model::Dropper::new(1);
         let step = time(5, || {
