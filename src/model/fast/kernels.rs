@@ -194,8 +194,9 @@ pub trait Isa {
     fn madd(a: f32, b: f32, c: f32) -> f32;
 }
 
-/// The AVX-512 variants.
-pub struct WithAvx512;
+/// The AVX-512 variants. Crate-private: only the AVX-512 body of [`multiversion!`], which runs after the
+/// CPU check, may name it (its `AVX512` lets generic kernels call AVX-512 intrinsics).
+pub(crate) struct WithAvx512;
 /// Variants compiled with AVX2 and FMA.
 pub struct WithFma;
 /// The baseline variant.
@@ -246,7 +247,8 @@ pub fn has_avx2_fma() -> bool {
 
 /// Define a function compiled three times — with AVX-512, with AVX2 + FMA, and for the baseline target —
 /// that picks one at runtime. Inside the body, `Isa` names the variant ([`WithAvx512`], [`WithFma`] or
-/// [`NoFma`]: its multiply-add, and whether AVX-512 intrinsics may be called). The body must not use anything that stops inlining (closures passed in, trait objects).
+/// [`NoFma`]: its multiply-add, and whether AVX-512 intrinsics may be called). The body must not use
+/// anything that stops inlining (closures passed in, trait objects).
 macro_rules! multiversion {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])*
