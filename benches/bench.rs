@@ -493,7 +493,7 @@ fn attention_bench() {
         let tflops = 4.0 * (bl * d) as f64;
         let f = time(3, || {
             for _ in 0..reps / 4 {
-                attention::temporal_forward(&a, t, &qkv, None, [0, 0], &mut pt, &mut scratch, &mut ot);
+                attention::temporal_forward(&a, t, &qkv, 3 * d, None, [0, 0], &mut pt, &mut scratch, &mut ot);
             }
         }) / (reps / 4) as f64;
         let b = time(3, || {

@@ -806,25 +806,25 @@ fn row_width(a: &AttnDims) -> usize {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], qs: usize, drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
     let (d, dh) = (a.d, a.dh);
     let rw = row_width(a);
     let ts = t + rw;
     let (kt, rest) = scratch.split_at_mut(dh * ts);
     const R: usize = 4;
     for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * d, d + h * dh, t, ts, kt);
+        gather_t(dh, qkv, qs, d + h * dh, t, ts, kt);
         let mut i = 0;
         while i < t {
             // a group scores the union of its rows' bands (one key block shared by the rows)
             let union = (i + R <= t).then(|| (band_of(i, a.half, t).0, band_of(i + R - 1, a.half, t).1));
             match union {
                 Some((lo, hi)) if DH > 0 && round16(hi - lo) <= rw => {
-                    temporal_group::<I, DH, R>(a, t, h, i, (lo, hi), qkv, drop, coords, p, kt, rest, o);
+                    temporal_group::<I, DH, R>(a, t, h, i, (lo, hi), qkv, qs, drop, coords, p, kt, rest, o);
                     i += R;
                 }
                 _ => {
-                    temporal_row::<I, DH>(a, t, h, i, qkv, drop, coords, p, kt, rest, o);
+                    temporal_row::<I, DH>(a, t, h, i, qkv, qs, drop, coords, p, kt, rest, o);
                     i += 1;
                 }
             }
@@ -842,6 +842,7 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
     i0: usize,
     union: (usize, usize),
     qkv: &[f32],
+    qs: usize,
     drop: Option<&AttnDrop>,
     coords: [u32; 2],
     p: &mut [f32],
@@ -859,13 +860,13 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
     let (su, rest) = scratch.split_at_mut(R * rw);
     let (wb, rest) = rest.split_at_mut(R * rw);
     let m = &mut rest[..R * rw];
-    group_scores::<I, DH, R>(&qkv[i0 * 3 * d + h * dh..], 3 * d, &kt[lo_u..], ts, round16(nu), &[], 0, 0, &[], 0, su, rw);
+    group_scores::<I, DH, R>(&qkv[i0 * qs + h * dh..], qs, &kt[lo_u..], ts, round16(nu), &[], 0, 0, &[], 0, su, rw);
     for r in 0..R {
         let i = i0 + r;
         let (lo, hi) = band_of(i, a.half, t);
         let n = hi - lo;
         let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
-        row[0] = dot_dh::<I, DH>(dh, &qkv[i * 3 * d + h * dh..], &qkv[ko..]);
+        row[0] = dot_dh::<I, DH>(dh, &qkv[i * qs + h * dh..], &qkv[ko..]);
         row[1..1 + n].copy_from_slice(&su[r * rw + lo - lo_u..r * rw + lo - lo_u + n]);
         softmax_masked::<I>(row, 1 + n, scale);
         let w: &[f32] = match drop {
@@ -885,7 +886,7 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
         wr[lo - lo_u..lo - lo_u + n].copy_from_slice(&w[1..1 + n]);
         su[r * rw] = w[0];
     }
-    block_weighted::<I, DH, R>(wb, rw, 1, nu, &qkv[lo_u * 3 * d + vo..], 3 * d, &mut o[i0 * d + h * dh..], d);
+    block_weighted::<I, DH, R>(wb, rw, 1, nu, &qkv[lo_u * qs + vo..], qs, &mut o[i0 * d + h * dh..], d);
     for r in 0..R {
         let i = i0 + r;
         axpy_dh::<I, DH>(dh, &mut o[i * d + h * dh..], su[r * rw], &qkv[vo..]);
@@ -901,6 +902,7 @@ fn temporal_row<I: Isa, const DH: usize>(
     h: usize,
     i: usize,
     qkv: &[f32],
+    qs: usize,
     drop: Option<&AttnDrop>,
     coords: [u32; 2],
     p: &mut [f32],
@@ -919,7 +921,7 @@ fn temporal_row<I: Isa, const DH: usize>(
     let (ko, vo) = (d + h * dh, 2 * d + h * dh);
     let (lo, hi) = band_of(i, a.half, t);
     let n = hi - lo;
-    let q = &qkv[i * 3 * d + h * dh..i * 3 * d + (h + 1) * dh];
+    let q = &qkv[i * qs + h * dh..i * qs + (h + 1) * dh];
     let bandw = if wb >= a.band() { wb } else { rw };
     row_scores::<I, DH>(dh, q, &kt[lo..], ts, &[], &[], &mut s[..bandw]);
     let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
@@ -936,7 +938,7 @@ fn temporal_row<I: Isa, const DH: usize>(
         }
         None => &row[..1 + n],
     };
-    weighted_rows::<I, DH>(dh, &w[1..], &qkv[lo * 3 * d + vo..], 3 * d, &mut acc);
+    weighted_rows::<I, DH>(dh, &w[1..], &qkv[lo * qs + vo..], qs, &mut acc);
     axpy_dh::<I, DH>(dh, &mut acc, w[0], &qkv[vo..]);
     o[i * d + h * dh..i * d + (h + 1) * dh].copy_from_slice(&acc[..dh]);
 }
@@ -1052,16 +1054,17 @@ fn temporal_bwd_dense<I: Isa, const DH: usize>(
 }
 
 multiversion! {
-    /// Temporal attention forward for one (sample, joint) sequence of `t` tokens, gathered contiguously:
-    /// `qkv: (t, 3D)` (q not yet scaled); writes `p` (`H * band_len` softmax entries) and `o: (t, D)`.
-    /// `coords = [b, j]` address the dropout masks.
-    pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+    /// Temporal attention forward for one (sample, joint) sequence of `t` tokens: token `i`'s `[q | k | v]`
+    /// (q not yet scaled) at `qkv[i qs ..][..3D]` (`qs = 3D` for contiguous rows; the batch's token rows
+    /// of one joint are `joints * 3D` apart, read in place); writes `p` (`H * band_len` softmax entries)
+    /// and `o: (t, D)`. `coords = [b, j]` address the dropout masks.
+    pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], qs: usize, drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
         match a.dh {
-            8 => temporal_fwd::<Isa, 8>(a, t, qkv, drop, coords, p, scratch, o),
-            16 => temporal_fwd::<Isa, 16>(a, t, qkv, drop, coords, p, scratch, o),
-            32 => temporal_fwd::<Isa, 32>(a, t, qkv, drop, coords, p, scratch, o),
-            64 => temporal_fwd::<Isa, 64>(a, t, qkv, drop, coords, p, scratch, o),
-            _ => temporal_fwd::<Isa, 0>(a, t, qkv, drop, coords, p, scratch, o),
+            8 => temporal_fwd::<Isa, 8>(a, t, qkv, qs, drop, coords, p, scratch, o),
+            16 => temporal_fwd::<Isa, 16>(a, t, qkv, qs, drop, coords, p, scratch, o),
+            32 => temporal_fwd::<Isa, 32>(a, t, qkv, qs, drop, coords, p, scratch, o),
+            64 => temporal_fwd::<Isa, 64>(a, t, qkv, qs, drop, coords, p, scratch, o),
+            _ => temporal_fwd::<Isa, 0>(a, t, qkv, qs, drop, coords, p, scratch, o),
         }
     }
 }

@@ -695,18 +695,17 @@ impl FastModel {
             let tm_off = &ws.tm_off;
             let pw = if store { 0 } else { a.heads * attention::band_len(&a, maxt) };
             seqs.par_iter().for_each_init(
-                || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)], vec![0f32; pw]),
-                |(lq, lo, scratch, pscratch), &(b, j)| {
+                || (vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)], vec![0f32; pw]),
+                |(lo, scratch, pscratch), &(b, j)| {
                     let s = &batch.samples[b];
                     let t = s.tokens();
-                    for tt in 0..t {
-                        let r = s.row0 + tt * s.joints + j;
-                        lq[tt * 3 * d..(tt + 1) * 3 * d].copy_from_slice(&qkvt[r * 3 * d..(r + 1) * 3 * d]);
-                    }
+                    // the joint's token rows are read in place, `joints` rows apart
+                    let (r0, qs) = (s.row0 + j, s.joints * 3 * d);
+                    let lq = &qkvt[r0 * 3 * d..(r0 + (t - 1) * s.joints) * 3 * d + 3 * d];
                     let bl = attention::band_len(&a, t);
                     // SAFETY: each (sample, joint) owns its softmax block and its rows.
                     let pt = if store { unsafe { ptm.range(tm_off[b] + j * a.heads * bl, a.heads * bl) } } else { &mut pscratch[..a.heads * bl] };
-                    attention::temporal_forward(&a, t, lq, adrop.as_ref(), [b as u32, j as u32], pt, scratch, lo);
+                    attention::temporal_forward(&a, t, lq, qs, adrop.as_ref(), [b as u32, j as u32], pt, scratch, lo);
                     for tt in 0..t {
                         let r = s.row0 + tt * s.joints + j;
                         unsafe { ot.range(r * d, d) }.copy_from_slice(&lo[tt * d..(tt + 1) * d]);
