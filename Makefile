@@ -58,8 +58,9 @@ bench:
 
 # The CUDA build (`--features cuda`) on a machine without a GPU: the CUDA 13.0 toolkit from NVIDIA's PyPI wheels
 # (pinned, checksummed, cached in out/cache/cuda or $ANYTOP_CUDA_CACHE; ~650 MB download, 1.2 GB unpacked), then
-# `cargo build --release --features cuda` + the CLI into target/cuda (docs/dependencies.md#cuda). Re-runnable, offline
-# once cached. CUDA_COMPUTE_CAP=90 for H100-native kernels (default 80).
+# one `cargo build --release --workspace --bins --features anytop/cuda` (library, bench, CLI) into target/cuda
+# (docs/dependencies.md#cuda; ~24 min from scratch on 2 cores, minutes after a change). Re-runnable, offline once
+# cached. CUDA_COMPUTE_CAP=90 for H100-native kernels (default 80).
 check-cuda:
 	@bash scripts/check-cuda.sh
 
