@@ -806,7 +806,17 @@ fn row_width(a: &AttnDims) -> usize {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn temporal_fwd<I: Isa, const DH: usize>(a: &AttnDims, t: usize, qkv: &[f32], qs: usize, drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+fn temporal_fwd<I: Isa, const DH: usize>(
+    a: &AttnDims,
+    t: usize,
+    qkv: &[f32],
+    qs: usize,
+    drop: Option<&AttnDrop>,
+    coords: [u32; 2],
+    p: &mut [f32],
+    scratch: &mut [f32],
+    o: &mut [f32],
+) {
     let (d, dh) = (a.d, a.dh);
     let rw = row_width(a);
     let ts = t + rw;
