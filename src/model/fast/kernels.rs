@@ -645,27 +645,12 @@ multiversion! {
 multiversion! {
     /// `h += bias` (the first linear's output completed in place), then [`gelu_dropout_rows`] of it.
     pub fn bias_gelu_dropout_rows(h: &mut [f32], bias: &[f32], w: usize, row_keys: &[u32], threshold: u32, scale: f32, a: &mut [f32]) {
-        let drop = threshold > 0;
-        let bias = &bias[..w];
-        for r in 0..h.len() / w {
-            let hr = &mut h[r * w..(r + 1) * w];
-            let ar = &mut a[r * w..(r + 1) * w];
-            if drop {
-                let rk = row_keys[r];
-                for c in 0..w {
-                    let x = hr[c] + bias[c];
-                    hr[c] = x;
-                    let g = gelu_with::<Isa>(x);
-                    ar[c] = if keep(rk, c as u32, threshold) { g * scale } else { 0.0 };
-                }
-            } else {
-                for c in 0..w {
-                    let x = hr[c] + bias[c];
-                    hr[c] = x;
-                    ar[c] = gelu_with::<Isa>(x);
-                }
+        for hr in h.chunks_exact_mut(w) {
+            for (x, &b) in hr.iter_mut().zip(&bias[..w]) {
+                *x += b;
             }
         }
+        gelu_dropout_rows(h, w, row_keys, threshold, scale, a);
     }
 }
 
