@@ -79,6 +79,9 @@ fn main() {
     if std::env::args().nth(1).as_deref() == Some("attention") {
         return attention_bench();
     }
+    if std::env::args().nth(1).as_deref() == Some("gemm") {
+        return gemm_bench();
+    }
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
     let tmp = std::env::temp_dir().join(format!("anytop-bench-{}", std::process::id()));
     println!("threads: {}", rayon::current_num_threads());
@@ -502,5 +505,57 @@ fn attention_bench() {
             }
         }) / (reps / 4) as f64;
         println!("{name:<20} temporal  per joint  fwd {:>9} {:>6.1} GFLOP/s   bwd {:>9} {:>6.1} GFLOP/s", fmt(f), tflops / f / 1e9, fmt(b), 2.0 * tflops / b / 1e9);
+    }
+}
+
+/// The fast path's per-tile matrix products (one thread, 128-row tiles) at the cpu-small and paper
+/// widths, against the same machine's large square sgemm: where the small products lose efficiency.
+fn gemm_bench() {
+    use anytop::model::fast::gemm::{matmul, View};
+    let big = 1024;
+    let (a, b) = (vec![0.5f32; big * big], vec![0.25f32; big * big]);
+    let mut c = vec![0f32; big * big];
+    let t = time(3, || matmul(&mut c, big, false, View::rows(&a, big, big, big), View::rows(&b, big, big, big), 1));
+    println!("sgemm {big}^3, one thread: {:.1} GFLOP/s", 2.0 * (big as f64).powi(3) / t / 1e9);
+    let nr = 128;
+    for (name, d, ff) in [("cpu-small", 64usize, 256usize), ("paper", 128, 1024)] {
+        let x = vec![0.1f32; nr * ff.max(3 * d)];
+        let w = vec![0.2f32; ff.max(3 * d) * ff.max(3 * d)];
+        let mut out = vec![0f32; ff.max(3 * d) * ff.max(3 * d)];
+        #[allow(clippy::type_complexity)]
+        let cases: Vec<(String, usize, usize, usize, Box<dyn Fn(&mut [f32])>)> = vec![
+            (
+                format!("x W^T   ({nr}x{d}) ({d}x{})", 3 * d),
+                nr,
+                d,
+                3 * d,
+                Box::new(|o: &mut [f32]| matmul(o, 3 * d, true, View::rows(&x, nr, d, d), View::rows(&w, d, 3 * d, 3 * d), 1)),
+            ),
+            (format!("x W1^T  ({nr}x{d}) ({d}x{ff})"), nr, d, ff, Box::new(|o: &mut [f32]| matmul(o, ff, false, View::rows(&x, nr, d, d), View::rows(&w, d, ff, ff), 1))),
+            (format!("h W2^T  ({nr}x{ff}) ({ff}x{d})"), nr, ff, d, Box::new(|o: &mut [f32]| matmul(o, d, true, View::rows(&x, nr, ff, ff), View::rows(&w, ff, d, d), 1))),
+            (
+                format!("dW += dy^T h  ({d}x{nr}) ({nr}x{ff})"),
+                d,
+                nr,
+                ff,
+                Box::new(|o: &mut [f32]| matmul(o, ff, true, View::transposed(&x, d, nr, d), View::rows(&w, nr, ff, ff), 1)),
+            ),
+            (
+                format!("dW += dh^T y  ({ff}x{nr}) ({nr}x{d})"),
+                ff,
+                nr,
+                d,
+                Box::new(|o: &mut [f32]| matmul(o, d, true, View::transposed(&x, ff, nr, ff), View::rows(&w, nr, d, d), 1)),
+            ),
+        ];
+        for (label, m, k, n, f) in &cases {
+            let reps = 200;
+            let t = time(3, || {
+                for _ in 0..reps {
+                    f(&mut out);
+                }
+            }) / reps as f64;
+            println!("{name:<10} {label:<34} {:>9} {:>6.1} GFLOP/s", fmt(t), 2.0 * (m * k * n) as f64 / t / 1e9);
+        }
     }
 }

@@ -243,14 +243,17 @@ fn group_scores<I: Isa, const DH: usize, const R: usize>(
     s: &mut [f32],
     s_rs: usize,
 ) {
+    // R x NB accumulator blocks: 12 of the 32 AVX-512 registers; with 16 AVX2 registers (two per
+    // block) more than one column block per pass spilled the accumulators to the stack.
+    let max_nb = if I::AVX512 { 3 } else { 1 };
     let mut b0 = 0;
     while b0 < w {
-        match (w - b0) / 16 {
+        match ((w - b0) / 16).min(max_nb) {
             1 => block_scores::<I, DH, R, 1>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
             2 => block_scores::<I, DH, R, 2>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
             _ => block_scores::<I, DH, R, 3>(q, q_rs, kt, stride, b0, cf, ncf, cf_rs, oh, oh_rs, s, s_rs),
         }
-        b0 += 48.min(w - b0);
+        b0 += (16 * max_nb).min(w - b0);
     }
 }
 
@@ -264,10 +267,10 @@ fn block_weighted<I: Isa, const DH: usize, const R: usize>(w: &[f32], w_rs: usiz
     assert!(n == 0 || ((R - 1) * w_rs + (n - 1) * w_cs < w.len() && (n - 1) * rs + DH <= v.len()));
     let mut acc = [[0f32; DH]; R];
     // Heads of one vector or less give only R accumulator chains, too few to hide the FMA latency: sum
-    // the even and the odd keys apart then.
+    // the even and the odd keys apart then (not wider heads: with AVX2, twice 16 lanes x R rows spilled).
     let mut odd = [[0f32; DH]; R];
     let mut k = 0;
-    if DH <= 16 {
+    if DH <= if I::AVX512 { 16 } else { 8 } {
         while k + 2 <= n {
             // SAFETY: k + 1 < n, so both rows lie inside v (asserted above).
             let (v0, v1): (&[f32; DH], &[f32; DH]) = unsafe { (&*(v.as_ptr().add(k * rs) as *const [f32; DH]), &*(v.as_ptr().add((k + 1) * rs) as *const [f32; DH])) };
@@ -398,15 +401,30 @@ fn mask_row(m: &mut [f32], drop: &AttnDrop, rk: u32, col: impl Fn(usize) -> u32)
 }
 
 /// Gather columns `[off, off + dh)` of `n` rows of width `rs` into a transposed `(dh, stride)` block,
-/// zero beyond `n`.
+/// zero beyond `n`. The AVX2 variants transpose 8 x 8 blocks in registers: element by element, the
+/// strided stores took 13-16 % of the attention cores on an AVX2 CPU.
 #[inline(always)]
-fn gather_t(dh: usize, src: &[f32], rs: usize, off: usize, n: usize, stride: usize, dst: &mut [f32]) {
+fn gather_t<I: Isa>(dh: usize, src: &[f32], rs: usize, off: usize, n: usize, stride: usize, dst: &mut [f32]) {
     for c in 0..dh {
         for v in &mut dst[c * stride + n..(c + 1) * stride] {
             *v = 0.0;
         }
     }
-    for r in 0..n {
+    let mut r0 = 0;
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX2 && dh.is_multiple_of(8) && n >= 8 {
+        assert!((n - 1) * rs + off + dh <= src.len() && dh * stride <= dst.len() && n <= stride);
+        while r0 + 8 <= n {
+            for c0 in (0..dh).step_by(8) {
+                // SAFETY: rows r0..r0+8 hold columns off+c0..off+c0+8 and the block's destination rows
+                // c0..c0+8 hold columns r0..r0+8 (both checked by the assertion above); the variant
+                // with `I::AVX2` runs only on a CPU with AVX2.
+                unsafe { kernels::transpose8x8(src.as_ptr().add(r0 * rs + off + c0), rs, dst.as_mut_ptr().add(c0 * stride + r0), stride) };
+            }
+            r0 += 8;
+        }
+    }
+    for r in r0..n {
         let row = &src[r * rs + off..r * rs + off + dh];
         for (c, &v) in row.iter().enumerate() {
             dst[c * stride + r] = v;
@@ -444,7 +462,7 @@ fn spatial_fwd<I: Isa, const DH: usize>(
     let jp = round16(j);
     let (kt, rest) = scratch.split_at_mut(dh * jp);
     for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * a.d, a.d + h * dh, j, jp, kt);
+        gather_t::<I>(dh, qkv, 3 * a.d, a.d + h * dh, j, jp, kt);
         let mut i = 0;
         while i < j {
             const { assert!(group_rows(DH) <= MAX_GROUP) };
@@ -650,7 +668,7 @@ fn dense_bwd_head<I: Isa, const DH: usize>(
     const R: usize = 4;
     let DenseBufs { vt, ds, pd, m } = bufs;
     let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
-    gather_t(dh, qkv, 3 * d, vo, n, np, vt);
+    gather_t::<I>(dh, qkv, 3 * d, vo, n, np, vt);
     // dP' = dO V^T, all rows
     let mut i = 0;
     while i < n {
@@ -726,7 +744,7 @@ fn spatial_bwd_rows<I: Isa, const DH: usize>(
     let (dk, rest) = rest.split_at_mut(j * dh);
     let dv = &mut rest[..j * dh];
     for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * d, 2 * d + h * dh, j, jp, vt);
+        gather_t::<I>(dh, qkv, 3 * d, 2 * d + h * dh, j, jp, vt);
         dk.fill(0.0);
         dv.fill(0.0);
         for i in 0..j {
@@ -823,7 +841,7 @@ fn temporal_fwd<I: Isa, const DH: usize>(
     let (kt, rest) = scratch.split_at_mut(dh * ts);
     const R: usize = 4;
     for h in 0..a.heads {
-        gather_t(dh, qkv, qs, d + h * dh, t, ts, kt);
+        gather_t::<I>(dh, qkv, qs, d + h * dh, t, ts, kt);
         let mut i = 0;
         while i < t {
             // a group scores the union of its rows' bands (one key block shared by the rows)
@@ -982,7 +1000,7 @@ fn temporal_bwd<I: Isa, const DH: usize>(
     let m = &mut rest[..rw];
     let mut acc = [0f32; MAX_HEAD_DIM];
     for h in 0..a.heads {
-        gather_t(dh, qkv, 3 * d, 2 * d + h * dh, t, ts, vt);
+        gather_t::<I>(dh, qkv, 3 * d, 2 * d + h * dh, t, ts, vt);
         let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
         for i in 0..t {
             let (lo, hi) = band_of(i, a.half, t);

@@ -106,6 +106,11 @@ pub fn dot_lanes<I: Isa>(a: &[f32], b: &[f32]) -> f32 {
         // SAFETY: only the AVX-512 variant of a kernel has `I::AVX512` (the CPU was checked for it).
         return unsafe { dot_avx512(a, b) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX2 {
+        // SAFETY: only the AVX2 variants of a kernel have `I::AVX2` (the CPU was checked for it).
+        return unsafe { dot_avx2(a, b) };
+    }
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [0f32; 16];
@@ -122,6 +127,59 @@ pub fn dot_lanes<I: Isa>(a: &[f32], b: &[f32]) -> f32 {
     s + sum_lanes(&acc)
 }
 
+/// Transpose the 8 x 8 block at `src` (rows `rs` apart) into `dst` (rows `ds` apart): `dst[c ds + r] =
+/// src[r rs + c]`.
+///
+/// # Safety
+/// The CPU supports AVX2; both blocks lie inside their allocations.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+pub unsafe fn transpose8x8(src: *const f32, rs: usize, dst: *mut f32, ds: usize) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller guarantees the 8 rows of 8 lanes.
+    let r = unsafe {
+        [
+            _mm256_loadu_ps(src),
+            _mm256_loadu_ps(src.add(rs)),
+            _mm256_loadu_ps(src.add(2 * rs)),
+            _mm256_loadu_ps(src.add(3 * rs)),
+            _mm256_loadu_ps(src.add(4 * rs)),
+            _mm256_loadu_ps(src.add(5 * rs)),
+            _mm256_loadu_ps(src.add(6 * rs)),
+            _mm256_loadu_ps(src.add(7 * rs)),
+        ]
+    };
+    // pairs of rows interleaved, then quadruples, then the 128-bit halves exchanged
+    let t = [
+        _mm256_unpacklo_ps(r[0], r[1]),
+        _mm256_unpackhi_ps(r[0], r[1]),
+        _mm256_unpacklo_ps(r[2], r[3]),
+        _mm256_unpackhi_ps(r[2], r[3]),
+        _mm256_unpacklo_ps(r[4], r[5]),
+        _mm256_unpackhi_ps(r[4], r[5]),
+        _mm256_unpacklo_ps(r[6], r[7]),
+        _mm256_unpackhi_ps(r[6], r[7]),
+    ];
+    let q = [
+        _mm256_shuffle_ps::<0x44>(t[0], t[2]),
+        _mm256_shuffle_ps::<0xEE>(t[0], t[2]),
+        _mm256_shuffle_ps::<0x44>(t[1], t[3]),
+        _mm256_shuffle_ps::<0xEE>(t[1], t[3]),
+        _mm256_shuffle_ps::<0x44>(t[4], t[6]),
+        _mm256_shuffle_ps::<0xEE>(t[4], t[6]),
+        _mm256_shuffle_ps::<0x44>(t[5], t[7]),
+        _mm256_shuffle_ps::<0xEE>(t[5], t[7]),
+    ];
+    for c in 0..4 {
+        // SAFETY: as above.
+        unsafe {
+            _mm256_storeu_ps(dst.add(c * ds), _mm256_permute2f128_ps::<0x20>(q[c], q[c + 4]));
+            _mm256_storeu_ps(dst.add((c + 4) * ds), _mm256_permute2f128_ps::<0x31>(q[c], q[c + 4]));
+        }
+    }
+}
+
 /// The sum of one 16-lane block (one AVX-512 reduction in that variant).
 #[inline(always)]
 pub fn hsum16<I: Isa>(acc: &[f32; 16]) -> f32 {
@@ -129,6 +187,11 @@ pub fn hsum16<I: Isa>(acc: &[f32; 16]) -> f32 {
     if I::AVX512 {
         // SAFETY: only the AVX-512 variant of a kernel has `I::AVX512` (the CPU was checked for it).
         return unsafe { std::arch::x86_64::_mm512_reduce_add_ps(std::arch::x86_64::_mm512_loadu_ps(acc.as_ptr())) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX2 {
+        // SAFETY: only the AVX2 variants of a kernel have `I::AVX2`.
+        return unsafe { hsum16_avx2(acc) };
     }
     sum_lanes(acc)
 }
@@ -140,6 +203,11 @@ pub fn hmax16<I: Isa>(acc: &[f32; 16]) -> f32 {
     if I::AVX512 {
         // SAFETY: as in `hsum16`.
         return unsafe { std::arch::x86_64::_mm512_reduce_max_ps(std::arch::x86_64::_mm512_loadu_ps(acc.as_ptr())) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if I::AVX2 {
+        // SAFETY: as in `hsum16`.
+        return unsafe { hmax16_avx2(acc) };
     }
     max_lanes(acc)
 }
@@ -186,24 +254,98 @@ unsafe fn dot_avx512(a: &[f32], b: &[f32]) -> f32 {
     s + _mm512_reduce_add_ps(acc)
 }
 
+/// [`dot_lanes`] in AVX2 registers (two 8-lane accumulators, one reduction): without it LLVM kept
+/// the 16 lanes as eight 2-lane pieces on AVX2 as well.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    let mut k = 0;
+    while k + 16 <= n {
+        // SAFETY: k + 16 <= n, inside both slices
+        unsafe {
+            a0 = _mm256_fmadd_ps(_mm256_loadu_ps(a.as_ptr().add(k)), _mm256_loadu_ps(b.as_ptr().add(k)), a0);
+            a1 = _mm256_fmadd_ps(_mm256_loadu_ps(a.as_ptr().add(k + 8)), _mm256_loadu_ps(b.as_ptr().add(k + 8)), a1);
+        }
+        k += 16;
+    }
+    let mut s = 0.0;
+    while k < n {
+        s = a[k].mul_add(b[k], s);
+        k += 1;
+    }
+    s + hsum8_avx(_mm256_add_ps(a0, a1))
+}
+
+/// The sum of the 8 lanes of `v`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn hsum8_avx(v: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let q = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+    let h = _mm_add_ps(q, _mm_movehl_ps(q, q));
+    _mm_cvtss_f32(_mm_add_ss(h, _mm_movehdup_ps(h)))
+}
+
+/// [`hsum16`] with AVX.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn hsum16_avx2(acc: &[f32; 16]) -> f32 {
+    use std::arch::x86_64::*;
+    // SAFETY: 16 lanes, two loads of 8.
+    let (lo, hi) = unsafe { (_mm256_loadu_ps(acc.as_ptr()), _mm256_loadu_ps(acc.as_ptr().add(8))) };
+    hsum8_avx(_mm256_add_ps(lo, hi))
+}
+
+/// [`hmax16`] with AVX (the lanes hold no NaN: `max` then picks either).
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn hmax16_avx2(acc: &[f32; 16]) -> f32 {
+    use std::arch::x86_64::*;
+    // SAFETY: as above.
+    let (lo, hi) = unsafe { (_mm256_loadu_ps(acc.as_ptr()), _mm256_loadu_ps(acc.as_ptr().add(8))) };
+    let v = _mm256_max_ps(lo, hi);
+    let q = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+    let h = _mm_max_ps(q, _mm_movehl_ps(q, q));
+    _mm_cvtss_f32(_mm_max_ss(h, _mm_movehdup_ps(h)))
+}
+
 /// How a kernel variant multiplies and adds: with the fused instruction where the variant is compiled
 /// for it (`a.mul_add(b, c)` would call the slow libm `fmaf` elsewhere).
 pub trait Isa {
     /// Whether the variant is compiled with AVX-512 (and may call AVX-512 intrinsics).
     const AVX512: bool = false;
+    /// Whether the variant is compiled with AVX2 (and may call AVX2 intrinsics).
+    const AVX2: bool = false;
     fn madd(a: f32, b: f32, c: f32) -> f32;
 }
 
 /// The AVX-512 variants. Crate-private: only the AVX-512 body of [`multiversion!`], which runs after the
 /// CPU check, may name it (its `AVX512` lets generic kernels call AVX-512 intrinsics).
 pub(crate) struct WithAvx512;
-/// Variants compiled with AVX2 and FMA.
-pub struct WithFma;
+/// Variants compiled with AVX2 and FMA. Crate-private for the same reason as [`WithAvx512`].
+pub(crate) struct WithFma;
 /// The baseline variant.
 pub struct NoFma;
 
 impl Isa for WithAvx512 {
     const AVX512: bool = true;
+    const AVX2: bool = true;
     #[inline(always)]
     fn madd(a: f32, b: f32, c: f32) -> f32 {
         a.mul_add(b, c)
@@ -211,6 +353,7 @@ impl Isa for WithAvx512 {
 }
 
 impl Isa for WithFma {
+    const AVX2: bool = true;
     #[inline(always)]
     fn madd(a: f32, b: f32, c: f32) -> f32 {
         a.mul_add(b, c)
@@ -740,6 +883,39 @@ mod tests {
             assert!((gelu_grad(x) as f64 - fd).abs() < 2e-3, "gelu'({x}) = {} vs {fd}", gelu_grad(x));
             assert!((gelu_grad_with::<WithFma>(x) - gelu_grad(x)).abs() < 1e-6, "fused gelu'({x})");
             assert!((gelu_with::<WithFma>(x) - gelu(x)).abs() < 1e-6, "fused gelu({x})");
+        }
+    }
+
+    #[test]
+    fn reductions_and_transpose_agree_across_variants() {
+        let x: Vec<f32> = (0..77).map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.03).collect();
+        let y: Vec<f32> = (0..77).map(|i| ((i * 53 % 89) as f32 - 44.0) * 0.02).collect();
+        let block: [f32; 16] = std::array::from_fn(|i| x[i * 3]);
+        let exact_sum: f64 = block.iter().map(|&v| v as f64).sum();
+        let exact_max = block.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let check = |dot: &dyn Fn(&[f32], &[f32]) -> f32, sum: f32, max: f32, what: &str| {
+            for n in 0..x.len() {
+                let exact: f64 = x[..n].iter().zip(&y[..n]).map(|(&a, &b)| a as f64 * b as f64).sum();
+                assert!((dot(&x[..n], &y[..n]) as f64 - exact).abs() < 1e-5, "{what} dot of {n}");
+            }
+            assert!((sum as f64 - exact_sum).abs() < 1e-5, "{what} hsum16");
+            assert_eq!(max, exact_max, "{what} hmax16");
+        };
+        check(&|a, b| dot_lanes::<NoFma>(a, b), hsum16::<NoFma>(&block), hmax16::<NoFma>(&block), "baseline");
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // the AVX2 variants' intrinsic paths (`WithFma::AVX2`), here called outside a compiled variant
+            check(&|a, b| dot_lanes::<WithFma>(a, b), hsum16::<WithFma>(&block), hmax16::<WithFma>(&block), "AVX2");
+            let src: Vec<f32> = (0..8 * 11).map(|i| i as f32).collect();
+            let mut dst = vec![-1f32; 8 * 13];
+            // SAFETY: AVX2 is present; rows of 11 and 13 floats hold 8 lanes from the offsets used.
+            unsafe { transpose8x8(src.as_ptr().add(2), 11, dst.as_mut_ptr().add(1), 13) };
+            for r in 0..8 {
+                for c in 0..8 {
+                    assert_eq!(dst[c * 13 + 1 + r], src[r * 11 + 2 + c], "transpose ({r}, {c})");
+                }
+                assert_eq!(dst[r * 13], -1.0, "column 0 of row {r} is not written");
+            }
         }
     }
 
