@@ -322,33 +322,52 @@ fn dot_dh<I: Isa, const DH: usize>(dh: usize, a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Softmax of `row[..valid]` (after `row *= scale`) over a row whose length is a multiple of 16; the
-/// entries from `valid` on become 0. Every step runs on whole 16-lane blocks.
+/// entries from `valid` on become 0. Every step runs on whole 16-lane blocks; only the block that
+/// straddles `valid` is masked, the scale rides in the exponent's multiply-add (`exp(s x - s max x)`,
+/// `s > 0`), and blocks past `valid` are zeroed without an exponential.
 #[inline(always)]
 fn softmax_masked<I: Isa>(row: &mut [f32], valid: usize, scale: f32) {
     // each block through a local copy: written in place, LLVM assembled these loops lane by lane
+    let (full, tail) = (valid / 16, (valid % 16) as u32);
+    let used = full + (tail > 0) as usize;
+    let (head, rest) = row.split_at_mut(16 * full);
     let mut mx = [f32::NEG_INFINITY; 16];
-    for (b, blk) in row.chunks_exact_mut(16).enumerate() {
-        let blk: &mut [f32; 16] = blk.try_into().unwrap();
-        let mut v = *blk;
+    for blk in head.chunks_exact(16) {
+        let v: &[f32; 16] = blk.try_into().unwrap();
         for l in 0..16 {
-            v[l] = if b * 16 + l < valid { v[l] * scale } else { f32::NEG_INFINITY };
             mx[l] = if v[l] > mx[l] { v[l] } else { mx[l] };
         }
-        *blk = v;
     }
-    let m = kernels::hmax16::<I>(&mx);
+    if tail > 0 {
+        let v: &[f32; 16] = rest[..16].try_into().unwrap();
+        for l in 0..16 {
+            let x = if (l as u32) < tail { v[l] } else { f32::NEG_INFINITY };
+            mx[l] = if x > mx[l] { x } else { mx[l] };
+        }
+    }
+    let neg_m = -kernels::hmax16::<I>(&mx) * scale;
     let mut sm = [0f32; 16];
-    for (b, blk) in row.chunks_exact_mut(16).enumerate() {
+    for blk in head.chunks_exact_mut(16) {
         let blk: &mut [f32; 16] = blk.try_into().unwrap();
         let mut v = *blk;
         for l in 0..16 {
-            v[l] = if b * 16 + l < valid { kernels::exp_with::<I>(v[l] - m) } else { 0.0 };
+            v[l] = kernels::exp_with::<I>(I::madd(v[l], scale, neg_m));
             sm[l] += v[l];
         }
         *blk = v;
     }
+    if tail > 0 {
+        let blk: &mut [f32; 16] = (&mut rest[..16]).try_into().unwrap();
+        let mut v = *blk;
+        for l in 0..16 {
+            v[l] = if (l as u32) < tail { kernels::exp_with::<I>(I::madd(v[l], scale, neg_m)) } else { 0.0 };
+            sm[l] += v[l];
+        }
+        *blk = v;
+    }
+    row[16 * used..].fill(0.0);
     let inv = 1.0 / kernels::hsum16::<I>(&sm);
-    for blk in row.chunks_exact_mut(16) {
+    for blk in row[..16 * used].chunks_exact_mut(16) {
         let blk: &mut [f32; 16] = blk.try_into().unwrap();
         let mut v = *blk;
         for x in &mut v {
