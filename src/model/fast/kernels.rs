@@ -453,14 +453,15 @@ pub fn exp_with<I: Isa>(x: f32) -> f32 {
     let t = I::madd(x, LOG2E, ROUND_MAGIC);
     let n = t - ROUND_MAGIC;
     let r = I::madd(-n, LN2_LO, I::madd(-n, LN2_HI, x));
-    // minimax polynomial for e^r on [-ln2/2, ln2/2] (Cephes expf)
-    let p = 1.987_569_1e-4;
-    let p = I::madd(p, r, 1.398_199_9e-3);
-    let p = I::madd(p, r, 8.333_452e-3);
-    let p = I::madd(p, r, 4.166_579_6e-2);
-    let p = I::madd(p, r, 1.666_666_5e-1);
-    let p = I::madd(p, r, 0.5);
-    let e = I::madd(p * r, r, r) + 1.0;
+    // degree-5 polynomial for e^r on [-ln2/2, ln2/2], interpolating at the Chebyshev nodes (relative
+    // error 2.1e-7 with fused multiply-adds; Cephes' degree 7 took three more operations per vector, and
+    // the softmax of every attention core spends a large share of its time here)
+    let p = 8.369_148_7e-3;
+    let p = I::madd(p, r, 4.191_750_7e-2);
+    let p = I::madd(p, r, 1.666_650_5e-1);
+    let p = I::madd(p, r, 4.999_887e-1);
+    let p = I::madd(p, r, 1.0);
+    let e = I::madd(p, r, 1.000_000_1);
     let bits = (t.to_bits() as i32).wrapping_sub(0x4B40_0000).wrapping_add(127) << 23;
     e * f32::from_bits(bits as u32)
 }
