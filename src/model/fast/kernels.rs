@@ -456,7 +456,7 @@ pub fn exp_with<I: Isa>(x: f32) -> f32 {
     // degree-5 polynomial for e^r on [-ln2/2, ln2/2], interpolating at the Chebyshev nodes (relative
     // error 2.1e-7 with fused multiply-adds; Cephes' degree 7 took three more operations per vector, and
     // the softmax of every attention core spends a large share of its time here)
-    let p = 8.369_148_7e-3;
+    let p = 8.369_149e-3;
     let p = I::madd(p, r, 4.191_750_7e-2);
     let p = I::madd(p, r, 1.666_650_5e-1);
     let p = I::madd(p, r, 4.999_887e-1);
