@@ -522,40 +522,24 @@ fn gemm_bench() {
         let x = vec![0.1f32; nr * ff.max(3 * d)];
         let w = vec![0.2f32; ff.max(3 * d) * ff.max(3 * d)];
         let mut out = vec![0f32; ff.max(3 * d) * ff.max(3 * d)];
-        #[allow(clippy::type_complexity)]
-        let cases: Vec<(String, usize, usize, usize, Box<dyn Fn(&mut [f32])>)> = vec![
-            (
-                format!("x W^T   ({nr}x{d}) ({d}x{})", 3 * d),
-                nr,
-                d,
-                3 * d,
-                Box::new(|o: &mut [f32]| matmul(o, 3 * d, true, View::rows(&x, nr, d, d), View::rows(&w, d, 3 * d, 3 * d), 1)),
-            ),
-            (format!("x W1^T  ({nr}x{d}) ({d}x{ff})"), nr, d, ff, Box::new(|o: &mut [f32]| matmul(o, ff, false, View::rows(&x, nr, d, d), View::rows(&w, d, ff, ff), 1))),
-            (format!("h W2^T  ({nr}x{ff}) ({ff}x{d})"), nr, ff, d, Box::new(|o: &mut [f32]| matmul(o, d, true, View::rows(&x, nr, ff, ff), View::rows(&w, ff, d, d), 1))),
-            (
-                format!("dW += dy^T h  ({d}x{nr}) ({nr}x{ff})"),
-                d,
-                nr,
-                ff,
-                Box::new(|o: &mut [f32]| matmul(o, ff, true, View::transposed(&x, d, nr, d), View::rows(&w, nr, ff, ff), 1)),
-            ),
-            (
-                format!("dW += dh^T y  ({ff}x{nr}) ({nr}x{d})"),
-                ff,
-                nr,
-                d,
-                Box::new(|o: &mut [f32]| matmul(o, d, true, View::transposed(&x, ff, nr, ff), View::rows(&w, nr, d, d), 1)),
-            ),
+        // (label, accumulate, a, b): the product's sizes are the views' (m = a.rows, k = a.cols, n = b.cols)
+        let cases = [
+            ("x W^T", true, View::rows(&x, nr, d, d), View::rows(&w, d, 3 * d, 3 * d)),
+            ("x W1^T", false, View::rows(&x, nr, d, d), View::rows(&w, d, ff, ff)),
+            ("h W2^T", true, View::rows(&x, nr, ff, ff), View::rows(&w, ff, d, d)),
+            ("dW += dy^T h", true, View::transposed(&x, d, nr, d), View::rows(&w, nr, ff, ff)),
+            ("dW += dh^T y", true, View::transposed(&x, ff, nr, ff), View::rows(&w, nr, d, d)),
         ];
-        for (label, m, k, n, f) in &cases {
+        for (label, accumulate, a, b) in cases {
+            let (m, k, n) = (a.rows, a.cols, b.cols);
             let reps = 200;
             let t = time(3, || {
                 for _ in 0..reps {
-                    f(&mut out);
+                    matmul(&mut out, n, accumulate, a, b, 1);
                 }
             }) / reps as f64;
-            println!("{name:<10} {label:<34} {:>9} {:>6.1} GFLOP/s", fmt(t), 2.0 * (m * k * n) as f64 / t / 1e9);
+            let shape = format!("{label}  ({m}x{k}) ({k}x{n})");
+            println!("{name:<10} {shape:<34} {:>9} {:>6.1} GFLOP/s", fmt(t), 2.0 * (m * k * n) as f64 / t / 1e9);
         }
     }
 }

@@ -191,7 +191,7 @@ pub fn hsum16<I: Isa>(acc: &[f32; 16]) -> f32 {
     #[cfg(target_arch = "x86_64")]
     if I::AVX2 {
         // SAFETY: only the AVX2 variants of a kernel have `I::AVX2`.
-        return unsafe { hsum16_avx2(acc) };
+        return unsafe { hsum16_avx(acc) };
     }
     sum_lanes(acc)
 }
@@ -207,7 +207,7 @@ pub fn hmax16<I: Isa>(acc: &[f32; 16]) -> f32 {
     #[cfg(target_arch = "x86_64")]
     if I::AVX2 {
         // SAFETY: as in `hsum16`.
-        return unsafe { hmax16_avx2(acc) };
+        return unsafe { hmax16_avx(acc) };
     }
     max_lanes(acc)
 }
@@ -301,7 +301,7 @@ fn hsum8_avx(v: std::arch::x86_64::__m256) -> f32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 #[inline]
-unsafe fn hsum16_avx2(acc: &[f32; 16]) -> f32 {
+unsafe fn hsum16_avx(acc: &[f32; 16]) -> f32 {
     use std::arch::x86_64::*;
     // SAFETY: 16 lanes, two loads of 8.
     let (lo, hi) = unsafe { (_mm256_loadu_ps(acc.as_ptr()), _mm256_loadu_ps(acc.as_ptr().add(8))) };
@@ -315,7 +315,7 @@ unsafe fn hsum16_avx2(acc: &[f32; 16]) -> f32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 #[inline]
-unsafe fn hmax16_avx2(acc: &[f32; 16]) -> f32 {
+unsafe fn hmax16_avx(acc: &[f32; 16]) -> f32 {
     use std::arch::x86_64::*;
     // SAFETY: as above.
     let (lo, hi) = unsafe { (_mm256_loadu_ps(acc.as_ptr()), _mm256_loadu_ps(acc.as_ptr().add(8))) };
