@@ -115,9 +115,12 @@ fn the_ceiling_row_equals_the_tiled_real_clips_given_as_generated_clips() {
         assert_eq!((q.ceiling.covered_windows, q.ceiling.windows), (q.generated.covered_windows, q.generated.windows), "threshold {rel}");
         assert_eq!(q.ceiling.covered_clips, q.generated.covered_clips);
         close(q.ceiling.root_speed_ratio.unwrap(), q.generated.root_speed_ratio.unwrap(), 1e-12, "root-speed ratio");
-        close(q.ceiling.skating.unwrap(), q.generated.skating.unwrap(), 1e-12, "skating");
+        // the ceiling holds every real frame once: the real clips' skating
+        close(q.ceiling.skating.unwrap(), q.real.skating.unwrap(), 1e-12, "skating");
         // the generated files carry the jumps between real clips, the ceiling does not count them as motion
+        // (nor as sliding: skating is measured on the pose, where a planted foot jumps at a seam)
         assert!(q.generated.energy.unwrap() > q.ceiling.energy.unwrap());
+        assert!(q.generated.skating.unwrap() > q.ceiling.skating.unwrap());
         if rel == 0.002 {
             // windows across the cuts at 120, 240, 360 are only covered where similar motion exists elsewhere
             assert!(q.ceiling.coverage_rel.unwrap() < 100.0, "{:?}", q.ceiling.coverage_rel);
@@ -321,7 +324,9 @@ fn rig_height_sources_and_bad_inputs() {
     let good = std::fs::read(&tpos).unwrap();
     anytop::io::write_npy(&tpos, &Array2::<f32>::zeros((3, 13))).unwrap();
     let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
-    assert!(e.contains("tpos_first_frame.npy") && e.contains(&format!("expected ({}, 13)", clips[0].shape()[1])), "{e}");
+    // (the skeleton's condition files are read for the forward kinematics of the skating figure: their
+    // reader or the rig height's names the shape)
+    assert!(e.contains("tpos_first_frame.npy") && e.contains(&format!("({}, 13)", clips[0].shape()[1])), "{e}");
     // flat rest pose
     let j = clips[0].shape()[1];
     anytop::io::write_npy(&tpos, &Array2::<f32>::zeros((j, 13))).unwrap();
@@ -344,4 +349,55 @@ fn rig_height_sources_and_bad_inputs() {
     write(&gen, "biped_0.npy", &clips[2].slice(s![.., ..10, ..]).to_owned());
     let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
     assert!(e.contains("biped_0.npy") && e.contains("10 joints"), "{e}");
+}
+
+/// With a processed dataset (the skeleton known), skating is the speed of the feet as the clip's BVH shows
+/// them (forward kinematics of its rotations and root trajectory), not its velocity channel: a generated
+/// clip's velocity channel is a separate prediction and may say "still" while the pose slides.
+#[test]
+fn skating_follows_the_pose_not_the_velocity_channel() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    let walk = &clips[2];
+    let (frames, joints, _) = walk.dim();
+    let r0 = evaluate(&opts(&ds, &{
+        let d = tmp.path().join("same");
+        write(&d, "biped_gen_0.npy", walk);
+        d
+    }))
+    .unwrap();
+    let real = r0.quality["biped"].real.skating.unwrap();
+    assert!(real > 0.0 && real < 0.02, "real skating {real}");
+
+    // the feet's velocity channels zeroed: the pose is unchanged, and so is the skating
+    let mut quiet = walk.clone();
+    for t in 0..frames {
+        for j in 1..joints {
+            for c in 9..12 {
+                quiet[[t, j, c]] = 0.0;
+            }
+        }
+    }
+    let d1 = tmp.path().join("quiet");
+    write(&d1, "biped_gen_0.npy", &quiet);
+    let r1 = evaluate(&opts(&ds, &d1)).unwrap();
+    close(r1.quality["biped"].generated.skating.unwrap(), r0.quality["biped"].generated.skating.unwrap(), 1e-9, "skating of the zeroed velocity channels");
+
+    // the whole body drifts sideways (root velocity channel): every planted foot slides with it, although
+    // the feet's velocity channels still say they are still
+    let h = r0.quality["biped"].rig_height.value;
+    let mut sliding = quiet.clone();
+    for t in 0..frames {
+        sliding[[t, 0, 9]] += (0.2 * h) as f32;
+    }
+    let d2 = tmp.path().join("sliding");
+    write(&d2, "biped_gen_0.npy", &sliding);
+    let r2 = evaluate(&opts(&ds, &d2)).unwrap();
+    let s2 = r2.quality["biped"].generated.skating.unwrap();
+    assert!(s2 > 0.15 && s2 < 0.25, "sliding skating {s2} rig heights/frame (drift 0.2)");
+    assert_eq!(r2.quality["biped"].generated.contacts, r0.quality["biped"].generated.contacts);
+    // the velocity channels alone would not see it
+    let k = anytop::eval::quality::Kinematics::from_features(sliding.as_slice().unwrap(), frames, joints);
+    let by_channel = k.contact_speed.iter().sum::<f64>();
+    assert!(by_channel < 1e-9, "velocity-channel skating {by_channel}");
 }

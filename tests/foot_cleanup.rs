@@ -169,6 +169,11 @@ fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
     }
     assert!(untouched > 0, "the test needs frames without contact");
     // contact labels are only ever cleared, and only where the cleaned foot moves (the data's labelling rule)
+    // or steps from one plant to the next (the blends of two plants of its foot overlap there)
+    let stepping = |f: usize, j: usize| {
+        let mine: Vec<&anytop::motion::feet::Segment> = rep.segments.iter().filter(|s| anytop::skeleton::subtree(&r.parents, s.joint).contains(&j)).collect();
+        mine.iter().any(|a| mine.iter().any(|b| a.end <= f && f < a.end + opts.blend && b.start > f && b.start <= f + opts.blend))
+    };
     let mut cleared = 0;
     for f in 0..nf {
         for j in 0..nj {
@@ -180,7 +185,7 @@ fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
                 let d = anytop::math::sub(after[q * nj + j], after[p * nj + j]);
                 let still = anytop::math::dot(d, d) <= anytop::motion::process::FOOT_CONTACT_VEL_THRESH
                     && after[q * nj + j][1].abs() <= anytop::motion::process::FOOT_CONTACT_HEIGHT_THRESH;
-                assert!(!still, "frame {f} joint {}: label cleared although the cleaned foot rests", r.names[j]);
+                assert!(!still || stepping(f, j), "frame {f} joint {}: label cleared although the cleaned foot rests", r.names[j]);
             }
         }
     }
@@ -252,4 +257,32 @@ fn bad_inputs_are_errors() {
     assert!(clean_feet(&one, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup::default()).is_ok());
     let (out, _) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &[], &FootCleanup::default()).unwrap();
     assert_eq!(out, r.clip);
+}
+
+/// A foot the model keeps "in contact" while the body carries it far: several plants, and between two of
+/// them the foot steps on an arc (higher than both pins mid-step) with its contact labels cleared, instead
+/// of sliding along the ground from pin to pin.
+#[test]
+fn a_long_sliding_contact_becomes_plants_and_lifted_steps() {
+    let mut r = rig("biped__Idle.bvh");
+    let nf = r.clip.shape()[0];
+    skate(&mut r, 0.01, &[vec![(5, nf - 5)], vec![(5, nf - 5)]]);
+    let opts = FootCleanup::default();
+    let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &opts).unwrap();
+    let nj = r.names.len();
+    let after = fk_positions(&out, &r.names, &r.parents, &r.offsets).unwrap();
+    let mut steps = 0;
+    for a in &rep.segments {
+        let Some(b) = rep.segments.iter().find(|b| b.joint == a.joint && b.start == a.end + opts.blend) else { continue };
+        steps += 1;
+        let mid = a.end + opts.blend / 2;
+        let y = after[mid * nj + a.joint][1];
+        assert!(y > a.pin[1].max(b.pin[1]), "{} mid-step at {y}, pins at {} and {}", r.names[a.joint], a.pin[1], b.pin[1]);
+        for f in a.end..b.start {
+            for d in anytop::skeleton::subtree(&r.parents, a.joint).into_iter().filter(|d| r.foot.contains(d)) {
+                assert_eq!(out[[f, d, 12]], 0.0, "frame {f} joint {}: still in contact mid-step", r.names[d]);
+            }
+        }
+    }
+    assert!(steps >= 2, "expected steps between plants, found {steps} ({} plants)", rep.segments.len());
 }

@@ -206,7 +206,21 @@ pub struct Group {
 
 type Loaded = (PathBuf, usize, Clip, Kinematics);
 
-fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip, Kinematics)>> {
+/// The skeleton a group's clips are posed with, for the forward kinematics of the skating figure.
+struct Posing {
+    names: Vec<String>,
+    parents: Vec<i64>,
+    offsets: Vec<crate::math::Vec3>,
+}
+
+impl Posing {
+    fn of(cond: &crate::dataset::SkeletonCond) -> Posing {
+        let offsets = cond.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+        Posing { names: cond.joint_names.clone(), parents: cond.parents.clone(), offsets }
+    }
+}
+
+fn load_clip(path: &Path, mode: Mode, posing: Option<&Posing>) -> Result<Option<(usize, Clip, Kinematics)>> {
     let a = crate::io::read_npy_f32(path)?;
     if a.ndim() != 3 || a.shape()[2] != crate::motion::FEATURE_LEN {
         return Err(Error::file(path, format!("expected a (frames, joints, 13) feature array, found shape {:?}", a.shape())));
@@ -220,7 +234,15 @@ fn load_clip(path: &Path, mode: Mode) -> Result<Option<(usize, Clip, Kinematics)
     if f <= MIN_FRAMES {
         return Ok(None);
     }
-    Ok(Some((j, Clip::from_features(&data, f, j, mode), Kinematics::from_features(&data, f, j))))
+    let kin = match posing.filter(|p| p.parents.len() == j) {
+        Some(p) => {
+            let feats = ndarray::Array3::from_shape_vec((f, j, crate::motion::FEATURE_LEN), data.clone()).expect("shape checked");
+            let pos = crate::motion::feet::fk_positions(&feats, &p.names, &p.parents, &p.offsets).map_err(|e| e.in_file(path))?;
+            Kinematics::from_features_and_positions(&data, f, j, &pos)
+        }
+        None => Kinematics::from_features(&data, f, j),
+    };
+    Ok(Some((j, Clip::from_features(&data, f, j, mode), kin)))
 }
 
 /// The rig height: max - min of the y channel over all joints of a rest pose's `(J, 13)` features
@@ -253,6 +275,8 @@ fn first_frame_height(k: &Kinematics) -> f64 {
 struct GtSkeleton {
     files: Vec<PathBuf>,
     rest: Option<(PathBuf, bool)>,
+    /// The skeleton's condition folder (`skeleton.json`, parents, offsets), when known.
+    cond: Option<PathBuf>,
 }
 
 fn npy_files(dir: &Path) -> Result<Vec<PathBuf>> {
@@ -273,13 +297,13 @@ fn gt_files(gt: &Path) -> Result<BTreeMap<String, GtSkeleton>> {
         let m = crate::dataset::Manifest::read(gt)?;
         for s in m.skeletons.iter().filter(|s| s.augmentation.is_none()) {
             let rest = Some((gt.join(&s.dir).join(TPOS_FILE), true));
-            out.insert(s.name.clone(), GtSkeleton { files: s.clips.iter().map(|c| gt.join(&c.file)).collect(), rest });
+            out.insert(s.name.clone(), GtSkeleton { files: s.clips.iter().map(|c| gt.join(&c.file)).collect(), rest, cond: Some(gt.join(&s.dir)) });
         }
     } else {
         for f in npy_files(gt)? {
             let name = file_name(&f);
             let prefix = name.split('_').next().unwrap_or(&name).trim_end_matches(".npy").to_string();
-            out.entry(prefix).or_insert_with(|| GtSkeleton { files: Vec::new(), rest: None }).files.push(f);
+            out.entry(prefix).or_insert_with(|| GtSkeleton { files: Vec::new(), rest: None, cond: None }).files.push(f);
         }
         let parent = gt.canonicalize().ok().and_then(|p| p.parent().map(Path::to_path_buf));
         let single = out.len() == 1;
@@ -287,6 +311,7 @@ fn gt_files(gt: &Path) -> Result<BTreeMap<String, GtSkeleton>> {
             let Some(parent) = &parent else { break };
             let candidates = [Some(parent.join("skeletons").join(name).join(TPOS_FILE)), single.then(|| parent.join(TPOS_FILE))];
             s.rest = candidates.into_iter().flatten().find(|p| p.is_file()).map(|p| (p, false));
+            s.cond = s.rest.as_ref().and_then(|(p, _)| p.parent()).filter(|d| d.join("skeleton.json").is_file()).map(Path::to_path_buf);
         }
     }
     if out.is_empty() {
@@ -328,8 +353,21 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
             continue;
         };
         let gts = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
+        // skating from the forward kinematics of the clips' rotations where the skeleton is known
+        let posing = match &gts.cond {
+            Some(dir) => match crate::dataset::SkeletonCond::read(dir) {
+                Ok(c) => Some(Posing::of(&c)),
+                Err(e) if gts.rest.as_ref().is_some_and(|r| r.1) => return Err(e),
+                Err(e) => {
+                    warnings.push(format!("{name}: {e}; skating from the velocity channels instead"));
+                    None
+                }
+            },
+            None => None,
+        };
         let load = |files: &[PathBuf]| -> Result<Vec<Loaded>> {
-            let v: Vec<Option<Loaded>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode)?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
+            let v: Vec<Option<Loaded>> =
+                files.par_iter().map(|f| Ok(load_clip(f, opts.mode, posing.as_ref())?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
             Ok(v.into_iter().flatten().collect())
         };
         let (gtc, genc) = (load(&gts.files)?, load(g)?);

@@ -7,7 +7,8 @@
 //! - **per-clip coverage**: share of real clips with at least half of their windows covered;
 //! - **energy** / **root-speed ratio**: mean root-relative joint speed (root horizontal speed) of the clips
 //!   over that of the real clips;
-//! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
+//! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame (from the
+//!   forward kinematics of the clip's rotations when the skeleton is known);
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
 
@@ -44,7 +45,8 @@ pub struct Kinematics {
     pub loc: Clip,
     /// Per frame: root horizontal speed `|(ch 9, ch 11)|` of joint 0.
     pub root_speed: Vec<f64>,
-    /// Per frame: sum over the joints with contact (ch 12) > 0.5 of their horizontal speed `|(ch 9, ch 11)|`.
+    /// Per frame: sum over the joints with contact (ch 12) > 0.5 of their horizontal speed: `|(ch 9, ch 11)|`,
+    /// or from the joint positions ([`Kinematics::from_features_and_positions`]).
     pub contact_speed: Vec<f64>,
     /// Per frame: number of joints in contact.
     pub contacts: Vec<u32>,
@@ -74,6 +76,26 @@ impl Kinematics {
             contacts.push(n);
         }
         Kinematics { loc: Clip::from_features(f, frames, joints, Mode::Loc), root_speed, contact_speed, contacts, seam: vec![false; frames] }
+    }
+
+    /// [`Kinematics::from_features`] with the contact speeds taken from the clip's world joint positions
+    /// `pos` (`frames x joints`: the forward kinematics of its rotation channels and root trajectory, what
+    /// its BVH shows, [`crate::motion::feet::fk_positions`]) instead of its velocity channel: the horizontal
+    /// displacement to the next frame (the last frame: from the previous one), as the data's velocity
+    /// channel is defined. A generated clip's velocity channel is a separate prediction of the model and
+    /// need not agree with its pose (uncleaned samples' feet move several times faster than it says).
+    pub fn from_features_and_positions(f: &[f32], frames: usize, joints: usize, pos: &[crate::math::Vec3]) -> Kinematics {
+        assert_eq!(pos.len(), frames * joints, "positions do not fit the clip");
+        let mut k = Kinematics::from_features(f, frames, joints);
+        let horizontal = |t: usize, j: usize| -> f64 {
+            let (a, b) = if t + 1 < frames { (t, t + 1) } else { (t.saturating_sub(1), t) };
+            let (p, q) = (pos[a * joints + j], pos[b * joints + j]);
+            ((q[0] - p[0]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()
+        };
+        for t in 0..frames {
+            k.contact_speed[t] = (0..joints).filter(|&j| f[(t * joints + j) * crate::motion::FEATURE_LEN + 12] > CONTACT_THRESHOLD).map(|j| horizontal(t, j)).sum();
+        }
+        k
     }
 
     fn frames(&self) -> usize {

@@ -14,7 +14,8 @@
 //!   to the lowest height the foot may have in every frame of the plant (see the ground rule).
 //! - **Blends.** Before and after a plant the target is `p + w (pin − p)` (and the orientation likewise),
 //!   `w` easing from 0 to 1 over [`FootCleanup::blend`] frames; between two plants of one foot the weights
-//!   sum to 1, a direct step from pin to pin.
+//!   sum to 1, a step from pin to pin, lifted on an arc (`4 w (1 − w)` × half the step's horizontal length,
+//!   at most a quarter of the leg's reach) so that the foot steps rather than slides.
 //! - **Solve.** The leg chain is the joints above the foot with a single child each, at most
 //!   [`FootCleanup::chain_bones`] of them, below the root. [`super::ik::fabrik`] places the chain on the
 //!   target (bone lengths kept, the chain's top fixed) and the foot's subtree follows rigidly; the
@@ -27,8 +28,9 @@
 //!   frames away from the contacts keep their features bit for bit.
 //! - **Labels.** A foot joint's contact channel stays 1 only where the cleaned pose passes the rule that
 //!   labelled the training data (`process::features`: squared speed ≤ `FOOT_CONTACT_VEL_THRESH`, height ≤
-//!   `FOOT_CONTACT_HEIGHT_THRESH`); the model's "contact" where the foot still travels (between two
-//!   plants, a run too short or too loose to pin) is cleared, so the label describes the clip it ships
+//!   `FOOT_CONTACT_HEIGHT_THRESH`) and the foot is not stepping from one plant to the next; the model's
+//!   "contact" where the foot still travels (a step between two plants, a run too short or too loose to
+//!   pin) is cleared, so the label describes the clip it ships
 //!   with and `eval`'s skating measures generated and real feet by the same rule. Labels are never set.
 
 use super::{ik, recover, FEATURE_LEN};
@@ -48,7 +50,12 @@ pub struct FootCleanup {
     pub bridge_gap: usize,
     /// Plants shorter than this are left alone.
     pub min_frames: usize,
-    /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean.
+    /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean. 10 %:
+    /// at 5 % the runs of the model's sliding "contacts" split into many plants, and the steps between them
+    /// (sliding along the ground, still contact by the data's rule) kept the skating above the real clips'
+    /// on 8 of 15 seen rigs; at 10 % on 4, at 20 % on 1, with legs bent further from the model's pose
+    /// (coverage @ 4 % up to a point lower than at 5 %, still above the uncleaned clips'). Measured with the
+    /// skating of the clips' forward kinematics (`docs/eval.md`).
     pub wander: f64,
     /// Iterations of the basic IK that turns the pinned positions into rotations.
     pub ik_iterations: usize,
@@ -56,7 +63,7 @@ pub struct FootCleanup {
 
 impl Default for FootCleanup {
     fn default() -> Self {
-        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, ik_iterations: 4 }
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.1, ik_iterations: 4 }
     }
 }
 
@@ -270,6 +277,14 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         }
     }
 
+    // the foot (its topmost joint) of each foot joint that is pinned
+    let mut top_of = vec![None; nj];
+    for ft in &feet {
+        for &d in subtrees[ft.joint].iter().filter(|&&d| is_foot[d]) {
+            top_of[d] = Some(ft.joint);
+        }
+    }
+
     // per frame: solve the feet, again with a foot raised where a joint would go under the ground
     let mut targets = orig.clone();
     let mut w_pos = vec![0.0f64; nf * nj];
@@ -363,7 +378,8 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
                 }
                 report.changed[i] = true;
             }
-            if is_foot[k] && feats[[f, k, 12]] > 0.5 && !rule_contact(&new_pos, nj, f, k) {
+            let stepping = top_of[k].is_some_and(|t| in_transit(&near[f * nj + t]));
+            if is_foot[k] && feats[[f, k, 12]] > 0.5 && (stepping || !rule_contact(&new_pos, nj, f, k)) {
                 out[[f, k, 12]] = 0.0;
                 report.labels_cleared += 1;
                 report.changed[i] = true;
@@ -396,6 +412,12 @@ fn rule_contact(pos: &[Vec3], nj: usize, f: usize, k: usize) -> bool {
     super::process::is_contact(sub(pos[b * nj + k], pos[a * nj + k]), pos[b * nj + k][1])
 }
 
+/// Whether a foot with these pins in a frame is stepping from one plant to the next (two pins overlap, none
+/// holds it).
+fn in_transit(pins: &[Pin]) -> bool {
+    pins.len() >= 2 && pins.iter().all(|(w, _, _)| *w < 1.0)
+}
+
 /// One frame's solve: the target positions (`J`) and per foot, if pinned in this frame, its weight, target,
 /// the distance left to it and the joints it moved.
 struct FrameSolve {
@@ -423,6 +445,13 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
                 for (w, pin, r) in pins {
                     t = add(t, scale(sub(*pin, p), w * k));
                     o = o + qscale(aligned(*r, q), w * k);
+                }
+                if in_transit(pins) {
+                    // a step between two plants: the foot goes on an arc (apex half the step's horizontal
+                    // length, at most a quarter of the leg's reach) instead of sliding along the ground
+                    let (a, z) = (&pins[0], &pins[pins.len() - 1]);
+                    let span = ((a.1[0] - z.1[0]).powi(2) + (a.1[2] - z.1[2]).powi(2)).sqrt();
+                    t[1] += 4.0 * (a.0 * k) * (z.0 * k) * (0.5 * span).min(0.25 * ft.reach);
                 }
                 (total.min(1.0), t, o.normalized())
             }

@@ -396,15 +396,18 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
     let opts = crate::motion::feet::FootCleanup::default();
     let ys = c.tpos_first_frame.column(1);
     let height = (ys.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) - ys.iter().fold(f32::INFINITY, |m, &v| m.min(v))).max(1e-6) as f64;
-    let skating = |clips: &[Array3<f32>]| -> Option<f64> {
+    // the feet's speed in the pose the BVH shows (the model's velocity channel need not agree with it)
+    let skating = |clips: &[Array3<f32>]| -> Result<Option<f64>> {
         let (mut speed, mut n) = (0.0, 0usize);
         for a in clips {
             let (f, j, _) = a.dim();
-            let k = crate::eval::quality::Kinematics::from_features(a.as_slice().unwrap_or(&[]), f, j);
+            let a = a.as_standard_layout();
+            let pos = crate::motion::feet::fk_positions(&a.to_owned(), &c.joint_names, &c.parents, &offsets)?;
+            let k = crate::eval::quality::Kinematics::from_features_and_positions(a.as_slice().unwrap_or(&[]), f, j, &pos);
             speed += k.contact_speed.iter().sum::<f64>();
             n += k.contacts.iter().map(|&x| x as usize).sum::<usize>();
         }
-        (n > 0).then(|| speed / n as f64 / height)
+        Ok((n > 0).then(|| speed / n as f64 / height))
     };
     let mut out = Vec::with_capacity(clips.len());
     let (mut segments, mut drift, mut unpinnable, mut cleared) = (0, 0.0f64, 0, 0);
@@ -421,8 +424,8 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
     let mut note = format!(
         "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
         100.0 * drift / height,
-        fmt(skating(clips)),
-        fmt(skating(&out))
+        fmt(skating(clips)?),
+        fmt(skating(&out)?)
     );
     if unpinnable > 0 {
         note += &format!(" ({unpinnable} feet left alone: no single-child leg chain above them)");
