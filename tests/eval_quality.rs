@@ -351,11 +351,11 @@ fn rig_height_sources_and_bad_inputs() {
     assert!(e.contains("biped_0.npy") && e.contains("10 joints"), "{e}");
 }
 
-/// With a processed dataset (the skeleton known), skating is the speed of the feet as the clip's BVH shows
-/// them (forward kinematics of its rotations and root trajectory), not its velocity channel: a generated
-/// clip's velocity channel is a separate prediction and may say "still" while the pose slides.
+/// With a processed dataset (the skeleton known), the quality figures judge the pose the clip's BVH shows
+/// (forward kinematics of its rotations and root trajectory), not its position and velocity channels: a
+/// generated clip's channels are separate predictions and may say "still" while the pose slides.
 #[test]
-fn skating_follows_the_pose_not_the_velocity_channel() {
+fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     let tmp = tempfile::tempdir().unwrap();
     let (ds, clips) = biped_dataset(tmp.path());
     let walk = &clips[2];
@@ -382,6 +382,26 @@ fn skating_follows_the_pose_not_the_velocity_channel() {
     write(&d1, "biped_gen_0.npy", &quiet);
     let r1 = evaluate(&opts(&ds, &d1)).unwrap();
     close(r1.quality["biped"].generated.skating.unwrap(), r0.quality["biped"].generated.skating.unwrap(), 1e-9, "skating of the zeroed velocity channels");
+
+    // the non-root position channels zeroed as well: the quality figures judge the pose the rotations show,
+    // so coverage and energy are those of the walk itself; the paper's metrics read the channels, as the
+    // official code does, and see a body collapsed onto its root
+    let mut flat = quiet.clone();
+    for t in 0..frames {
+        for j in 1..joints {
+            for c in 0..3 {
+                flat[[t, j, c]] = 0.0;
+            }
+        }
+    }
+    let d3 = tmp.path().join("flat");
+    write(&d3, "biped_gen_0.npy", &flat);
+    let r3 = evaluate(&opts(&ds, &d3)).unwrap();
+    let (q0, q3) = (&r0.quality["biped"].generated, &r3.quality["biped"].generated);
+    assert_eq!(q3.covered_windows, q0.covered_windows);
+    assert!(q0.covered_windows > 0);
+    close(q3.energy.unwrap(), q0.energy.unwrap(), 1e-6, "energy of the pose");
+    assert!(r3.metrics["biped"]["coverage"].mean < r0.metrics["biped"]["coverage"].mean, "{} vs {}", r3.metrics["biped"]["coverage"].mean, r0.metrics["biped"]["coverage"].mean);
 
     // the whole body drifts sideways (root velocity channel): every planted foot slides with it, although
     // the feet's velocity channels still say they are still

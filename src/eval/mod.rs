@@ -202,6 +202,9 @@ pub struct Group {
     pub gt_kin: Vec<Kinematics>,
     pub gen_kin: Vec<Kinematics>,
     pub rig_height: RigHeight,
+    /// Whether the kinematics are those of the pose the rotations show (the skeleton was known), so that
+    /// the paper's loc-mode costs (position channels) cannot be reused for them.
+    pub posed: bool,
 }
 
 type Loaded = (PathBuf, usize, Clip, Kinematics);
@@ -234,11 +237,14 @@ fn load_clip(path: &Path, mode: Mode, posing: Option<&Posing>) -> Result<Option<
     if f <= MIN_FRAMES {
         return Ok(None);
     }
+    // the quality figures judge the pose the clip's BVH shows (the forward kinematics of its rotations);
+    // the paper's metrics keep the position channels, as the official code
     let kin = match posing.filter(|p| p.parents.len() == j) {
         Some(p) => {
-            let feats = ndarray::Array3::from_shape_vec((f, j, crate::motion::FEATURE_LEN), data.clone()).expect("shape checked");
-            let pos = crate::motion::feet::fk_positions(&feats, &p.names, &p.parents, &p.offsets).map_err(|e| e.in_file(path))?;
-            Kinematics::from_features_and_positions(&data, f, j, &pos)
+            let flat: Vec<f64> = data.iter().map(|&v| v as f64).collect();
+            let (posed, pos) = crate::motion::recover::posed_features(&flat, &p.names, &p.parents, &p.offsets).map_err(|e| e.in_file(path))?;
+            let posed: Vec<f32> = posed.iter().map(|&v| v as f32).collect();
+            Kinematics::from_features_and_positions(&posed, f, j, &pos)
         }
         None => Kinematics::from_features(&data, f, j),
     };
@@ -353,13 +359,13 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
             continue;
         };
         let gts = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
-        // skating from the forward kinematics of the clips' rotations where the skeleton is known
+        // the quality figures from the forward kinematics of the clips' rotations where the skeleton is known
         let posing = match &gts.cond {
             Some(dir) => match crate::dataset::SkeletonCond::read(dir) {
                 Ok(c) => Some(Posing::of(&c)),
                 Err(e) if gts.rest.as_ref().is_some_and(|r| r.1) => return Err(e),
                 Err(e) => {
-                    warnings.push(format!("{name}: {e}; skating from the velocity channels instead"));
+                    warnings.push(format!("{name}: {e}; quality figures from the position and velocity channels instead"));
                     None
                 }
             },
@@ -410,7 +416,8 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
         }
         let split = |v: Vec<Loaded>| -> (Vec<(PathBuf, Clip)>, Vec<Kinematics>) { v.into_iter().map(|(p, _, c, k)| ((p, c), k)).unzip() };
         let ((gt, gt_kin), (gen, gen_kin)) = (split(gtc), split(genc));
-        groups.push(Group { name, gt, gen, gt_kin, gen_kin, rig_height });
+        let posed = posing.is_some();
+        groups.push(Group { name, gt, gen, gt_kin, gen_kin, rig_height, posed });
     }
     if groups.is_empty() {
         return Err(Error::invalid("nothing to evaluate"));
@@ -452,7 +459,7 @@ pub fn evaluate_group(g: &Group, d: &GroupDraws) -> Result<PerSample> {
 pub fn quality_group(g: &Group, mode: Mode, costs: Option<&[Vec<f64>]>, q: &QualityOptions) -> SkeletonQuality {
     let real: Vec<&Kinematics> = g.gt_kin.iter().collect();
     let gen: Vec<&Kinematics> = g.gen_kin.iter().collect();
-    quality::skeleton_quality(&real, &gen, g.rig_height.clone(), costs.filter(|_| mode == Mode::Loc), q)
+    quality::skeleton_quality(&real, &gen, g.rig_height.clone(), costs.filter(|_| mode == Mode::Loc && !g.posed), q)
 }
 
 fn evaluate_group_with_costs(g: &Group, d: &GroupDraws, costs: &[Vec<f64>]) -> Result<PerSample> {

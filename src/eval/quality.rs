@@ -7,10 +7,13 @@
 //! - **per-clip coverage**: share of real clips with at least half of their windows covered;
 //! - **energy** / **root-speed ratio**: mean root-relative joint speed (root horizontal speed) of the clips
 //!   over that of the real clips;
-//! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame (from the
-//!   forward kinematics of the clip's rotations when the skeleton is known);
+//! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
+//!
+//! When the skeleton is known, every clip's positions and speeds are those of the pose its BVH shows (the
+//! forward kinematics of its rotation channels, `motion::recover::posed_features`): a generated clip's
+//! position and velocity channels are separate outputs of the model and need not agree with it.
 
 use super::metrics::{self, Clip, Mode};
 use super::TMIN;

@@ -50,12 +50,10 @@ pub struct FootCleanup {
     pub bridge_gap: usize,
     /// Plants shorter than this are left alone.
     pub min_frames: usize,
-    /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean. 10 %:
-    /// at 5 % the runs of the model's sliding "contacts" split into many plants, and the steps between them
-    /// (sliding along the ground, still contact by the data's rule) kept the skating above the real clips'
-    /// on 8 of 15 seen rigs; at 10 % on 4, at 20 % on 1, with legs bent further from the model's pose
-    /// (coverage @ 4 % up to a point lower than at 5 %, still above the uncleaned clips'). Measured with the
-    /// skating of the clips' forward kinematics (`docs/eval.md`).
+    /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean. At 10 %
+    /// the skating of 15 seen rigs was at or below the real clips' on all 15 (5 %: 14), but the longer
+    /// plants bent the legs further from the model's pose and cost up to 7 points of coverage @ 4 % (cow);
+    /// at 5 % coverage stays within a point of the uncleaned clips' (measured on the pose the BVH shows).
     pub wander: f64,
     /// Iterations of the basic IK that turns the pinned positions into rotations.
     pub ik_iterations: usize,
@@ -63,7 +61,7 @@ pub struct FootCleanup {
 
 impl Default for FootCleanup {
     fn default() -> Self {
-        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.1, ik_iterations: 4 }
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, ik_iterations: 4 }
     }
 }
 

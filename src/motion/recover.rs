@@ -86,6 +86,27 @@ pub fn animation_from_features(feats: &[f64], names: &[String], parents: &[i64],
     Ok(Animation { names: names.to_vec(), parents: parents.to_vec(), offsets: rest_offsets.to_vec(), rotations, positions, num_frames: nf })
 }
 
+/// The features of the pose the rotation channels show: `feats` with the non-root position channels (0:3)
+/// replaced by the forward kinematics of its rotations on `rest_offsets` (root-relative, in the heading
+/// frame, as [`super::process::features`] writes them); returns them and the world positions (`F x J`).
+/// For processed data nothing changes; a generated clip's position channels are a separate output of the
+/// model and need not agree with its rotations, which are what its BVH shows.
+pub fn posed_features(feats: &[f64], names: &[String], parents: &[i64], rest_offsets: &[Vec3]) -> Result<(Vec<f64>, Vec<Vec3>)> {
+    let nj = parents.len();
+    let anim = animation_from_features(feats, names, parents, rest_offsets)?;
+    let pos = anim.global_positions();
+    let (heading, root) = root_trajectory(feats, nj)?;
+    let mut out = feats.to_vec();
+    for (f, (h, r)) in heading.iter().zip(&root).enumerate() {
+        for j in 1..nj {
+            let p = pos[f * nj + j];
+            let rel = h.rotate([p[0] - r[0], p[1], p[2] - r[2]]);
+            out[(f * nj + j) * FEATURE_LEN..(f * nj + j) * FEATURE_LEN + 3].copy_from_slice(&rel);
+        }
+    }
+    Ok((out, pos))
+}
+
 /// Features → BVH: rest-relative rotations on the world-aligned rest offsets (the reference's processed
 /// BVH convention), `Zrotation Yrotation Xrotation`, positions on the root only, the given frame time.
 pub fn bvh_from_features(feats: &[f64], names: &[String], parents: &[i64], rest_offsets: &[Vec3], frame_time: f64) -> Result<Bvh> {
