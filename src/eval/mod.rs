@@ -209,7 +209,7 @@ pub struct Group {
 
 type Loaded = (PathBuf, usize, Clip, Kinematics);
 
-/// The skeleton a group's clips are posed with, for the forward kinematics of the skating figure.
+/// The skeleton a group's clips are posed with (the forward kinematics of the quality figures).
 struct Posing {
     names: Vec<String>,
     parents: Vec<i64>,
