@@ -369,34 +369,22 @@ fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     let real = r0.quality["biped"].real.skating.unwrap();
     assert!(real > 0.0 && real < 0.02, "real skating {real}");
 
+    // a clip with channels `cs` of the non-root joints zeroed, evaluated
+    let zeroed = |clip: &Array3<f32>, cs: std::ops::Range<usize>, dir: &str| {
+        let mut z = clip.clone();
+        z.slice_mut(s![.., 1.., cs]).fill(0.0);
+        let d = tmp.path().join(dir);
+        write(&d, "biped_gen_0.npy", &z);
+        (z, evaluate(&opts(&ds, &d)).unwrap())
+    };
     // the feet's velocity channels zeroed: the pose is unchanged, and so is the skating
-    let mut quiet = walk.clone();
-    for t in 0..frames {
-        for j in 1..joints {
-            for c in 9..12 {
-                quiet[[t, j, c]] = 0.0;
-            }
-        }
-    }
-    let d1 = tmp.path().join("quiet");
-    write(&d1, "biped_gen_0.npy", &quiet);
-    let r1 = evaluate(&opts(&ds, &d1)).unwrap();
+    let (quiet, r1) = zeroed(walk, 9..12, "quiet");
     close(r1.quality["biped"].generated.skating.unwrap(), r0.quality["biped"].generated.skating.unwrap(), 1e-9, "skating of the zeroed velocity channels");
 
     // the non-root position channels zeroed as well: the quality figures judge the pose the rotations show,
     // so coverage and energy are those of the walk itself; the paper's metrics read the channels, as the
     // official code does, and see a body collapsed onto its root
-    let mut flat = quiet.clone();
-    for t in 0..frames {
-        for j in 1..joints {
-            for c in 0..3 {
-                flat[[t, j, c]] = 0.0;
-            }
-        }
-    }
-    let d3 = tmp.path().join("flat");
-    write(&d3, "biped_gen_0.npy", &flat);
-    let r3 = evaluate(&opts(&ds, &d3)).unwrap();
+    let (_, r3) = zeroed(&quiet, 0..3, "flat");
     let (q0, q3) = (&r0.quality["biped"].generated, &r3.quality["biped"].generated);
     assert_eq!(q3.covered_windows, q0.covered_windows);
     assert!(q0.covered_windows > 0);
