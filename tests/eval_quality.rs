@@ -324,7 +324,7 @@ fn rig_height_sources_and_bad_inputs() {
     let good = std::fs::read(&tpos).unwrap();
     anytop::io::write_npy(&tpos, &Array2::<f32>::zeros((3, 13))).unwrap();
     let e = evaluate(&opts(&ds, &gen)).err().unwrap().to_string();
-    // (the skeleton's condition files are read for the forward kinematics of the skating figure: their
+    // (the skeleton's condition files are read for the forward kinematics of the quality figures: their
     // reader or the rig height's names the shape)
     assert!(e.contains("tpos_first_frame.npy") && e.contains(&format!("({}, 13)", clips[0].shape()[1])), "{e}");
     // flat rest pose
@@ -360,12 +360,13 @@ fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     let (ds, clips) = biped_dataset(tmp.path());
     let walk = &clips[2];
     let (frames, joints, _) = walk.dim();
-    let r0 = evaluate(&opts(&ds, &{
-        let d = tmp.path().join("same");
-        write(&d, "biped_gen_0.npy", walk);
-        d
-    }))
-    .unwrap();
+    // a variant of a clip, evaluated as the generated clip
+    let evaluated = |clip: &Array3<f32>, dir: &str| {
+        let d = tmp.path().join(dir);
+        write(&d, "biped_gen_0.npy", clip);
+        evaluate(&opts(&ds, &d)).unwrap()
+    };
+    let r0 = evaluated(walk, "same");
     let real = r0.quality["biped"].real.skating.unwrap();
     assert!(real > 0.0 && real < 0.02, "real skating {real}");
 
@@ -373,9 +374,8 @@ fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     let zeroed = |clip: &Array3<f32>, cs: std::ops::Range<usize>, dir: &str| {
         let mut z = clip.clone();
         z.slice_mut(s![.., 1.., cs]).fill(0.0);
-        let d = tmp.path().join(dir);
-        write(&d, "biped_gen_0.npy", &z);
-        (z, evaluate(&opts(&ds, &d)).unwrap())
+        let r = evaluated(&z, dir);
+        (z, r)
     };
     // the feet's velocity channels zeroed: the pose is unchanged, and so is the skating
     let (quiet, r1) = zeroed(walk, 9..12, "quiet");
@@ -395,12 +395,8 @@ fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     // the feet's velocity channels still say they are still
     let h = r0.quality["biped"].rig_height.value;
     let mut sliding = quiet.clone();
-    for t in 0..frames {
-        sliding[[t, 0, 9]] += (0.2 * h) as f32;
-    }
-    let d2 = tmp.path().join("sliding");
-    write(&d2, "biped_gen_0.npy", &sliding);
-    let r2 = evaluate(&opts(&ds, &d2)).unwrap();
+    sliding.slice_mut(s![.., 0, 9]).mapv_inplace(|v| v + (0.2 * h) as f32);
+    let r2 = evaluated(&sliding, "sliding");
     let s2 = r2.quality["biped"].generated.skating.unwrap();
     assert!(s2 > 0.15 && s2 < 0.25, "sliding skating {s2} rig heights/frame (drift 0.2)");
     assert_eq!(r2.quality["biped"].generated.contacts, r0.quality["biped"].generated.contacts);

@@ -281,8 +281,9 @@ fn first_frame_height(k: &Kinematics) -> f64 {
 struct GtSkeleton {
     files: Vec<PathBuf>,
     rest: Option<(PathBuf, bool)>,
-    /// The skeleton's condition folder (`skeleton.json`, parents, offsets), when known.
-    cond: Option<PathBuf>,
+    /// The skeleton's condition folder (`skeleton.json`, parents, offsets), when known, and whether it is
+    /// certain (a dataset's manifest names it) or guessed beside a folder of clips.
+    cond: Option<(PathBuf, bool)>,
 }
 
 fn npy_files(dir: &Path) -> Result<Vec<PathBuf>> {
@@ -303,7 +304,7 @@ fn gt_files(gt: &Path) -> Result<BTreeMap<String, GtSkeleton>> {
         let m = crate::dataset::Manifest::read(gt)?;
         for s in m.skeletons.iter().filter(|s| s.augmentation.is_none()) {
             let rest = Some((gt.join(&s.dir).join(TPOS_FILE), true));
-            out.insert(s.name.clone(), GtSkeleton { files: s.clips.iter().map(|c| gt.join(&c.file)).collect(), rest, cond: Some(gt.join(&s.dir)) });
+            out.insert(s.name.clone(), GtSkeleton { files: s.clips.iter().map(|c| gt.join(&c.file)).collect(), rest, cond: Some((gt.join(&s.dir), true)) });
         }
     } else {
         for f in npy_files(gt)? {
@@ -317,7 +318,7 @@ fn gt_files(gt: &Path) -> Result<BTreeMap<String, GtSkeleton>> {
             let Some(parent) = &parent else { break };
             let candidates = [Some(parent.join("skeletons").join(name).join(TPOS_FILE)), single.then(|| parent.join(TPOS_FILE))];
             s.rest = candidates.into_iter().flatten().find(|p| p.is_file()).map(|p| (p, false));
-            s.cond = s.rest.as_ref().and_then(|(p, _)| p.parent()).filter(|d| d.join("skeleton.json").is_file()).map(Path::to_path_buf);
+            s.cond = s.rest.as_ref().and_then(|(p, _)| p.parent()).filter(|d| d.join("skeleton.json").is_file()).map(|d| (d.to_path_buf(), false));
         }
     }
     if out.is_empty() {
@@ -361,9 +362,9 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
         let gts = gt.get(&name).ok_or_else(|| Error::invalid(format!("skeleton '{name}' has no ground truth in {}", opts.gt.display())))?;
         // the quality figures from the forward kinematics of the clips' rotations where the skeleton is known
         let posing = match &gts.cond {
-            Some(dir) => match crate::dataset::SkeletonCond::read(dir) {
+            Some((dir, certain)) => match crate::dataset::SkeletonCond::read(dir) {
                 Ok(c) => Some(Posing::of(&c)),
-                Err(e) if gts.rest.as_ref().is_some_and(|r| r.1) => return Err(e),
+                Err(e) if *certain => return Err(e),
                 Err(e) => {
                     warnings.push(format!("{name}: {e}; quality figures from the position and velocity channels instead"));
                     None
