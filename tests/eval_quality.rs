@@ -211,6 +211,9 @@ fn known_speeds_and_a_sliding_foot() {
     close(q.real.joint_speed.unwrap(), 0.01 / 2.0 / 2.0, 1e-7, "real joint speed");
     close(q.generated.joint_speed.unwrap(), 0.02 / 2.0 / 2.0, 1e-7, "generated joint speed");
     close(q.generated.energy.unwrap(), 2.0, 1e-5, "energy");
+    for e in q.generated.energy_thirds.unwrap() {
+        close(e, 2.0, 1e-5, "energy by thirds of a clip that moves throughout");
+    }
     close(q.real.root_speed.unwrap(), 0.5 / 2.0, 1e-7, "real root speed");
     close(q.generated.root_speed_ratio.unwrap(), 2.0, 1e-6, "root-speed ratio");
     // skating: |(0.06, 0.08)| = 0.1 and |(0.3, 0.4)| = 0.5 units per frame, over a rig height of 2
@@ -225,7 +228,22 @@ fn known_speeds_and_a_sliding_foot() {
     close(q.ceiling.energy.unwrap(), 1.0, 1e-12, "ceiling energy");
     assert_eq!(q.ceiling.coverage_rel, Some(100.0));
 
-    // no joint ever in contact: skating is undefined, not zero
+    // a clip that moves as fast as the generated one for its first 40 frames, then holds its pose: its
+    // energy stays above the real clip's, its last third (transitions 40..59 of 59) does not move
+    let stops = rig_clip(60, |t, j| if j == 1 { [0.02 * t.min(39) as f32, 1.5, 0.0] } else { [0.2, 0.0, 0.0] }, |_, j| if j == 0 { [0.6, 0.0, 0.8] } else { [0.0; 3] }, |_, _| 0.0);
+    let gen3 = tmp.path().join("gen3");
+    write(&gen3, "rig_sample00.npy", &stops);
+    let q3 = &evaluate(&opts(&gt, &gen3)).unwrap().quality["rig"];
+    close(q3.generated.energy.unwrap(), 2.0 * 39.0 / 59.0, 1e-5, "energy of a clip that stops");
+    let t = q3.generated.energy_thirds.unwrap();
+    close(t[0], 2.0, 1e-5, "first third");
+    close(t[1], 2.0 * 19.0 / 20.0, 1e-5, "middle third: transitions 20..39, the last of them still");
+    assert_eq!(t[2], 0.0);
+    assert_eq!(q.floor.energy_thirds, Some([0.0; 3]));
+    for e in q.ceiling.energy_thirds.unwrap() {
+        close(e, 1.0, 1e-5, "ceiling energy by thirds");
+    }
+
     let gen2 = tmp.path().join("gen2");
     write(&gen2, "rig_sample00.npy", &rig_clip(60, |t, _| [0.0, 1.0 + 0.01 * t as f32, 0.0], |_, _| [0.0; 3], |_, _| 0.0));
     let r = evaluate(&opts(&gt, &gen2)).unwrap();

@@ -27,6 +27,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         seed: Some(3),
         save_every: None,
         lr: None,
+        frame_positions: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: anytop::progress::Progress::none(),
@@ -241,4 +242,52 @@ fn preprocess_d_max_reaches_the_training_batches() {
     };
     assert_eq!(max_distance(Some(2)), 2);
     assert_eq!(max_distance(None), 5);
+}
+
+/// Where the training crops sit on the positional encoding's frame axis: `crop` (the reference, the
+/// default) gives a crop its frames in the clip, `random` spreads every crop over the window `sample`
+/// generates, so that a clip shorter than the crop is not seen at its first positions only. A run written
+/// before the choice existed reads as `crop`, and `--resume --frame-positions` switches a run.
+#[test]
+fn frame_positions_of_the_crops() {
+    use anytop::train::FramePositions;
+    use rand::SeedableRng;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
+    let window = anytop::sample::WINDOW_FRAMES;
+    // crops of 100 frames: the 89-frame clips are shorter than the crop and always start at frame 0
+    let draws = |p: FramePositions| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        (0..400).map(|_| train::draw(&data, 100, p, false, &mut rng).unwrap()).collect::<Vec<_>>()
+    };
+    let crop = draws(FramePositions::Crop);
+    assert!(crop.iter().all(|d| d.position == d.start));
+    assert!(crop.iter().filter(|d| d.len == 89).all(|d| d.position == 0));
+    let random = draws(FramePositions::Random);
+    assert!(random.iter().all(|d| d.position + d.len <= window), "every crop lies inside the sampled window");
+    let short: std::collections::BTreeSet<usize> = random.iter().filter(|d| d.len == 89).map(|d| d.position).collect();
+    assert!(short.len() >= 10 && *short.last().unwrap() > 20, "short clips spread over the window: {short:?}");
+    // the batch carries the positions to the model
+    let batch = train::collate(&random[..4], 100, 5, &Device::Cpu).unwrap();
+    assert_eq!(batch.cond.crop_start, random[..4].iter().map(|d| d.position).collect::<Vec<_>>());
+
+    // presets default to crop, recorded in the run; an older run's config (no such field) reads as crop
+    assert_eq!(train::preset("cpu-small", 16).unwrap().1.frame_positions, FramePositions::Crop);
+    let run = tmp.path().join("run");
+    let mut o = opts(&ds, &run, "tiny", 3);
+    o.frame_positions = Some(FramePositions::Random);
+    train::train(&o).unwrap();
+    let cfg_path = run.join("config.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cfg_path).unwrap()).unwrap();
+    assert_eq!(v["train"]["frame_positions"], "random");
+    v["train"].as_object_mut().unwrap().remove("frame_positions");
+    std::fs::write(&cfg_path, serde_json::to_string(&v).unwrap()).unwrap();
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.frame_positions, FramePositions::Crop);
+    // --resume --frame-positions random switches the run and records it
+    let mut o = opts(&ds, &run, "tiny", 5);
+    o.resume = true;
+    o.frame_positions = Some(FramePositions::Random);
+    assert_eq!(train::train(&o).unwrap().step, 5);
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.frame_positions, FramePositions::Random);
 }

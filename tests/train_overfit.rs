@@ -39,6 +39,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         seed: Some(1),
         save_every: Some(1000),
         lr: None,
+        frame_positions: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: anytop::progress::Progress::none(),

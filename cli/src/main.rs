@@ -112,6 +112,11 @@ struct TrainArgs {
     /// Base learning rate (default: the preset's); with --resume, the run continues with this one.
     #[arg(long)]
     lr: Option<f64>,
+    /// Frame positions of the training crops in the temporal positional encoding: `crop` (the crop's frames
+    /// in its clip, as the reference; the default) or `random` (uniform within a sampled 120-frame window;
+    /// experimental, measured worse: docs/deviations.md); with --resume, the run continues with this one.
+    #[arg(long, value_enum)]
+    frame_positions: Option<FramePositionsArg>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -659,6 +664,12 @@ struct ComputeArgs {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum FramePositionsArg {
+    Random,
+    Crop,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum EngineArg {
     Fast,
     Candle,
@@ -694,6 +705,10 @@ fn train(a: TrainArgs) -> Result<()> {
         seed: a.seed,
         save_every: a.save_every,
         lr: a.lr,
+        frame_positions: a.frame_positions.map(|p| match p {
+            FramePositionsArg::Random => anytop::train::FramePositions::Random,
+            FramePositionsArg::Crop => anytop::train::FramePositions::Crop,
+        }),
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

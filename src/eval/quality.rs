@@ -6,7 +6,8 @@
 //!   `threshold_rel x rig height` (loc-mode positions: root dropped, y relative to the root height);
 //! - **per-clip coverage**: share of real clips with at least half of their windows covered;
 //! - **energy** / **root-speed ratio**: mean root-relative joint speed (root horizontal speed) of the clips
-//!   over that of the real clips;
+//!   over that of the real clips; **energy by thirds**: the same ratio over the first, middle and last third
+//!   of each clip's frames (a model that moves at first and then holds a pose shows it there);
 //! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
@@ -144,6 +145,9 @@ struct Sums {
     /// joints of |Δ loc|.
     joint: f64,
     transitions: usize,
+    /// The same per third of each clip's transitions (`t` of `n = frames - 1` in third `min(3 t / n, 2)`).
+    joint_thirds: [f64; 3],
+    transitions_thirds: [usize; 3],
     /// Σ over frames of the root horizontal speed.
     root: f64,
     frames: usize,
@@ -157,11 +161,15 @@ fn sums(set: &[&Kinematics]) -> Sums {
     let mut s = Sums { clips: set.len(), ..Default::default() };
     for k in set {
         let c = &k.loc;
+        let n = c.frames.saturating_sub(1);
         for t in (0..c.frames.saturating_sub(1)).filter(|&t| !k.seam[t + 1]) {
             let (a, b) = (c.frame(t), c.frame(t + 1));
             let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
             s.joint += d / c.joints as f64;
             s.transitions += 1;
+            let third = (3 * t / n).min(2);
+            s.joint_thirds[third] += d / c.joints as f64;
+            s.transitions_thirds[third] += 1;
         }
         s.root += k.root_speed.iter().sum::<f64>();
         s.frames += c.frames;
@@ -193,6 +201,10 @@ pub struct Row {
     pub root_speed: Option<f64>,
     /// joint_speed / the real clips' joint_speed.
     pub energy: Option<f64>,
+    /// The joint speed over the first, middle and last third of each clip's transitions / the real clips'
+    /// joint_speed (all of theirs); `null` when a third has no transitions or the real clips do not move.
+    #[serde(default)]
+    pub energy_thirds: Option<[f64; 3]>,
     /// root_speed / the real clips' root_speed.
     pub root_speed_ratio: Option<f64>,
     /// Mean horizontal speed of joints in contact, rig heights per frame (`null`: no joint ever in contact).
@@ -264,6 +276,11 @@ fn fill_motion(row: &mut Row, s: &Sums, real: &Sums, h: f64) {
     row.joint_speed = per(s.joint, s.transitions);
     row.root_speed = per(s.root, s.frames);
     row.energy = ratio(row.joint_speed, per(real.joint, real.transitions));
+    let thirds: Vec<Option<f64>> = (0..3).map(|k| ratio(per(s.joint_thirds[k], s.transitions_thirds[k]), per(real.joint, real.transitions))).collect();
+    row.energy_thirds = match thirds[..] {
+        [Some(a), Some(b), Some(c)] => Some([a, b, c]),
+        _ => None,
+    };
     row.root_speed_ratio = ratio(row.root_speed, per(real.root, real.frames));
     row.skating = per(s.skate, s.contacts);
     row.clips = s.clips;
@@ -376,6 +393,14 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
     let floor_sums = Sums {
         joint: 0.0,
         transitions: gen.iter().map(|k| k.frames().saturating_sub(1)).sum(),
+        joint_thirds: [0.0; 3],
+        transitions_thirds: gen.iter().fold([0; 3], |mut acc, k| {
+            let n = k.frames().saturating_sub(1);
+            for t in 0..n {
+                acc[(3 * t / n).min(2)] += 1;
+            }
+            acc
+        }),
         root: 0.0,
         frames: gen_frames,
         skate: 0.0,
@@ -415,6 +440,10 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
                 joint_speed: mean(|r| r.joint_speed),
                 root_speed: mean(|r| r.root_speed),
                 energy: mean(|r| r.energy),
+                energy_thirds: {
+                    let v: Vec<[f64; 3]> = rows.iter().filter_map(|r| r.energy_thirds).collect();
+                    (!v.is_empty()).then(|| [0, 1, 2].map(|k| v.iter().map(|t| t[k]).sum::<f64>() / v.len() as f64))
+                },
                 root_speed_ratio: mean(|r| r.root_speed_ratio),
                 skating: mean(|r| r.skating),
                 covered_windows: sum(|r| r.covered_windows),
@@ -438,18 +467,19 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
         100.0 * threshold_rel
     );
     s += &format!(
-        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
-        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "root ratio", "joint spd", "root spd", "skating"
+        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10}\n",
+        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "energy thirds", "root ratio", "joint spd", "root spd", "skating"
     );
     let line = |name: &str, which: &str, h: Option<f64>, r: &Row| {
         format!(
-            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10}\n",
             name,
             which,
             f(h, 4),
             f(r.coverage_rel, 2),
             f(r.per_clip_coverage, 1),
             f(r.energy, 3),
+            r.energy_thirds.map(|t| format!("{:.2}/{:.2}/{:.2}", t[0], t[1], t[2])).unwrap_or_else(|| "-".into()),
             f(r.root_speed_ratio, 3),
             f(r.joint_speed, 5),
             f(r.root_speed, 5),

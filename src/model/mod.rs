@@ -70,7 +70,8 @@ pub struct Conditions {
     pub n_joints: Vec<usize>,
     /// Valid frames per sample.
     pub lengths: Vec<usize>,
-    /// Frame offset of each sample's crop (positional encoding), per sample.
+    /// Frame offset of each sample's first frame in the positional encoding (a training crop's start in its
+    /// clip, or a random one: `train::FramePositions`; 0 when sampling), per sample.
     pub crop_start: Vec<usize>,
 }
 

@@ -1,6 +1,7 @@
 //! Training batches: the balanced sampler (every skeleton equally likely, clips uniform within it), random
 //! crops, online topology augmentation, normalisation, and padding to the batch's joint maximum.
 
+use super::FramePositions;
 use crate::augment::{self, Kind, Sample};
 use crate::dataset::SkeletonCond;
 use crate::model::Conditions;
@@ -33,18 +34,24 @@ pub struct Drawn {
     /// Valid frames and crop start.
     pub len: usize,
     pub start: usize,
+    /// Position of the crop's first frame in the temporal positional encoding ([`FramePositions`]).
+    pub position: usize,
     /// The skeleton's stored `(graph distances, relations)` (`J x J`, from the dataset) when the sample was
     /// not augmented; an augmented sample's topology is recomputed.
     pub stored_topology: Option<(Array2<f32>, Array2<f32>)>,
 }
 
-/// Draw one training sample: skeleton, clip, crop, augmentation.
-pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
+/// Draw one training sample: skeleton, clip, crop, its frame positions, augmentation.
+pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, positions: FramePositions, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
     let sk = &data[rng.random_range(0..data.len())];
     let clip = &sk.clips[rng.random_range(0..sk.clips.len())];
     let nf = clip.shape()[0];
     let start = if nf > crop { rng.random_range(0..=nf - crop) } else { 0 };
     let len = crop.min(nf);
+    let position = match positions {
+        FramePositions::Crop => start,
+        FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
+    };
     let c = &sk.cond;
     let sample = Sample {
         name: c.name.clone(),
@@ -66,7 +73,7 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, augment_on: bool, rng: &
         (sample, false)
     };
     let stored_topology = (!augmented).then(|| (c.graph_distances.clone(), c.joint_relations.clone()));
-    Ok(Drawn { sample, len, start, stored_topology })
+    Ok(Drawn { sample, len, start, position, stored_topology })
 }
 
 /// Normalise and pad samples into a batch of `crop` frames and the batch's maximum joint count.
@@ -87,7 +94,7 @@ pub fn collate(samples: &[Drawn], crop: usize, d_max: usize, device: &Device) ->
     let mut std = vec![1f32; b * nj * FL];
     let (mut n_joints, mut lengths, mut crop_start) = (Vec::new(), Vec::new(), Vec::new());
     for (k, d) in samples.iter().enumerate() {
-        let (s, len, start) = (&d.sample, &d.len, &d.start);
+        let (s, len) = (&d.sample, &d.len);
         let j = s.parents.len();
         for jj in 0..j {
             for c in 0..FL {
@@ -120,7 +127,7 @@ pub fn collate(samples: &[Drawn], crop: usize, d_max: usize, device: &Device) ->
         }
         n_joints.push(j);
         lengths.push(*len);
-        crop_start.push(*start);
+        crop_start.push(d.position);
     }
     let cond = Conditions {
         tpos: Tensor::from_vec(tpos, (b, nj, FL), device)?,

@@ -50,10 +50,38 @@ pub struct TrainConfig {
     /// written before the average existed read as 0.999.
     #[serde(default = "default_ema_decay")]
     pub ema_decay: f64,
+    /// Where a crop sits on the positional encoding's frame axis ([`FramePositions`]). Runs written before
+    /// the choice existed read as `crop` (what they were trained with, and the default).
+    #[serde(default)]
+    pub frame_positions: FramePositions,
 }
 
 fn default_ema_decay() -> f64 {
     0.999
+}
+
+/// The frame positions a training crop gets in the temporal positional encoding.
+///
+/// The reference gives a crop the positions it has in its clip (`crop_start_ind`), and so do we by default.
+/// Our corpora's long clips are nearly all idles and eating, so the later positions of a 120-frame sample are
+/// seen in training with little motion: the 69,471-step default model moves over the first ~40 frames of a
+/// sample and then nearly holds its pose (Quaternius horse / alpaca / deer, 30-frame slices of 10 samples:
+/// energy 1.05, 0.60, 0.28, 0.32 — `docs/eval.md`, late energy). `Random` places every crop uniformly
+/// within the window `sample` generates ([`crate::sample::WINDOW_FRAMES`] frames) so that no position is tied
+/// to a kind of motion. Measured, it is worse: with absolute sinusoidal positions the model then has to
+/// keep the phase of a gait coherent from frame to frame by itself, and does not learn to in our budgets
+/// (two generated clips, 3,000 and 6,000 steps: coverage @ 4 % 0 %, energy 4.5, the legs jump between
+/// phases from one frame to the next — 100 % / 1.19 with `Crop`; the default model fine-tuned 9,000 steps
+/// so: the energy evens out over the clip, 0.6–0.8, but coverage falls from 51.2 to 39.7 %). Kept as an
+/// option for models with a relative temporal position.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FramePositions {
+    /// The crop's own frames in its clip (the reference, the default).
+    #[default]
+    Crop,
+    /// A uniform random start in `[0, WINDOW_FRAMES - crop length]`.
+    Random,
 }
 
 /// File of a run's averaged weights, beside the raw `model.safetensors`; `sample` uses it by default.
@@ -105,6 +133,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         save_every: 10_000,
         log_every: 50,
         ema_decay: 0.999,
+        frame_positions: FramePositions::Crop,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
@@ -177,6 +206,9 @@ pub struct TrainOptions {
     /// Base learning rate (default: the preset's); with `resume`, replaces the run's from the current step on
     /// (recorded in `config.json`).
     pub lr: Option<f64>,
+    /// Frame positions of the crops (default: the preset's); with `resume`, replaces the run's from the
+    /// current step on (recorded in `config.json`).
+    pub frame_positions: Option<FramePositions>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -380,7 +412,7 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
 /// Draw the batch, timesteps and noise of `step`.
 pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
-    let samples = (0..cfg.batch_size).map(|_| draw(data, cfg.crop_frames, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
+    let samples = (0..cfg.batch_size).map(|_| draw(data, cfg.crop_frames, cfg.frame_positions, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
     let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::compute("collating the batch", e))?;
     let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
     let n = batch.x0.elem_count();
@@ -441,8 +473,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.steps {
             t.steps = s;
         }
-        if let Some(lr) = opts.lr {
-            t.lr = lr;
+        if let Some(p) = opts.frame_positions {
+            t.frame_positions = p;
+        }
+        if opts.lr.is_some() || opts.frame_positions.is_some() {
+            if let Some(lr) = opts.lr {
+                t.lr = lr;
+            }
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), ..rc.clone() };
@@ -468,6 +505,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         if let Some(lr) = opts.lr {
             t.lr = lr;
+        }
+        if let Some(p) = opts.frame_positions {
+            t.frame_positions = p;
         }
         (t, m, opts.text_encoder.clone())
     };
