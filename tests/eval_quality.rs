@@ -244,6 +244,7 @@ fn known_speeds_and_a_sliding_foot() {
         close(e, 1.0, 1e-5, "ceiling energy by thirds");
     }
 
+    // no joint ever in contact: skating is undefined, not zero
     let gen2 = tmp.path().join("gen2");
     write(&gen2, "rig_sample00.npy", &rig_clip(60, |t, _| [0.0, 1.0 + 0.01 * t as f32, 0.0], |_, _| [0.0; 3], |_, _| 0.0));
     let r = evaluate(&opts(&gt, &gen2)).unwrap();

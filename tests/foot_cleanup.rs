@@ -97,7 +97,7 @@ fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
     // position and velocity channels of the bent, drifting pose
     let flat: Vec<f64> = r.clip.iter().map(|&v| v as f64).collect();
     let (heading, root) = anytop::motion::recover::root_trajectory(&flat, nj).unwrap();
-    let p = fk_positions(&r.clip, &r.names, &r.parents, &r.offsets).unwrap();
+    let p = fk_positions(r.clip.view(), &r.names, &r.parents, &r.offsets).unwrap();
     for f in 0..nf {
         for j in 1..nj {
             let x = p[f * nj + j];
@@ -133,8 +133,8 @@ fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
     let nj = r.names.len();
     assert!(!rep.segments.is_empty(), "nothing planted");
     assert!(rep.planted_frames * 2 >= rep.contact_frames, "only {} of {} contact frames planted", rep.planted_frames, rep.contact_frames);
-    let before = fk_positions(&r.clip, &r.names, &r.parents, &r.offsets).unwrap();
-    let after = fk_positions(&out, &r.names, &r.parents, &r.offsets).unwrap();
+    let before = fk_positions(r.clip.view(), &r.names, &r.parents, &r.offsets).unwrap();
+    let after = fk_positions(out.view(), &r.names, &r.parents, &r.offsets).unwrap();
     for s in &rep.segments {
         for d in anytop::skeleton::subtree(&r.parents, s.joint).into_iter().filter(|d| r.foot.contains(d)) {
             let m = (s.start..s.end).fold([0.0; 3], |m, f| anytop::math::add(m, after[f * nj + d]));
@@ -270,7 +270,7 @@ fn a_long_sliding_contact_becomes_plants_and_lifted_steps() {
     let opts = FootCleanup::default();
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &opts).unwrap();
     let nj = r.names.len();
-    let after = fk_positions(&out, &r.names, &r.parents, &r.offsets).unwrap();
+    let after = fk_positions(out.view(), &r.names, &r.parents, &r.offsets).unwrap();
     let mut steps = 0;
     for a in &rep.segments {
         let Some(b) = rep.segments.iter().find(|b| b.joint == a.joint && b.start == a.end + opts.blend) else { continue };

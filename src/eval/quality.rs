@@ -157,19 +157,23 @@ struct Sums {
     clips: usize,
 }
 
+/// The third (0, 1, 2) of a clip's `n` transitions that transition `t < n` falls in.
+fn third_of(t: usize, n: usize) -> usize {
+    (3 * t / n).min(2)
+}
+
 fn sums(set: &[&Kinematics]) -> Sums {
     let mut s = Sums { clips: set.len(), ..Default::default() };
     for k in set {
         let c = &k.loc;
         let n = c.frames.saturating_sub(1);
-        for t in (0..c.frames.saturating_sub(1)).filter(|&t| !k.seam[t + 1]) {
+        for t in (0..n).filter(|&t| !k.seam[t + 1]) {
             let (a, b) = (c.frame(t), c.frame(t + 1));
             let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
             s.joint += d / c.joints as f64;
             s.transitions += 1;
-            let third = (3 * t / n).min(2);
-            s.joint_thirds[third] += d / c.joints as f64;
-            s.transitions_thirds[third] += 1;
+            s.joint_thirds[third_of(t, n)] += d / c.joints as f64;
+            s.transitions_thirds[third_of(t, n)] += 1;
         }
         s.root += k.root_speed.iter().sum::<f64>();
         s.frames += c.frames;
@@ -276,11 +280,8 @@ fn fill_motion(row: &mut Row, s: &Sums, real: &Sums, h: f64) {
     row.joint_speed = per(s.joint, s.transitions);
     row.root_speed = per(s.root, s.frames);
     row.energy = ratio(row.joint_speed, per(real.joint, real.transitions));
-    let thirds: Vec<Option<f64>> = (0..3).map(|k| ratio(per(s.joint_thirds[k], s.transitions_thirds[k]), per(real.joint, real.transitions))).collect();
-    row.energy_thirds = match thirds[..] {
-        [Some(a), Some(b), Some(c)] => Some([a, b, c]),
-        _ => None,
-    };
+    let thirds = [0, 1, 2].map(|k| ratio(per(s.joint_thirds[k], s.transitions_thirds[k]), per(real.joint, real.transitions)));
+    row.energy_thirds = thirds.iter().all(Option::is_some).then(|| thirds.map(Option::unwrap_or_default));
     row.root_speed_ratio = ratio(row.root_speed, per(real.root, real.frames));
     row.skating = per(s.skate, s.contacts);
     row.clips = s.clips;
@@ -397,7 +398,7 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
         transitions_thirds: gen.iter().fold([0; 3], |mut acc, k| {
             let n = k.frames().saturating_sub(1);
             for t in 0..n {
-                acc[(3 * t / n).min(2)] += 1;
+                acc[third_of(t, n)] += 1;
             }
             acc
         }),

@@ -37,7 +37,7 @@ use super::{ik, recover, FEATURE_LEN};
 use crate::error::{Error, Result};
 use crate::math::{add, norm, scale, sub, Quat, Vec3};
 use crate::skeleton::Animation;
-use ndarray::Array3;
+use ndarray::{Array3, ArrayView3};
 
 /// Settings of the clean-up.
 #[derive(Clone, Debug, PartialEq)]
@@ -474,7 +474,7 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
 }
 
 /// The clip's joint positions as the BVH shows them (FK of the rotations on the rest offsets), `F x J`.
-pub fn fk_positions(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3]) -> Result<Vec<Vec3>> {
+pub fn fk_positions(feats: ArrayView3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3]) -> Result<Vec<Vec3>> {
     let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
     let anim: Animation = recover::animation_from_features(&flat, names, parents, offsets)?;
     Ok(anim.global_positions())

@@ -401,8 +401,8 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
         let (mut speed, mut n) = (0.0, 0usize);
         for a in clips {
             let (f, j, _) = a.dim();
-            let a = a.as_standard_layout().into_owned();
-            let pos = crate::motion::feet::fk_positions(&a, &c.joint_names, &c.parents, &offsets)?;
+            let a = a.as_standard_layout();
+            let pos = crate::motion::feet::fk_positions(a.view(), &c.joint_names, &c.parents, &offsets)?;
             let k = crate::eval::quality::Kinematics::from_features_and_positions(a.as_slice().unwrap_or(&[]), f, j, &pos);
             speed += k.contact_speed.iter().sum::<f64>();
             n += k.contacts.iter().map(|&x| x as usize).sum::<usize>();

@@ -66,7 +66,7 @@ fn default_ema_decay() -> f64 {
 /// Our corpora's long clips are nearly all idles and eating, so the later positions of a 120-frame sample are
 /// seen in training with little motion: the 69,471-step default model moves over the first ~40 frames of a
 /// sample and then nearly holds its pose (Quaternius horse / alpaca / deer, 30-frame slices of 10 samples:
-/// energy 1.05, 0.60, 0.28, 0.32 — `docs/eval.md`, late energy). `Random` places every crop uniformly
+/// energy 1.05, 0.60, 0.28, 0.32 — `docs/eval.md`, energy by thirds). `Random` places every crop uniformly
 /// within the window `sample` generates ([`crate::sample::WINDOW_FRAMES`] frames) so that no position is tied
 /// to a kind of motion. Measured, it is worse: with absolute sinusoidal positions the model then has to
 /// keep the phase of a gait coherent from frame to frame by itself, and does not learn to in our budgets
@@ -473,13 +473,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.steps {
             t.steps = s;
         }
+        if let Some(lr) = opts.lr {
+            t.lr = lr;
+        }
         if let Some(p) = opts.frame_positions {
             t.frame_positions = p;
         }
         if opts.lr.is_some() || opts.frame_positions.is_some() {
-            if let Some(lr) = opts.lr {
-                t.lr = lr;
-            }
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), ..rc.clone() };
