@@ -496,12 +496,12 @@ fn attention_bench() {
         let tflops = 4.0 * (bl * d) as f64;
         let f = time(3, || {
             for _ in 0..reps / 4 {
-                attention::temporal_forward(&a, t, &qkv, 3 * d, None, [0, 0], &mut pt, &mut scratch, &mut ot);
+                attention::temporal_forward(&a, t, &qkv, 3 * d, None, [0, 0], None, &mut pt, &mut scratch, &mut ot);
             }
         }) / (reps / 4) as f64;
         let b = time(3, || {
             for _ in 0..reps / 4 {
-                attention::temporal_backward(&a, t, &qkv, &pt, None, [0, 0], &ot, &mut scratch, &mut dq);
+                attention::temporal_backward(&a, t, &qkv, &pt, None, [0, 0], &ot, &mut scratch, &mut dq, None);
             }
         }) / (reps / 4) as f64;
         println!("{name:<20} temporal  per joint  fwd {:>9} {:>6.1} GFLOP/s   bwd {:>9} {:>6.1} GFLOP/s", fmt(f), tflops / f / 1e9, fmt(b), 2.0 * tflops / b / 1e9);

@@ -250,6 +250,66 @@ fn fast_gradients_match_candle_cpu_small() {
     check_against_candle(&cfg, &[9, 14], &[40, 25], 40);
 }
 
+/// With the temporal relative biases (random values, not zero): forward and every gradient, the bias
+/// tables' included, on the band (tiny, 71 tokens) and the dense (cpu-small, 41 tokens) temporal backward.
+#[test]
+fn fast_gradients_match_candle_with_temporal_relative_bias() {
+    let _k = kernels_lock();
+    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    tiny.temporal_relative_bias = true;
+    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
+    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
+    small.temporal_relative_bias = true;
+    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+}
+
+/// A checkpoint without relative biases loads into a model that has them (at zero) on both engines, and
+/// both compute what the model without them computes; non-zero biases change the output.
+#[test]
+fn weights_without_relative_bias_load_at_zero() {
+    let _k = kernels_lock();
+    let (cfg, _) = train::preset("cpu-small", 32).unwrap();
+    let mut with = cfg.clone();
+    with.temporal_relative_bias = true;
+    let (plain, vm) = candle_model(&cfg, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("model.safetensors");
+    vm.save(&file).unwrap();
+    let case = random_case(&cfg, &[9, 14], &[40, 25], 40, 5);
+    let c = &case.batch.cond;
+    let gold = flat(&plain.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    // candle
+    let mut vm2 = VarMap::new();
+    let m2 = AnyTop::new(&with, VarBuilder::from_varmap(&vm2, DType::F32, &Device::Cpu)).unwrap();
+    train::seeded_init(&vm2, 99).unwrap();
+    AnyTop::load_weights(&mut vm2, &file).unwrap();
+    let rel_names: Vec<String> = vm2.data().lock().unwrap().keys().filter(|k| k.ends_with(anytop::model::RELATIVE_BIAS)).cloned().collect();
+    assert_eq!(rel_names.len(), cfg.num_layers);
+    let out = flat(&m2.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    assert!(rel_err(&out, &gold) < 1e-6, "candle: zero biases change the output");
+    // fast
+    let fm = FastModel::load(&with, &file).unwrap();
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, c, cfg.d_max, cfg.num_relations).unwrap();
+    let mut ws = Workspace::new();
+    fm.forward(&mut ws, &fb, Pass::default()).unwrap();
+    let valid = anytop::diffusion::valid_mask(2, 40, 14, &c.lengths, &c.n_joints, &Device::Cpu).unwrap();
+    let gold_valid = flat(&plain.forward(&case.x_t, &case.t, c, None, false).unwrap().x0.broadcast_mul(&valid).unwrap());
+    let ours = flat(&fb.frames_to_padded(ws.x0(), 40, 14, &Device::Cpu).unwrap());
+    assert!(rel_err(&ours, &gold_valid) < 1e-4, "fast: zero biases change the output");
+    // a bias that favours the frame itself changes the output
+    let data = vm2.data().lock().unwrap();
+    let half = (with.temporal_window - 1) / 2;
+    let v = &data[&rel_names[0]];
+    let mut vals = vec![0f32; v.elem_count()];
+    for h in 0..with.num_heads {
+        vals[h * (2 * half + 2) + half] = 3.0;
+    }
+    v.set(&Tensor::from_vec(vals, v.shape(), &Device::Cpu).unwrap()).unwrap();
+    drop(data);
+    let moved = flat(&m2.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    assert!(rel_err(&moved, &gold) > 1e-2, "a non-zero bias does not change the output");
+}
+
 #[test]
 fn sample_inputs_are_validated() {
     let cfg = train::preset("tiny", 4).unwrap().0;
@@ -263,7 +323,15 @@ fn sample_inputs_are_validated() {
 #[test]
 fn fast_path_is_deterministic() {
     let _k = kernels_lock();
-    let (cfg, _) = train::preset("cpu-small", 32).unwrap();
+    for bias in [false, true] {
+        let (mut cfg, _) = train::preset("cpu-small", 32).unwrap();
+        cfg.temporal_relative_bias = bias;
+        deterministic(&cfg);
+    }
+}
+
+fn deterministic(cfg: &ModelConfig) {
+    let cfg = cfg.clone();
     let (_, vm) = candle_model(&cfg, 3);
     let fm = FastModel::from_varmap(&cfg, &vm).unwrap();
     let case = random_case(&cfg, &[9, 14, 6], &[40, 25, 33], 40, 5);

@@ -28,6 +28,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         save_every: None,
         lr: None,
         frame_positions: None,
+        temporal_relative_bias: false,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: anytop::progress::Progress::none(),
@@ -290,4 +291,51 @@ fn frame_positions_of_the_crops() {
     o.frame_positions = Some(FramePositions::Random);
     assert_eq!(train::train(&o).unwrap().step, 5);
     assert_eq!(train::RunConfig::read(&run).unwrap().train.frame_positions, FramePositions::Random);
+}
+
+/// `--resume --temporal-relative-bias` turns the temporal relative biases on for a run that has none: they
+/// start at zero, so the next step's loss and every other weight after it are those of the run resumed
+/// without them (bit for bit: the fast path is deterministic); the biases then train, and the run records
+/// the switch.
+#[test]
+fn resume_turns_on_the_temporal_relative_bias() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (plain, with) = (tmp.path().join("plain"), tmp.path().join("with"));
+    train::train(&opts(&ds, &plain, "tiny", 3)).unwrap();
+    std::fs::create_dir_all(&with).unwrap();
+    for e in std::fs::read_dir(&plain).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_file() {
+            std::fs::copy(e.path(), with.join(e.file_name())).unwrap();
+        }
+    }
+    let resume = |run: &Path, bias: bool| {
+        let mut o = opts(&ds, run, "tiny", 4);
+        o.resume = true;
+        o.temporal_relative_bias = bias;
+        train::train(&o).unwrap()
+    };
+    let (a, b) = (resume(&plain, false), resume(&with, true));
+    assert_eq!(a.step, 4);
+    assert_eq!(a.last_loss, b.last_loss, "zero biases change the loss");
+    assert!(!train::RunConfig::read(&plain).unwrap().model.temporal_relative_bias);
+    assert!(train::RunConfig::read(&with).unwrap().model.temporal_relative_bias);
+    let load = |run: &Path| anytop::candle_core::safetensors::load(run.join("model.safetensors"), &Device::Cpu).unwrap();
+    let (wa, wb) = (load(&plain), load(&with));
+    let rel: Vec<&String> = wb.keys().filter(|k| k.ends_with(anytop::model::RELATIVE_BIAS)).collect();
+    assert_eq!(rel.len(), train::preset("tiny", 32).unwrap().0.num_layers);
+    for k in &rel {
+        let v: Vec<f32> = wb[*k].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(v.iter().any(|x| *x != 0.0), "{k} did not train");
+    }
+    assert_eq!(wa.len() + rel.len(), wb.len());
+    for (k, t) in &wa {
+        let (x, y): (Vec<f32>, Vec<f32>) = (t.flatten_all().unwrap().to_vec1().unwrap(), wb[k].flatten_all().unwrap().to_vec1().unwrap());
+        assert!(x == y, "{k} differs between the runs");
+    }
+    // the run goes on with them (its checkpoint now has them)
+    let mut o = opts(&ds, &with, "tiny", 5);
+    o.resume = true;
+    assert_eq!(train::train(&o).unwrap().step, 5);
 }

@@ -117,6 +117,10 @@ struct TrainArgs {
     /// experimental, measured worse: docs/deviations.md); with --resume, the run continues with this one.
     #[arg(long, value_enum)]
     frame_positions: Option<FramePositionsArg>,
+    /// Give the temporal attention a learned bias per head and frame offset (not in the paper; starts at
+    /// zero). With --resume, turns it on for a run that has none: the run continues from the same function.
+    #[arg(long)]
+    temporal_relative_bias: bool,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -709,6 +713,7 @@ fn train(a: TrainArgs) -> Result<()> {
             FramePositionsArg::Random => anytop::train::FramePositions::Random,
             FramePositionsArg::Crop => anytop::train::FramePositions::Crop,
         }),
+        temporal_relative_bias: a.temporal_relative_bias,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

@@ -160,8 +160,21 @@ struct TemporalAttention {
     in_w: Tensor,
     in_b: Tensor,
     out: Linear,
+    /// `(H, 2 half + 2)` relative-offset biases (`W + 1` for an odd window) ([`ModelConfig::temporal_relative_bias`]).
+    relative_bias: Option<Tensor>,
+    half: usize,
     heads: usize,
     dropout: f32,
+}
+
+/// Index of the relative bias of query `i` and key `j` among a head's `2 half + 2` biases (offsets
+/// `-half ..= half + 1`), or `2 half + 2` (a zero slot) outside the window and for the rest-pose token.
+pub fn relative_bias_index(i: usize, j: usize, half: usize) -> usize {
+    if j >= 1 && j + half >= i && j < i + half + 2 {
+        j + half - i
+    } else {
+        2 * half + 2
+    }
 }
 
 impl TemporalAttention {
@@ -172,6 +185,11 @@ impl TemporalAttention {
             in_w: vb.get_with_hints((3 * d, d), "in_proj_weight", candle_nn::init::Init::Uniform { lo: -bound, up: bound })?,
             in_b: vb.get_with_hints(3 * d, "in_proj_bias", candle_nn::init::Init::Const(0.0))?,
             out: candle_nn::linear(d, d, vb.pp("out_proj"))?,
+            relative_bias: match c.temporal_relative_bias {
+                true => Some(vb.get_with_hints((c.num_heads, 2 * ((c.temporal_window - 1) / 2) + 2), super::RELATIVE_BIAS, candle_nn::init::Init::Const(0.0))?),
+                false => None,
+            },
+            half: (c.temporal_window - 1) / 2,
             heads: c.num_heads,
             dropout: c.dropout,
         })
@@ -187,7 +205,13 @@ impl TemporalAttention {
         let q = (heads(&qkv.narrow(2, 0, d)?, h)? * (dh as f64).powf(-0.5))?;
         let k = heads(&qkv.narrow(2, d, d)?, h)?;
         let v = heads(&qkv.narrow(2, 2 * d, d)?, h)?;
-        let scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
+        let mut scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
+        if let Some(rel) = &self.relative_bias {
+            let idx: Vec<u32> = (0..t * t).map(|n| relative_bias_index(n / t, n % t, self.half) as u32).collect();
+            let idx = Tensor::from_vec(idx, t * t, x.device())?;
+            let ext = Tensor::cat(&[rel.clone(), Tensor::zeros((h, 1), rel.dtype(), rel.device())?], 1)?; // (H, 2 half + 3)
+            scores = scores.broadcast_add(&ext.index_select(&idx, 1)?.reshape((1, 1, h, t, t))?)?;
+        }
         let attn = super::ops::softmax_last(&scores)?;
         let attn = dropout(&attn, self.dropout, drop, Site::TemporalAttn, layer)?.reshape((b * j, h, t, t))?;
         let o = merge_heads(&attn.matmul(&v)?)?; // (BJ, T, D)

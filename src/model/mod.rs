@@ -18,6 +18,10 @@ use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
+/// Name of the temporal attention's relative-offset biases in a layer (`…temporal_attn.<this>`); not an
+/// official key.
+pub const RELATIVE_BIAS: &str = "relative_position_bias";
+
 /// Hyper-parameters of the denoiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -35,6 +39,13 @@ pub struct ModelConfig {
     /// Graph distances are clipped at `d_max`: `d_max + 1` distance embeddings.
     pub d_max: usize,
     pub num_relations: usize,
+    /// A learned bias per head and frame offset in the temporal attention (not in the paper or the official
+    /// code, so off for their sizes and in older runs): `score_ij = q_i·k_j / sqrt(dh) + β_h[j - i + half]`
+    /// for the window's tokens `j >= 1`; token 0 (the rest pose) gets none. Zero at the start, so a run that
+    /// turns it on computes the same function until it trains it. It tells the attention how far apart two
+    /// frames are, which the absolute sinusoidal positions alone do poorly in the small presets.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub temporal_relative_bias: bool,
 }
 
 impl Default for ModelConfig {
@@ -51,6 +62,7 @@ impl Default for ModelConfig {
             temporal_window: 31,
             d_max: 5,
             num_relations: 6,
+            temporal_relative_bias: false,
         }
     }
 }
@@ -233,8 +245,20 @@ impl AnyTop {
     }
 
     /// Load weights (official key names) into a model built on `varmap`.
+    /// A checkpoint written before the model had temporal relative biases loads with them at zero.
     pub fn load_weights(varmap: &mut candle_nn::VarMap, path: &std::path::Path) -> AResult<()> {
-        varmap.load(path).map_err(|e| Error::codec(path, "cannot load model weights", e))
+        let ce = |e| Error::codec(path, "cannot load model weights", e);
+        // SAFETY: the file is only read, while this function runs (candle's `VarMap::load` does the same).
+        let file = unsafe { candle_core::safetensors::MmapedSafetensors::new(path) }.map_err(ce)?;
+        let names: std::collections::HashSet<String> = file.tensors().into_iter().map(|(n, _)| n).collect();
+        let data = varmap.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?;
+        for (name, var) in data.iter() {
+            if !names.contains(name) && name.ends_with(RELATIVE_BIAS) {
+                continue; // initialised at zero
+            }
+            var.set(&file.load(name, var.device()).map_err(ce)?).map_err(ce)?;
+        }
+        Ok(())
     }
 }
 

@@ -209,6 +209,9 @@ pub struct TrainOptions {
     /// Frame positions of the crops (default: the preset's); with `resume`, replaces the run's from the
     /// current step on (recorded in `config.json`).
     pub frame_positions: Option<FramePositions>,
+    /// Turn on the temporal relative biases ([`ModelConfig::temporal_relative_bias`]); with `resume`, for a
+    /// run that has none (they start at zero, so the run's function is unchanged; recorded in `config.json`).
+    pub temporal_relative_bias: bool,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -479,18 +482,21 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(p) = opts.frame_positions {
             t.frame_positions = p;
         }
-        if opts.lr.is_some() || opts.frame_positions.is_some() {
+        let mut m = rc.model.clone();
+        m.temporal_relative_bias |= opts.temporal_relative_bias;
+        if opts.lr.is_some() || opts.frame_positions.is_some() || m != rc.model {
             t.validate()?;
             // the run's record says what it trains with from now on
-            let rc = RunConfig { train: t.clone(), ..rc.clone() };
+            let rc = RunConfig { train: t.clone(), model: m.clone(), ..rc.clone() };
             crate::io::write_atomic(&run.join("config.json"), serde_json::to_string_pretty(&rc).expect("json").as_bytes())?;
         }
-        (t, rc.model, rc.text_encoder)
+        (t, m, rc.text_encoder)
     } else {
         if run.join("state.json").exists() {
             return Err(Error::file(run, "holds a training run already: pass --resume to continue it, or choose another --out"));
         }
-        let (m, mut t) = preset(&opts.preset, opts.text_encoder.dim())?;
+        let (mut m, mut t) = preset(&opts.preset, opts.text_encoder.dim())?;
+        m.temporal_relative_bias = opts.temporal_relative_bias;
         if let Some(s) = opts.steps {
             t.steps = s;
         }

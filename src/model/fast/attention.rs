@@ -841,6 +841,35 @@ fn row_width(a: &AttnDims) -> usize {
     round16(1 + a.band())
 }
 
+/// The slice of head `h`'s relative biases (`band` per head, offsets `-half ..= half + 1`) that query `i`'s
+/// band columns, starting at token `lo`, take.
+#[inline(always)]
+fn relative_slots(a: &AttnDims, h: usize, i: usize, lo: usize, n: usize) -> std::ops::Range<usize> {
+    let s = h * a.band() + lo + a.half - i;
+    s..s + n
+}
+
+/// Add the relative biases (unscaled: `β sqrt(dh)`) to query `i`'s band scores.
+#[inline(always)]
+fn add_relative(row: &mut [f32], rel: Option<&[f32]>, a: &AttnDims, h: usize, i: usize, lo: usize) {
+    if let Some(rb) = rel {
+        let slots = relative_slots(a, h, i, lo, row.len());
+        for (v, &b) in row.iter_mut().zip(&rb[slots]) {
+            *v += b;
+        }
+    }
+}
+
+/// Accumulate the band's score gradients into the relative biases' gradient.
+#[inline(always)]
+fn add_relative_grad(ds: &[f32], drel: &mut Option<&mut [f32]>, a: &AttnDims, h: usize, i: usize, lo: usize) {
+    if let Some(g) = drel {
+        for (gv, &v) in g[relative_slots(a, h, i, lo, ds.len())].iter_mut().zip(ds) {
+            *gv += v;
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn temporal_fwd<I: Isa, const DH: usize>(
@@ -850,6 +879,7 @@ fn temporal_fwd<I: Isa, const DH: usize>(
     qs: usize,
     drop: Option<&AttnDrop>,
     coords: [u32; 2],
+    rel: Option<&[f32]>,
     p: &mut [f32],
     scratch: &mut [f32],
     o: &mut [f32],
@@ -867,11 +897,11 @@ fn temporal_fwd<I: Isa, const DH: usize>(
             let union = (i + R <= t).then(|| (band_of(i, a.half, t).0, band_of(i + R - 1, a.half, t).1));
             match union {
                 Some((lo, hi)) if DH > 0 && round16(hi - lo) <= rw => {
-                    temporal_group::<I, DH, R>(a, t, h, i, (lo, hi), qkv, qs, drop, coords, p, kt, rest, o);
+                    temporal_group::<I, DH, R>(a, t, h, i, (lo, hi), qkv, qs, drop, coords, rel, p, kt, rest, o);
                     i += R;
                 }
                 _ => {
-                    temporal_row::<I, DH>(a, t, h, i, qkv, qs, drop, coords, p, kt, rest, o);
+                    temporal_row::<I, DH>(a, t, h, i, qkv, qs, drop, coords, rel, p, kt, rest, o);
                     i += 1;
                 }
             }
@@ -892,6 +922,7 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
     qs: usize,
     drop: Option<&AttnDrop>,
     coords: [u32; 2],
+    rel: Option<&[f32]>,
     p: &mut [f32],
     kt: &[f32],
     scratch: &mut [f32],
@@ -915,6 +946,7 @@ fn temporal_group<I: Isa, const DH: usize, const R: usize>(
         let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
         row[0] = dot_dh::<I, DH>(dh, &qkv[i * qs + h * dh..], &qkv[ko..]);
         row[1..1 + n].copy_from_slice(&su[r * rw + lo - lo_u..r * rw + lo - lo_u + n]);
+        add_relative(&mut row[1..1 + n], rel, a, h, i, lo);
         softmax_masked::<I>(row, 1 + n, scale);
         let w: &[f32] = match drop {
             Some(dr) => {
@@ -952,6 +984,7 @@ fn temporal_row<I: Isa, const DH: usize>(
     qs: usize,
     drop: Option<&AttnDrop>,
     coords: [u32; 2],
+    rel: Option<&[f32]>,
     p: &mut [f32],
     kt: &[f32],
     scratch: &mut [f32],
@@ -974,6 +1007,7 @@ fn temporal_row<I: Isa, const DH: usize>(
     let row = &mut p[(h * t + i) * rw..(h * t + i + 1) * rw];
     row[0] = dot_dh::<I, DH>(dh, q, &qkv[ko..]);
     row[1..1 + n].copy_from_slice(&s[..n]);
+    add_relative(&mut row[1..1 + n], rel, a, h, i, lo);
     softmax_masked::<I>(row, 1 + n, scale);
     let w: &[f32] = match drop {
         Some(dr) => {
@@ -1002,12 +1036,13 @@ fn temporal_bwd<I: Isa, const DH: usize>(
     dout: &[f32],
     scratch: &mut [f32],
     dqkv: &mut [f32],
+    mut drel: Option<&mut [f32]>,
 ) {
     let (d, dh) = (a.d, a.dh);
     let scale = (dh as f32).powf(-0.5);
     let rw = row_width(a);
     if DH > 0 && t <= DENSE_TOKENS {
-        return temporal_bwd_dense::<I, DH>(a, t, qkv, p, drop, coords, dout, scratch, dqkv);
+        return temporal_bwd_dense::<I, DH>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel);
     }
     let wb = rw - 16;
     let ts = t + rw;
@@ -1047,6 +1082,7 @@ fn temporal_bwd<I: Isa, const DH: usize>(
                 None => pd.copy_from_slice(row),
             }
             softmax_backward_row::<I>(row, dp, scale);
+            add_relative_grad(&dp[1..1 + n], &mut drel, a, h, i, lo);
             // dq_i = dS [k0 | K_band] ; dK += dS^T q_i ; dV += P'^T dO_i
             weighted_rows::<I, DH>(dh, &dp[1..1 + n], &qkv[lo * 3 * d + ko..], 3 * d, &mut acc);
             axpy_dh::<I, DH>(dh, &mut acc, dp[0], &qkv[ko..]);
@@ -1082,6 +1118,7 @@ fn temporal_bwd_dense<I: Isa, const DH: usize>(
     dout: &[f32],
     scratch: &mut [f32],
     dqkv: &mut [f32],
+    mut drel: Option<&mut [f32]>,
 ) {
     let rw = row_width(a);
     let tp = round16(t);
@@ -1097,6 +1134,12 @@ fn temporal_bwd_dense<I: Isa, const DH: usize>(
             dst[lo..hi].copy_from_slice(&row[1..1 + hi - lo]);
         }
         dense_bwd_head::<I, DH>(a, t, h, qkv, dense, drop, coords, dout, bufs.reborrow(), dqkv, None);
+        if drel.is_some() {
+            for i in 0..t {
+                let (lo, hi) = band_of(i, a.half, t);
+                add_relative_grad(&bufs.ds[i * tp + lo..i * tp + hi], &mut drel, a, h, i, lo);
+            }
+        }
     }
 }
 
@@ -1104,28 +1147,29 @@ multiversion! {
     /// Temporal attention forward for one (sample, joint) sequence of `t` tokens: token `i`'s `[q | k | v]`
     /// (q not yet scaled) at `qkv[i qs ..][..3D]` (`qs = 3D` for contiguous rows; the batch's token rows
     /// of one joint are `joints * 3D` apart, read in place); writes `p` (`H * band_len` softmax entries)
-    /// and `o: (t, D)`. `coords = [b, j]` address the dropout masks.
-    pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], qs: usize, drop: Option<&AttnDrop>, coords: [u32; 2], p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
+    /// and `o: (t, D)`. `coords = [b, j]` address the dropout masks. `rel`: the relative biases `(H, band)`
+    /// in units of the unscaled scores (`β sqrt(dh)`), when the model has them.
+    pub fn temporal_forward(a: &AttnDims, t: usize, qkv: &[f32], qs: usize, drop: Option<&AttnDrop>, coords: [u32; 2], rel: Option<&[f32]>, p: &mut [f32], scratch: &mut [f32], o: &mut [f32]) {
         match a.dh {
-            8 => temporal_fwd::<Isa, 8>(a, t, qkv, qs, drop, coords, p, scratch, o),
-            16 => temporal_fwd::<Isa, 16>(a, t, qkv, qs, drop, coords, p, scratch, o),
-            32 => temporal_fwd::<Isa, 32>(a, t, qkv, qs, drop, coords, p, scratch, o),
-            64 => temporal_fwd::<Isa, 64>(a, t, qkv, qs, drop, coords, p, scratch, o),
-            _ => temporal_fwd::<Isa, 0>(a, t, qkv, qs, drop, coords, p, scratch, o),
+            8 => temporal_fwd::<Isa, 8>(a, t, qkv, qs, drop, coords, rel, p, scratch, o),
+            16 => temporal_fwd::<Isa, 16>(a, t, qkv, qs, drop, coords, rel, p, scratch, o),
+            32 => temporal_fwd::<Isa, 32>(a, t, qkv, qs, drop, coords, rel, p, scratch, o),
+            64 => temporal_fwd::<Isa, 64>(a, t, qkv, qs, drop, coords, rel, p, scratch, o),
+            _ => temporal_fwd::<Isa, 0>(a, t, qkv, qs, drop, coords, rel, p, scratch, o),
         }
     }
 }
 
 multiversion! {
     /// Backward of [`temporal_forward`]: from `dout: (t, D)` write `dqkv: (t, 3D)` (gradient of the
-    /// unscaled projections).
-    pub fn temporal_backward(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32]) {
+    /// unscaled projections); with `drel`, add the gradient of the unscaled relative biases to it.
+    pub fn temporal_backward(a: &AttnDims, t: usize, qkv: &[f32], p: &[f32], drop: Option<&AttnDrop>, coords: [u32; 2], dout: &[f32], scratch: &mut [f32], dqkv: &mut [f32], drel: Option<&mut [f32]>) {
         match a.dh {
-            8 => temporal_bwd::<Isa, 8>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
-            16 => temporal_bwd::<Isa, 16>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
-            32 => temporal_bwd::<Isa, 32>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
-            64 => temporal_bwd::<Isa, 64>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
-            _ => temporal_bwd::<Isa, 0>(a, t, qkv, p, drop, coords, dout, scratch, dqkv),
+            8 => temporal_bwd::<Isa, 8>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel),
+            16 => temporal_bwd::<Isa, 16>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel),
+            32 => temporal_bwd::<Isa, 32>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel),
+            64 => temporal_bwd::<Isa, 64>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel),
+            _ => temporal_bwd::<Isa, 0>(a, t, qkv, p, drop, coords, dout, scratch, dqkv, drel),
         }
     }
 }
@@ -1148,6 +1192,30 @@ mod tests {
                 got.extend(lo..hi);
                 assert_eq!(got, want, "t {t} i {i}");
                 assert!(hi - lo <= 2 * half + 2);
+            }
+        }
+    }
+
+    /// The band cores' relative-bias slots are the candle model's: offset `j - i + half` inside the band,
+    /// each slot at most once per query, none for token 0 or outside the window.
+    #[test]
+    fn relative_slots_are_the_offsets() {
+        use crate::model::layers::relative_bias_index;
+        let half = 15;
+        let a = AttnDims { d: 8, heads: 2, dh: 4, nd: 6, na: 12, half };
+        for t in [2usize, 17, 41, 121] {
+            for i in 0..t {
+                let (lo, hi) = band_of(i, half, t);
+                for h in 0..2 {
+                    let slots: Vec<usize> = relative_slots(&a, h, i, lo, hi - lo).collect();
+                    for (k, j) in (lo..hi).enumerate() {
+                        assert_eq!(slots[k], h * a.band() + relative_bias_index(i, j, half), "t {t} i {i} j {j}");
+                        assert!(relative_bias_index(i, j, half) < a.band());
+                    }
+                }
+                for j in (0..t).filter(|&j| j == 0 || j < lo || j >= hi) {
+                    assert_eq!(relative_bias_index(i, j, half), a.band(), "t {t} i {i} j {j}: outside the band");
+                }
             }
         }
     }

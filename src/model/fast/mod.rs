@@ -301,6 +301,14 @@ impl FastModel {
         AttnDims { d: c.latent_dim, heads: c.num_heads, dh: c.latent_dim / c.num_heads, nd: c.d_max + 1, na: c.d_max + 1 + c.num_relations, half: (c.temporal_window - 1) / 2 }
     }
 
+    /// Layer `l`'s temporal relative biases in units of the unscaled scores (`β sqrt(dh)`), if it has them.
+    fn relative_biases(&self, l: usize) -> Option<Vec<f32>> {
+        let a = self.dims();
+        let off = self.layout.layers[l].trel?;
+        let s = (a.dh as f32).sqrt();
+        Some(self.p(off, a.heads * a.band()).iter().map(|v| v * s).collect())
+    }
+
     fn p(&self, off: usize, len: usize) -> &[f32] {
         &self.params[off..off + len]
     }
@@ -694,6 +702,8 @@ impl FastModel {
             let maxt = batch.samples.iter().map(|s| s.tokens()).max().unwrap_or(1);
             let tm_off = &ws.tm_off;
             let pw = if store { 0 } else { a.heads * attention::band_len(&a, maxt) };
+            let rel = self.relative_biases(l);
+            let rel = rel.as_deref();
             seqs.par_iter().for_each_init(
                 || (vec![0f32; maxt * d], vec![0f32; attention::scratch_len(&a, 1, maxt)], vec![0f32; pw]),
                 |(lo, scratch, pscratch), &(b, j)| {
@@ -705,7 +715,7 @@ impl FastModel {
                     let bl = attention::band_len(&a, t);
                     // SAFETY: each (sample, joint) owns its softmax block and its rows.
                     let pt = if store { unsafe { ptm.range(tm_off[b] + j * a.heads * bl, a.heads * bl) } } else { &mut pscratch[..a.heads * bl] };
-                    attention::temporal_forward(&a, t, lq, qs, adrop.as_ref(), [b as u32, j as u32], pt, scratch, lo);
+                    attention::temporal_forward(&a, t, lq, qs, adrop.as_ref(), [b as u32, j as u32], rel, pt, scratch, lo);
                     for tt in 0..t {
                         let r = s.row0 + tt * s.joints + j;
                         unsafe { ot.range(r * d, d) }.copy_from_slice(&lo[tt * d..(tt + 1) * d]);
@@ -1013,9 +1023,13 @@ impl FastModel {
             let seqs: Vec<(usize, usize)> = batch.samples.iter().enumerate().flat_map(|(b, s)| (0..s.joints).map(move |j| (b, j))).collect();
             let maxt = batch.samples.iter().map(|s| s.tokens()).max().unwrap_or(1);
             let tm_off = &ws.tm_off;
-            seqs.par_iter().for_each_init(
+            // the relative biases' gradient (unscaled) per sequence, summed in order afterwards (deterministic)
+            let hb = if lp.trel.is_some() { a.heads * a.band() } else { 0 };
+            let mut drel = vec![0f32; seqs.len() * hb];
+            let drel_rows = Shared::new(&mut drel);
+            seqs.par_iter().enumerate().for_each_init(
                 || (vec![0f32; maxt * 3 * d], vec![0f32; maxt * d], vec![0f32; maxt * 3 * d], vec![0f32; attention::scratch_len(&a, 1, maxt)]),
-                |(lq, ldo, ldq, scratch), &(b, j)| {
+                |(lq, ldo, ldq, scratch), (si, &(b, j))| {
                     let s = &batch.samples[b];
                     let t = s.tokens();
                     for tt in 0..t {
@@ -1025,7 +1039,9 @@ impl FastModel {
                     }
                     let bl = attention::band_len(&a, t);
                     let pt = &acts.p_tm[tm_off[b] + j * a.heads * bl..tm_off[b] + (j + 1) * a.heads * bl];
-                    attention::temporal_backward(&a, t, lq, pt, adrop.as_ref(), [b as u32, j as u32], ldo, scratch, ldq);
+                    // SAFETY: each sequence owns its row of relative-bias gradients.
+                    let lrel = (hb > 0).then(|| unsafe { drel_rows.range(si * hb, hb) });
+                    attention::temporal_backward(&a, t, lq, pt, adrop.as_ref(), [b as u32, j as u32], ldo, scratch, ldq, lrel);
                     for tt in 0..t {
                         let r = s.row0 + tt * s.joints + j;
                         // SAFETY: each (sample, joint) owns its rows.
@@ -1033,6 +1049,14 @@ impl FastModel {
                     }
                 },
             );
+            if let Some(off) = lp.trel {
+                // β enters the scores as β sqrt(dh) (the cores scale after adding it)
+                // SAFETY: no task is running; chunk 0 is borrowed once here.
+                let acc = unsafe { &mut chunks.get(0).grads };
+                for g in drel.chunks_exact(hb) {
+                    kernels::axpy(&mut acc[off..off + hb], (a.dh as f32).sqrt(), g);
+                }
+            }
         });
         // ---- C': temporal input projection, norm1, skeletal output projection
         profile::timed(10, || {

@@ -13,6 +13,9 @@ pub struct Entry {
     pub shape: Vec<usize>,
     pub offset: usize,
     pub len: usize,
+    /// Read as zeros when a checkpoint lacks it: a tensor that starts at zero and that an older run can
+    /// turn on (the temporal relative bias).
+    pub zero_if_missing: bool,
 }
 
 /// Offsets of one STT layer's tensors.
@@ -40,6 +43,8 @@ pub struct LayerParams {
     pub n2_b: usize,
     pub n3_g: usize,
     pub n3_b: usize,
+    /// Temporal relative-offset biases `(H, 2 half + 2)`, when the model has them.
+    pub trel: Option<usize>,
 }
 
 /// Offsets of every tensor.
@@ -79,7 +84,7 @@ impl Layout {
         let add = |l: &mut Layout, name: String, shape: Vec<usize>| -> usize {
             let len = shape.iter().product();
             let offset = l.len;
-            l.entries.push(Entry { name, shape, offset, len });
+            l.entries.push(Entry { name, shape, offset, len, zero_if_missing: false });
             l.len += len;
             offset
         };
@@ -125,6 +130,11 @@ impl Layout {
             lp.n2_b = add(&mut l, format!("{p}.norm2.bias"), vec![d]);
             lp.n3_g = add(&mut l, format!("{p}.norm3.weight"), vec![d]);
             lp.n3_b = add(&mut l, format!("{p}.norm3.bias"), vec![d]);
+            if c.temporal_relative_bias {
+                let band = 2 * ((c.temporal_window - 1) / 2) + 2;
+                lp.trel = Some(add(&mut l, format!("{p}.temporal_attn.{}", crate::model::RELATIVE_BIAS), vec![c.num_heads, band]));
+                l.entries.last_mut().expect("just added").zero_if_missing = true;
+            }
             l.layers.push(lp);
         }
         let op = "output_process";
@@ -136,11 +146,17 @@ impl Layout {
     }
 
     /// Fill a flat buffer from named tensors (extra names are ignored, e.g. the reference's unused
-    /// `self_attn` modules); every entry must be present with its shape.
+    /// `self_attn` modules); every entry must be present with its shape, except those read as zeros when
+    /// missing.
     pub fn gather(&self, get: &mut NamedSource<'_>, what: &str) -> Result<Vec<f32>> {
         let mut out = vec![0f32; self.len];
         for e in &self.entries {
-            let (shape, data) = get(&e.name).ok_or_else(|| Error::invalid(format!("{what}: missing tensor {}", e.name)))?;
+            let Some((shape, data)) = get(&e.name) else {
+                if e.zero_if_missing {
+                    continue;
+                }
+                return Err(Error::invalid(format!("{what}: missing tensor {}", e.name)));
+            };
             if shape != e.shape || data.len() != e.len {
                 return Err(Error::invalid(format!("{what}: tensor {} has shape {shape:?}, the model needs {:?}", e.name, e.shape)));
             }
