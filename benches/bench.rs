@@ -259,7 +259,9 @@ fn bench_batch_on(b: usize, f: usize, j: usize, text_dim: usize, dev: &anytop::c
 
 /// A preset's model on `dev`, seeded: its config, batch size, candle model and variables.
 fn preset_model(preset: &str, dev: &anytop::candle_core::Device) -> (anytop::model::ModelConfig, usize, anytop::model::AnyTop, candle_nn::VarMap) {
-    let (mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
+    let (mut mcfg, tcfg) = anytop::train::preset(preset, 384).unwrap();
+    // `--temporal-relative-bias`: the model with the temporal attention's relative biases
+    mcfg.temporal_relative_bias = std::env::args().any(|a| a == "--temporal-relative-bias");
     let (model, vm) = anytop::train::build_model(&mcfg, dev).unwrap();
     anytop::train::seeded_init(&vm, 1).unwrap();
     (mcfg, tcfg.batch_size, model, vm)
