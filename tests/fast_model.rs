@@ -282,6 +282,11 @@ fn weights_without_relative_bias_load_at_zero() {
     let mut vm2 = VarMap::new();
     let m2 = AnyTop::new(&with, VarBuilder::from_varmap(&vm2, DType::F32, &Device::Cpu)).unwrap();
     train::seeded_init(&vm2, 99).unwrap();
+    for (k, v) in vm2.data().lock().unwrap().iter() {
+        if k.ends_with(anytop::model::RELATIVE_BIAS) {
+            v.set(&v.ones_like().unwrap()).unwrap(); // whatever the variables held, the load zeroes them
+        }
+    }
     AnyTop::load_weights(&mut vm2, &file).unwrap();
     let rel_names: Vec<String> = vm2.data().lock().unwrap().keys().filter(|k| k.ends_with(anytop::model::RELATIVE_BIAS)).cloned().collect();
     assert_eq!(rel_names.len(), cfg.num_layers);

@@ -253,10 +253,11 @@ impl AnyTop {
         let names: std::collections::HashSet<String> = file.tensors().into_iter().map(|(n, _)| n).collect();
         let data = varmap.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?;
         for (name, var) in data.iter() {
-            if !names.contains(name) && name.ends_with(RELATIVE_BIAS) {
-                continue; // initialised at zero
-            }
-            var.set(&file.load(name, var.device()).map_err(ce)?).map_err(ce)?;
+            let value = match names.contains(name) || !name.ends_with(RELATIVE_BIAS) {
+                true => file.load(name, var.device()).map_err(ce)?,
+                false => var.zeros_like().map_err(ce)?,
+            };
+            var.set(&value).map_err(ce)?;
         }
         Ok(())
     }
