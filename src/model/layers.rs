@@ -186,7 +186,7 @@ impl TemporalAttention {
             in_b: vb.get_with_hints(3 * d, "in_proj_bias", candle_nn::init::Init::Const(0.0))?,
             out: candle_nn::linear(d, d, vb.pp("out_proj"))?,
             relative_bias: match c.temporal_relative_bias {
-                true => Some(vb.get_with_hints((c.num_heads, 2 * ((c.temporal_window - 1) / 2) + 2), super::RELATIVE_BIAS, candle_nn::init::Init::Const(0.0))?),
+                true => Some(vb.get_with_hints((c.num_heads, c.temporal_band()), super::RELATIVE_BIAS, candle_nn::init::Init::Const(0.0))?),
                 false => None,
             },
             half: (c.temporal_window - 1) / 2,

@@ -48,6 +48,14 @@ pub struct ModelConfig {
     pub temporal_relative_bias: bool,
 }
 
+impl ModelConfig {
+    /// Keys a temporal query sees besides the rest-pose token, `2 half + 2` with `half = (W - 1) / 2`: the
+    /// width of a head's relative biases.
+    pub fn temporal_band(&self) -> usize {
+        2 * ((self.temporal_window - 1) / 2) + 2
+    }
+}
+
 impl Default for ModelConfig {
     /// The paper's / official sizes.
     fn default() -> Self {

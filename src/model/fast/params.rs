@@ -131,8 +131,7 @@ impl Layout {
             lp.n3_g = add(&mut l, format!("{p}.norm3.weight"), vec![d]);
             lp.n3_b = add(&mut l, format!("{p}.norm3.bias"), vec![d]);
             if c.temporal_relative_bias {
-                let band = 2 * ((c.temporal_window - 1) / 2) + 2;
-                lp.trel = Some(add(&mut l, format!("{p}.temporal_attn.{}", crate::model::RELATIVE_BIAS), vec![c.num_heads, band]));
+                lp.trel = Some(add(&mut l, format!("{p}.temporal_attn.{}", crate::model::RELATIVE_BIAS), vec![c.num_heads, c.temporal_band()]));
                 l.entries.last_mut().expect("just added").zero_if_missing = true;
             }
             l.layers.push(lp);
