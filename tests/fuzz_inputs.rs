@@ -548,19 +548,6 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap().flatten() {
-        let p = e.path();
-        let t = to.join(e.file_name());
-        if p.is_dir() {
-            copy_dir(&p, &t);
-        } else {
-            std::fs::copy(&p, &t).unwrap();
-        }
-    }
-}
-
 fn name_of(p: &Path) -> String {
     p.file_name().unwrap().to_string_lossy().into_owned()
 }
@@ -913,7 +900,7 @@ fn fuzz_checkpoints_through_load_and_sample() {
     let mut fz = Fuzz::new("checkpoint");
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join("run");
-    copy_dir(&model_dir(), &run);
+    common::copy_dir(&model_dir(), &run);
     let _ = std::fs::remove_file(run.join("train.jsonl"));
     let weights = run.join("model.safetensors");
     let config = run.join("config.json");
@@ -1010,7 +997,7 @@ fn fuzz_runs_through_train_resume() {
             _ => mutate_text(&mut rng, &originals[k]),
         };
         let r = runs.join(format!("run{i}"));
-        copy_dir(&run, &r);
+        common::copy_dir(&run, &r);
         std::fs::write(r.join(files[k]), &b).unwrap();
         let label = format!("{i}-{}-{desc}", files[k]);
         let names = vec![format!("run{i}/{}", files[k])];

@@ -303,13 +303,7 @@ fn resume_turns_on_the_temporal_relative_bias() {
     let ds = dataset(tmp.path());
     let (plain, with) = (tmp.path().join("plain"), tmp.path().join("with"));
     train::train(&opts(&ds, &plain, "tiny", 3)).unwrap();
-    std::fs::create_dir_all(&with).unwrap();
-    for e in std::fs::read_dir(&plain).unwrap() {
-        let e = e.unwrap();
-        if e.file_type().unwrap().is_file() {
-            std::fs::copy(e.path(), with.join(e.file_name())).unwrap();
-        }
-    }
+    common::copy_dir(&plain, &with);
     let resume = |run: &Path, bias: bool| {
         let mut o = opts(&ds, run, "tiny", 4);
         o.resume = true;

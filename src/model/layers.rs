@@ -177,6 +177,12 @@ pub fn relative_bias_index(i: usize, j: usize, half: usize) -> usize {
     }
 }
 
+/// The `(T T,)` table of [`relative_bias_index`] over `t` tokens, built once per forward for every layer.
+pub fn relative_bias_table(t: usize, half: usize, device: &candle_core::Device) -> Result<Tensor> {
+    let idx: Vec<u32> = (0..t * t).map(|n| relative_bias_index(n / t, n % t, half) as u32).collect();
+    Tensor::from_vec(idx, t * t, device)
+}
+
 impl TemporalAttention {
     fn new(c: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         let d = c.latent_dim;
@@ -195,8 +201,9 @@ impl TemporalAttention {
         })
     }
 
-    /// `x: (B, T, J, D)`, `mask: (B, 1, T, T)` additive.
-    fn forward(&self, x: &Tensor, mask: &Tensor, drop: Option<&Dropper>, layer: usize) -> Result<Tensor> {
+    /// `x: (B, T, J, D)`, `mask: (B, 1, T, T)` additive, `rel_index` the [`relative_bias_table`] (needed
+    /// when the layer has relative biases).
+    fn forward(&self, x: &Tensor, mask: &Tensor, rel_index: Option<&Tensor>, drop: Option<&Dropper>, layer: usize) -> Result<Tensor> {
         let (b, t, j, d) = x.dims4()?;
         let h = self.heads;
         let dh = d / h;
@@ -207,8 +214,10 @@ impl TemporalAttention {
         let v = heads(&qkv.narrow(2, 2 * d, d)?, h)?;
         let mut scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
         if let Some(rel) = &self.relative_bias {
-            let idx: Vec<u32> = (0..t * t).map(|n| relative_bias_index(n / t, n % t, self.half) as u32).collect();
-            let idx = Tensor::from_vec(idx, t * t, x.device())?;
+            let idx = match rel_index {
+                Some(idx) => idx.clone(),
+                None => relative_bias_table(t, self.half, x.device())?,
+            };
             let ext = Tensor::cat(&[rel.clone(), Tensor::zeros((h, 1), rel.dtype(), rel.device())?], 1)?; // (H, 2 half + 3)
             scores = scores.broadcast_add(&ext.index_select(&idx, 1)?.reshape((1, 1, h, t, t))?)?;
         }
@@ -250,14 +259,25 @@ impl SttLayer {
         })
     }
 
-    pub fn forward(&self, x: &Tensor, t_emb: &Tensor, emb: &TopologyEmbeddings, sp_mask: &Tensor, tm_mask: &Tensor, drop: Option<&Dropper>) -> Result<Tensor> {
+    /// `tm_mask` the additive temporal mask, `rel_index` its [`relative_bias_table`] (built when `None`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        t_emb: &Tensor,
+        emb: &TopologyEmbeddings,
+        sp_mask: &Tensor,
+        tm_mask: &Tensor,
+        rel_index: Option<&Tensor>,
+        drop: Option<&Dropper>,
+    ) -> Result<Tensor> {
         let (b, _, _, d) = x.dims4()?;
         let te = self.embed_timesteps.forward(t_emb)?.reshape((b, 1, 1, d))?;
         let x = x.broadcast_add(&te)?;
         let l = self.index;
         let s = dropout(&self.spatial.forward(&x, emb, sp_mask, drop, l)?, self.dropout, drop, Site::SpatialOut, l)?;
         let x = self.norm1.forward(&(x + s)?)?;
-        let tt = dropout(&self.temporal.forward(&x, tm_mask, drop, l)?, self.dropout, drop, Site::TemporalOut, l)?;
+        let tt = dropout(&self.temporal.forward(&x, tm_mask, rel_index, drop, l)?, self.dropout, drop, Site::TemporalOut, l)?;
         let x = self.norm2.forward(&(x + tt)?)?;
         let ff = self.linear2.forward(&dropout(&self.linear1.forward(&x)?.apply(&super::ops::gelu)?, self.dropout, drop, Site::FfnInner, l)?)?;
         let ff = dropout(&ff, self.dropout, drop, Site::FfnOut, l)?;

@@ -237,12 +237,17 @@ impl AnyTop {
         let t_emb = sinusoidal_embedding(&ts, d, dev)?; // (B, D)
         let tokens = self.input_tokens(x, c, drop)?;
         let (spatial_mask, temporal_mask) = self.masks(c, nj, nf, dev)?;
+        let half = (self.config.temporal_window - 1) / 2;
+        let rel_index = match self.config.temporal_relative_bias {
+            true => Some(layers::relative_bias_table(nf + 1, half, dev)?),
+            false => None,
+        };
         let onehot = self.topology_onehot(c)?;
         let emb = TopologyEmbeddings { dist_q: &self.topology_query, dist_k: &self.topology_key, rel_q: &self.edge_query, rel_k: &self.edge_key, onehot: &onehot };
         let mut h = tokens.clone();
         let mut outs = Vec::new();
         for layer in &self.layers {
-            h = layer.forward(&h, &t_emb, &emb, &spatial_mask, &temporal_mask, drop)?;
+            h = layer.forward(&h, &t_emb, &emb, &spatial_mask, &temporal_mask, rel_index.as_ref(), drop)?;
             if keep_layers {
                 outs.push(h.clone());
             }

@@ -14,6 +14,19 @@ pub fn shared() -> Option<PathBuf> {
     }
 }
 
+/// Copy a folder and everything under it (e.g. a training run, to resume it two ways).
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let (p, t) = (e.path(), to.join(e.file_name()));
+        if p.is_dir() {
+            copy_dir(&p, &t);
+        } else {
+            std::fs::copy(&p, &t).unwrap();
+        }
+    }
+}
+
 pub fn npy_f64(p: &Path) -> Vec<f64> {
     anytop::io::read_npy_f64(p).unwrap_or_else(|e| panic!("{e}")).into_iter().collect()
 }
