@@ -177,7 +177,7 @@ pub fn relative_bias_index(i: usize, j: usize, half: usize) -> usize {
     }
 }
 
-/// The `(T T,)` table of [`relative_bias_index`] over `t` tokens, built once per forward for every layer.
+/// The `(T·T,)` table of [`relative_bias_index`] over `t` tokens, built once per forward for every layer.
 pub fn relative_bias_table(t: usize, half: usize, device: &candle_core::Device) -> Result<Tensor> {
     let idx: Vec<u32> = (0..t * t).map(|n| relative_bias_index(n / t, n % t, half) as u32).collect();
     Tensor::from_vec(idx, t * t, device)
