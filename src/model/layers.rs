@@ -162,7 +162,6 @@ struct TemporalAttention {
     out: Linear,
     /// `(H, 2 half + 2)` relative-offset biases (`W + 1` for an odd window) ([`ModelConfig::temporal_relative_bias`]).
     relative_bias: Option<Tensor>,
-    half: usize,
     heads: usize,
     dropout: f32,
 }
@@ -195,7 +194,6 @@ impl TemporalAttention {
                 true => Some(vb.get_with_hints((c.num_heads, c.temporal_band()), super::RELATIVE_BIAS, candle_nn::init::Init::Const(0.0))?),
                 false => None,
             },
-            half: (c.temporal_window - 1) / 2,
             heads: c.num_heads,
             dropout: c.dropout,
         })
@@ -214,12 +212,9 @@ impl TemporalAttention {
         let v = heads(&qkv.narrow(2, 2 * d, d)?, h)?;
         let mut scores = q.matmul(&k.t()?)?.reshape((b, j, h, t, t))?.broadcast_add(&mask.unsqueeze(1)?)?;
         if let Some(rel) = &self.relative_bias {
-            let idx = match rel_index {
-                Some(idx) => idx.clone(),
-                None => relative_bias_table(t, self.half, x.device())?,
-            };
+            let idx = rel_index.ok_or_else(|| candle_core::Error::Msg("temporal relative biases need their index table".into()))?;
             let ext = Tensor::cat(&[rel.clone(), Tensor::zeros((h, 1), rel.dtype(), rel.device())?], 1)?; // (H, 2 half + 3)
-            scores = scores.broadcast_add(&ext.index_select(&idx, 1)?.reshape((1, 1, h, t, t))?)?;
+            scores = scores.broadcast_add(&ext.index_select(idx, 1)?.reshape((1, 1, h, t, t))?)?;
         }
         let attn = super::ops::softmax_last(&scores)?;
         let attn = dropout(&attn, self.dropout, drop, Site::TemporalAttn, layer)?.reshape((b * j, h, t, t))?;
@@ -259,7 +254,8 @@ impl SttLayer {
         })
     }
 
-    /// `tm_mask` the additive temporal mask, `rel_index` its [`relative_bias_table`] (built when `None`).
+    /// `tm_mask` the additive temporal mask, `rel_index` its [`relative_bias_table`] (required when the
+    /// model has temporal relative biases).
     #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,

@@ -49,10 +49,16 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
-    /// Keys a temporal query sees besides the rest-pose token, `2 half + 2` with `half = (W - 1) / 2`: the
-    /// width of a head's relative biases.
+    /// Frames a temporal query sees on each side, `half = (W - 1) / 2` (the reference's window reaches one
+    /// frame further forward: `i - half ..= i + half + 1`).
+    pub fn temporal_half(&self) -> usize {
+        (self.temporal_window - 1) / 2
+    }
+
+    /// Keys a temporal query sees besides the rest-pose token, `2 half + 2`: the width of a head's
+    /// relative biases.
     pub fn temporal_band(&self) -> usize {
-        2 * ((self.temporal_window - 1) / 2) + 2
+        2 * self.temporal_half() + 2
     }
 }
 
@@ -200,7 +206,7 @@ impl AnyTop {
                 }
             }
         }
-        let half = (self.config.temporal_window - 1) / 2;
+        let half = self.config.temporal_half();
         let mut tm = vec![neg; b * t * t];
         for (s, &len) in c.lengths.iter().enumerate() {
             let valid = len + 1; // tokens 0..=len
@@ -237,7 +243,7 @@ impl AnyTop {
         let t_emb = sinusoidal_embedding(&ts, d, dev)?; // (B, D)
         let tokens = self.input_tokens(x, c, drop)?;
         let (spatial_mask, temporal_mask) = self.masks(c, nj, nf, dev)?;
-        let half = (self.config.temporal_window - 1) / 2;
+        let half = self.config.temporal_half();
         let rel_index = match self.config.temporal_relative_bias {
             true => Some(layers::relative_bias_table(nf + 1, half, dev)?),
             false => None,

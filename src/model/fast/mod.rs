@@ -298,7 +298,7 @@ impl FastModel {
 
     fn dims(&self) -> AttnDims {
         let c = &self.config;
-        AttnDims { d: c.latent_dim, heads: c.num_heads, dh: c.latent_dim / c.num_heads, nd: c.d_max + 1, na: c.d_max + 1 + c.num_relations, half: (c.temporal_window - 1) / 2 }
+        AttnDims { d: c.latent_dim, heads: c.num_heads, dh: c.latent_dim / c.num_heads, nd: c.d_max + 1, na: c.d_max + 1 + c.num_relations, half: c.temporal_half() }
     }
 
     /// Layer `l`'s temporal relative biases in units of the unscaled scores (`β sqrt(dh)`), if it has them.
