@@ -184,10 +184,23 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     let input = load_clip(&r.ck, &[clip(&r, "horse", "Walk")], &spec(&r)).unwrap();
     let (nf, nj, _) = input.motion.dim();
     let (a, b) = ((0.25 * nf as f64) as usize, (0.75 * nf as f64) as usize);
-    let mode = anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75 };
-    let outs = anytop::inpaint::inpaint(&r.ck, &input, &mode, &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
     let in_steps = steps_of(&input.motion);
     let typical = in_steps.iter().sum::<f64>() / in_steps.len() as f64;
+    let inbetween = |ease_frames| anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75, ease_frames };
+    let raw = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(0), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    let outs = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(anytop::inpaint::DEFAULT_EASE_FRAMES), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    let worst = |clips: &[ndarray::Array3<f32>]| clips.iter().flat_map(|o| [a - 1, b - 1].map(|seam| steps_of(o)[seam])).fold(0.0, f64::max) / typical;
+    let (raw_worst, eased_worst) = (worst(&raw), worst(&outs));
+    println!("in-betweening seams: largest step {raw_worst:.2}x the input's typical step as generated, {eased_worst:.2}x eased");
+    // the model alone leaves a visible step at the seams; easing continues the kept motion
+    assert!(eased_worst < raw_worst, "easing made the seams worse: {eased_worst:.2}x vs {raw_worst:.2}x");
+    // the same draws: easing changes only the generated frames next to a seam
+    let ease = anytop::inpaint::DEFAULT_EASE_FRAMES.min((b - a) / 2);
+    for (r0, o) in raw.iter().zip(&outs) {
+        for f in (0..a).chain(a + ease..b - ease).chain(b..nf) {
+            assert_eq!(o.slice(ndarray::s![f, .., ..]), r0.slice(ndarray::s![f, .., ..]), "frame {f} away from the seams changed");
+        }
+    }
     for o in &outs {
         assert!(o.iter().all(|v| v.is_finite()));
         for f in (0..a).chain(b..nf) {
@@ -197,11 +210,10 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         assert!(gen != input.motion.slice(ndarray::s![a..b, .., ..]), "the middle is generated");
         let sd = gen.std_axis(ndarray::Axis(0), 0.0);
         assert!(sd.iter().cloned().fold(0f32, f32::max) > 1e-3, "the generated middle moves");
-        // continuity at the seams: the frame step there is not much larger than the input's typical step
-        // (the shipped model still leaves a visible step, 4.7-6.2x on this clip; see its model card)
+        // continuity at the seams: the frame step there at most 3x the input's typical step
         let st = steps_of(o);
         for seam in [a - 1, b - 1] {
-            assert!(st[seam] < 8.0 * typical.max(1e-3), "jump {} at seam frame {seam} (typical step {typical})", st[seam]);
+            assert!(st[seam] <= 3.0 * typical.max(1e-3), "jump {} at seam frame {seam} (typical step {typical})", st[seam]);
         }
     }
     // body part: the neck's subtree is regenerated, every other joint kept exactly in every frame
@@ -217,8 +229,12 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     let bad = |mode: anytop::inpaint::Mode| anytop::inpaint::inpaint(&r.ck, &input, &mode, &draws(1, 1, Some(2)), &Device::Cpu).expect_err("refused").to_string();
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec!["Wing.L".into()] }).contains("not in the skeleton"));
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec![names[0].clone()] }).contains("keeps nothing"));
-    assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.6, keep_suffix: 0.4 }).contains("prefix < suffix"));
-    assert!(bad(anytop::inpaint::Mode::Inbetween { keep_prefix: 0.0, keep_suffix: 1.0 }).contains("keeps nothing"));
+    assert!(bad(inbetween_with(0.6, 0.4)).contains("prefix < suffix"));
+    assert!(bad(inbetween_with(0.0, 1.0)).contains("keeps nothing"));
+}
+
+fn inbetween_with(keep_prefix: f64, keep_suffix: f64) -> anytop::inpaint::Mode {
+    anytop::inpaint::Mode::Inbetween { keep_prefix, keep_suffix, ease_frames: anytop::inpaint::DEFAULT_EASE_FRAMES }
 }
 
 fn draws(num: usize, seed: u64, steps: Option<usize>) -> anytop::inpaint::Draws {

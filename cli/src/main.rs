@@ -288,6 +288,10 @@ struct InpaintArgs {
     /// In-betweening: frames from this fraction on are kept.
     #[arg(long, default_value_t = 0.75, value_parser = fraction)]
     keep_suffix: f64,
+    /// In-betweening: frames over which the generated middle is eased onto the kept motion at each seam
+    /// (0: the model's output unchanged, which may jump at the seams).
+    #[arg(long, default_value_t = anytop::inpaint::DEFAULT_EASE_FRAMES, value_parser = count::<0, 1000>)]
+    ease_frames: usize,
     /// Body-part editing: root joint(s) of the regenerated part, by name.
     #[arg(long, num_args = 1..)]
     joints: Vec<String>,
@@ -861,7 +865,7 @@ fn segment(a: SegmentArgs) -> Result<()> {
 
 fn inpaint(a: InpaintArgs) -> Result<()> {
     let mode = match a.mode {
-        InpaintModeArg::Inbetween => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix },
+        InpaintModeArg::Inbetween => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix, ease_frames: a.ease_frames },
         InpaintModeArg::BodyPart => anytop::inpaint::Mode::BodyPart { joints: a.joints },
     };
     let req = anytop::inpaint::InpaintRequest {

@@ -1,7 +1,8 @@
 //! `inpaint`: motion editing by inpainting (§4.1, §6.2 of the paper) — in-betweening (the first and last
 //! part of a clip are kept, the middle generated) and body-part editing (one joint's subtree generated, the
 //! rest of the body kept). At every denoising step the predicted x0 is replaced by the known motion where
-//! it is kept; the output's kept frames / joints are copied from the input, so they equal it exactly.
+//! it is kept; the output's kept frames / joints are copied from the input, so they equal it exactly, and an
+//! in-between's generated frames are eased onto the kept motion at the seams ([`crate::sample::ease_seams`]).
 //!
 //! Deviation from the reference (`sample/edit.py`): it feeds an all-zero "known" motion (the per-joint
 //! mean pose after de-normalisation) instead of the input clip; here the real, normalised input is used.
@@ -15,8 +16,9 @@ use ndarray::{Array2, Array3};
 /// What is generated.
 #[derive(Clone, Debug)]
 pub enum Mode {
-    /// Keep frames `[0, floor(prefix·F))` and `[floor(suffix·F), F)`; generate the rest.
-    Inbetween { keep_prefix: f64, keep_suffix: f64 },
+    /// Keep frames `[0, floor(prefix·F))` and `[floor(suffix·F), F)`; generate the rest, eased onto the kept
+    /// motion over `ease_frames` frames at each seam ([`crate::sample::ease_seams`]; 0 = as the model gives it).
+    Inbetween { keep_prefix: f64, keep_suffix: f64, ease_frames: usize },
     /// Generate the subtrees of these joints (by name), keep every other joint.
     BodyPart { joints: Vec<String> },
 }
@@ -25,7 +27,7 @@ pub enum Mode {
 pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &Mode) -> Result<Array2<bool>> {
     let nj = joint_names.len();
     let mask = match mode {
-        Mode::Inbetween { keep_prefix, keep_suffix } => {
+        Mode::Inbetween { keep_prefix, keep_suffix, .. } => {
             if !(0.0..=1.0).contains(keep_prefix) || !(0.0..=1.0).contains(keep_suffix) || keep_prefix >= keep_suffix {
                 return Err(Error::invalid(format!("--keep-prefix {keep_prefix} and --keep-suffix {keep_suffix} must satisfy 0 <= prefix < suffix <= 1")));
             }
@@ -70,6 +72,9 @@ pub struct Draws {
     pub progress: crate::progress::Progress,
 }
 
+/// Default of `Mode::Inbetween::ease_frames` (a third of a second at 30 fps).
+pub const DEFAULT_EASE_FRAMES: usize = 10;
+
 /// Generate `draws.num` edits of `clip`; de-normalised `(F, J, 13)` each, kept entries copied from the input.
 pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, device: &Device) -> Result<Vec<Array3<f32>>> {
     let c = &clip.target.cond;
@@ -82,6 +87,11 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, progress: draws.progress.clone() };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     for out in outs.iter_mut() {
+        if let Mode::Inbetween { ease_frames, .. } = mode {
+            let mut flat: Vec<f32> = out.iter().copied().collect();
+            crate::sample::ease_seams(&mut flat, &ip.keep, *ease_frames);
+            out.iter_mut().zip(flat).for_each(|(v, e)| *v = e);
+        }
         for f in 0..nf {
             for j in 0..nj {
                 if ip.keep[[f, j]] {

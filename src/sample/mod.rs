@@ -109,6 +109,76 @@ pub struct Inpainting {
     pub blend: Option<Array2<f32>>,
 }
 
+/// Feature channels a seam eases: the pose (positions and rotations, continued by their last step) and the
+/// velocities (continued at their last value); the contact flag (channel 12) is left as generated.
+const EASED_POSE: std::ops::Range<usize> = 0..9;
+const EASED_VELOCITY: std::ops::Range<usize> = 9..12;
+
+/// Ease the generated frames of one clip (`(F, J, 13)` flat, `x`) onto the kept ones at every temporal seam of
+/// `keep` (per joint, a kept frame beside a generated one): the generated side is offset by `d` so that its
+/// frame at the seam continues the kept motion, and the offset fades out over `ease` frames (at most half
+/// of a generated run between two kept parts) as `d · w(i / L)`, `w(s) = 1 − 3s² + 2s³`, i.e. offset-decay
+/// blending ("inertialisation") as game engines use between animations. Kept entries are not touched.
+/// Linear per channel, so it may run on normalised or de-normalised features alike. Applied to the finished
+/// clip: easing every denoising step's x0 instead was measured to make the model's middle jerkier (largest
+/// step 6.1x the input's typical step against 4.4x on the horse walk).
+pub fn ease_seams(x: &mut [f32], keep: &Array2<bool>, ease: usize) {
+    let (nf, nj) = keep.dim();
+    let fl = crate::motion::FEATURE_LEN;
+    if ease == 0 || nf < 2 || x.len() != nf * nj * fl {
+        return;
+    }
+    let at = |f: usize, j: usize, k: usize| (f * nj + j) * fl + k;
+    let w = |i: usize, len: usize| {
+        let s = i as f32 / len as f32;
+        1.0 - 3.0 * s * s + 2.0 * s * s * s
+    };
+    for j in 0..nj {
+        let mut f = 0;
+        while f < nf {
+            if keep[[f, j]] {
+                f += 1;
+                continue;
+            }
+            // a generated run [start, end) of joint j
+            let (start, mut end) = (f, f);
+            while end < nf && !keep[[end, j]] {
+                end += 1;
+            }
+            f = end;
+            let (before, after) = (start > 0, end < nf);
+            let run = end - start;
+            let len = ease.min(if before && after { run / 2 } else { run });
+            if len == 0 {
+                continue;
+            }
+            // kept frame `edge` beside the run, its kept neighbour away from the run (if kept), the run's frame at the seam
+            let mut seam = |edge: usize, beyond: Option<usize>, first: usize, towards: isize| {
+                for k in EASED_POSE.chain(EASED_VELOCITY) {
+                    let last = x[at(edge, j, k)];
+                    let step = match beyond {
+                        Some(b) if EASED_POSE.contains(&k) => last - x[at(b, j, k)],
+                        _ => 0.0,
+                    };
+                    let d = last + step - x[at(first, j, k)];
+                    for i in 0..len {
+                        let g = (first as isize + towards * i as isize) as usize;
+                        x[at(g, j, k)] += d * w(i, len);
+                    }
+                }
+            };
+            if before {
+                let beyond = start.checked_sub(2).filter(|&b| keep[[b, j]]);
+                seam(start - 1, beyond, start, 1);
+            }
+            if after {
+                let beyond = Some(end + 1).filter(|&b| b < nf && keep[[b, j]]);
+                seam(end, beyond, end - 1, -1);
+            }
+        }
+    }
+}
+
 /// Longest window one denoising pass generates (the reference's 120 frames); longer clips are built from
 /// overlapping windows ([`generate_long`]).
 pub const WINDOW_FRAMES: usize = 120;
@@ -434,4 +504,67 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
         note = "foot clean-up: the skeleton has no foot joints, nothing to pin".into();
     }
     Ok((out, note))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A clip of 2 joints moving at a constant step per frame, its middle replaced by motion that jumps away.
+    fn jumpy(nf: usize, a: usize, b: usize) -> (Vec<f32>, Array2<bool>) {
+        let fl = crate::motion::FEATURE_LEN;
+        let nj = 2;
+        let mut x = vec![0f32; nf * nj * fl];
+        for f in 0..nf {
+            for j in 0..nj {
+                for k in 0..fl {
+                    let kept = 0.1 * f as f32 + k as f32;
+                    x[(f * nj + j) * fl + k] = if (a..b).contains(&f) { kept + 5.0 + 0.3 * (f - a) as f32 } else { kept };
+                }
+            }
+        }
+        (x, Array2::from_shape_fn((nf, nj), |(f, _)| !(a..b).contains(&f)))
+    }
+
+    #[test]
+    fn easing_continues_the_kept_motion_at_both_seams_and_fades_out() {
+        let fl = crate::motion::FEATURE_LEN;
+        let (nf, a, b, ease) = (60, 15, 45, 8);
+        let (raw, keep) = jumpy(nf, a, b);
+        let mut x = raw.clone();
+        ease_seams(&mut x, &keep, ease);
+        let v = |x: &[f32], f: usize, k: usize| x[(f * 2 + 1) * fl + k];
+        for k in 0..fl {
+            for f in (0..a).chain(b..nf) {
+                assert_eq!(v(&x, f, k), v(&raw, f, k), "kept frame {f} channel {k} changed");
+            }
+            for f in a + ease..b - ease {
+                assert_eq!(v(&x, f, k), v(&raw, f, k), "frame {f} beyond the ease changed");
+            }
+            if k == 12 {
+                assert_eq!(v(&x, a, k), v(&raw, a, k), "the contact flag is not eased");
+                continue;
+            }
+            // the pose continues the kept step (0.1 per frame), the velocity holds its last value
+            let want_in = if k < 9 { v(&raw, a - 1, k) + 0.1 } else { v(&raw, a - 1, k) };
+            let want_out = if k < 9 { v(&raw, b, k) - 0.1 } else { v(&raw, b, k) };
+            assert!((v(&x, a, k) - want_in).abs() < 1e-4, "channel {k}: {} at the first seam, want {want_in}", v(&x, a, k));
+            assert!((v(&x, b - 1, k) - want_out).abs() < 1e-4, "channel {k}: {} at the second seam, want {want_out}", v(&x, b - 1, k));
+            // no step inside the run is larger than its own step plus the larger jump spread over the ease
+            // (the fade's steepest slope is 1.5 / ease)
+            let jump = (v(&raw, b, k) - v(&raw, b - 1, k)).abs().max((v(&raw, a, k) - v(&raw, a - 1, k)).abs());
+            for f in a..b {
+                let step = (v(&x, f + 1, k) - v(&x, f, k)).abs();
+                assert!(step <= 0.4 + jump * 1.5 / ease as f32 + 1e-4, "channel {k}: step {step} at frame {f} (jump {jump})");
+            }
+        }
+        // a short run is eased over at most half of it from each side; ease 0 is the identity
+        let (raw, keep) = jumpy(20, 8, 11);
+        let mut x = raw.clone();
+        ease_seams(&mut x, &keep, 10);
+        assert!(x.iter().zip(&raw).all(|(a, b)| a.is_finite() && (a - b).abs() < 10.0));
+        let mut y = raw.clone();
+        ease_seams(&mut y, &keep, 0);
+        assert_eq!(y, raw);
+    }
 }
