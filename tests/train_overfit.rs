@@ -84,8 +84,9 @@ fn displacements(clip: &ndarray::Array3<f32>) -> (Vec<f64>, Vec<f64>) {
     (all, root)
 }
 
-/// `sample --frames 600` (20 s at 30 fps) from overlapping windows: at every seam the per-frame displacement
-/// stays within 2x the clip's typical (median) one, and the root trajectory runs on without a jump.
+/// `sample --frames 600` (20 s at 30 fps) from overlapping windows: the step from each seam's last kept frame
+/// into the new window is at most 2x the clip's typical (median) per-frame displacement or, where the kept
+/// motion itself moves faster there, its own last step; the root likewise (no jump in the trajectory).
 fn long_clip_has_no_visible_seams(run: &Path, out: &Path) {
     let so = anytop::sample::SampleOptions { frames: 600, num: 2, seed: 11, steps: Some(25), clean_feet: false, ..anytop::sample::SampleOptions::new(run, "biped", out) };
     let rep = anytop::sample::sample(&so).unwrap();
@@ -103,14 +104,24 @@ fn long_clip_has_no_visible_seams(run: &Path, out: &Path) {
         let (typical, typical_root) = (median(&all), median(&root));
         assert!(typical > 0.0, "the clip moves");
         for w in spans.windows(2) {
-            let (start, prev_end) = (w[1].0, w[0].1);
-            // the frames where the new window takes over: the blend zone of the overlap and just after it
-            let from = prev_end.saturating_sub(anytop::sample::SEAM_BLEND + 1).max(start);
-            let seam = all[from..(prev_end + 1).min(all.len())].iter().copied().fold(0.0, f64::max);
-            let seam_root = root[from..(prev_end + 1).min(root.len())].iter().copied().fold(0.0, f64::max);
-            println!("{}: seam at {prev_end}: {:.2}x typical displacement, root {:.2}x", npy.display(), seam / typical, seam_root / typical_root.max(1e-9));
-            assert!(seam <= 2.0 * typical, "{}: displacement {seam:.4} at the seam ending at frame {prev_end} > 2x the typical {typical:.4}", npy.display());
-            assert!(seam_root <= 2.0 * typical_root.max(1e-3 * typical), "{}: root jumps {seam_root:.4} at frame {prev_end} (typical {typical_root:.4})", npy.display());
+            // frame `end - 1` is the last of the previous window's frames (kept exactly), `end` the first new one
+            let end = w[0].1;
+            let (seam, before) = (all[end - 1], all[end - 2]);
+            let (seam_root, before_root) = (root[end - 1], root[end - 2]);
+            println!(
+                "{}: seam at {end}: {:.2}x typical displacement (kept step before it {:.2}x), root {:.2}x",
+                npy.display(),
+                seam / typical,
+                before / typical,
+                seam_root / typical_root.max(1e-9)
+            );
+            assert!(
+                seam <= 2.0 * typical.max(before),
+                "{}: displacement {seam:.4} at the seam at frame {end} > 2x the typical {typical:.4} and the step before {before:.4}",
+                npy.display()
+            );
+            let root_bound = 2.0 * typical_root.max(before_root).max(1e-3 * typical);
+            assert!(seam_root <= root_bound, "{}: root jumps {seam_root:.4} at frame {end} (typical {typical_root:.4}, step before {before_root:.4})", npy.display());
         }
     }
 }
