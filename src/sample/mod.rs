@@ -210,9 +210,9 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// of the overlap), so memory stays that of one window whatever the length. Its overlap then takes the
 /// previous window's frames exactly and its new frames are eased onto them over [`SEAM_EASE`] frames
 /// ([`ease_seams`]): written as it came, the blended overlap itself held the seam (steps of 1.7–36× the
-/// clip's median per-frame displacement with the shipped model, 0.6–1.3× now). The features are stitched before positions are recovered, so
-/// the root trajectory (integrated from the root's velocity and heading) runs on continuously across the
-/// seams.
+/// clip's median per-frame displacement with the shipped model, 0.6–1.3× now). The features are stitched
+/// before positions are recovered, so the root trajectory (integrated from the root's velocity and
+/// heading) runs on continuously across the seams.
 pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
     let (frames, num, seed, steps, progress) = (g.frames, g.num, g.seed, g.steps, &g.progress);
     let spans = windows(frames);
