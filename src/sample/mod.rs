@@ -125,6 +125,7 @@ const EASED_VELOCITY: std::ops::Range<usize> = 9..12;
 pub fn ease_seams(x: &mut [f32], keep: &Array2<bool>, ease: usize) {
     let (nf, nj) = keep.dim();
     let fl = crate::motion::FEATURE_LEN;
+    debug_assert_eq!(x.len(), nf * nj * fl, "features and keep mask disagree");
     if ease == 0 || nf < 2 || x.len() != nf * nj * fl {
         return;
     }
@@ -572,11 +573,16 @@ mod tests {
                 assert!(step <= 0.4 + jump * 1.5 / ease as f32 + 1e-4, "channel {k}: step {step} at frame {f} (jump {jump})");
             }
         }
-        // a short run is eased over at most half of it from each side; ease 0 is the identity
+        // a short run is eased over at most half of it from each side: frames 8 and 10 of the run 8..11
+        // move, its middle frame 9 does not; ease 0 is the identity
         let (raw, keep) = jumpy(20, 8, 11);
         let mut x = raw.clone();
         ease_seams(&mut x, &keep, 10);
-        assert!(x.iter().zip(&raw).all(|(a, b)| a.is_finite() && (a - b).abs() < 10.0));
+        for k in 0..12 {
+            assert_ne!(v(&x, 8, k), v(&raw, 8, k), "channel {k}: frame 8 eased");
+            assert_ne!(v(&x, 10, k), v(&raw, 10, k), "channel {k}: frame 10 eased");
+            assert_eq!(v(&x, 9, k), v(&raw, 9, k), "channel {k}: frame 9 is beyond both eases");
+        }
         let mut y = raw.clone();
         ease_seams(&mut y, &keep, 0);
         assert_eq!(y, raw);
