@@ -88,9 +88,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     for out in outs.iter_mut() {
         if let Mode::Inbetween { ease_frames, .. } = mode {
-            let mut flat: Vec<f32> = out.iter().copied().collect();
-            crate::sample::ease_seams(&mut flat, &ip.keep, *ease_frames);
-            out.iter_mut().zip(flat).for_each(|(v, e)| *v = e);
+            crate::sample::ease_seams(out, &ip.keep, *ease_frames);
         }
         for f in 0..nf {
             for j in 0..nj {

@@ -114,7 +114,7 @@ pub struct Inpainting {
 const EASED_POSE: std::ops::Range<usize> = 0..9;
 const EASED_VELOCITY: std::ops::Range<usize> = 9..12;
 
-/// Ease the generated frames of one clip (`(F, J, 13)` flat, `x`) onto the kept ones at every temporal seam of
+/// Ease the generated frames of one clip (`(F, J, 13)`, `x`) onto the kept ones at every temporal seam of
 /// `keep` (per joint, a kept frame beside a generated one): the generated side is offset by `d` so that its
 /// frame at the seam continues the kept motion, and the offset fades out over `ease` frames (at most half
 /// of a generated run between two kept parts) as `d · w(i / L)`, `w(s) = 1 − 3s² + 2s³`, i.e. offset-decay
@@ -122,14 +122,12 @@ const EASED_VELOCITY: std::ops::Range<usize> = 9..12;
 /// Linear per channel, so it may run on normalised or de-normalised features alike. Applied to the finished
 /// clip: easing every denoising step's x0 instead was measured to make the model's middle jerkier (largest
 /// step 6.1x the input's typical step against 4.4x on the horse walk).
-pub fn ease_seams(x: &mut [f32], keep: &Array2<bool>, ease: usize) {
+pub fn ease_seams(x: &mut Array3<f32>, keep: &Array2<bool>, ease: usize) {
     let (nf, nj) = keep.dim();
-    let fl = crate::motion::FEATURE_LEN;
-    debug_assert_eq!(x.len(), nf * nj * fl, "features and keep mask disagree");
-    if ease == 0 || nf < 2 || x.len() != nf * nj * fl {
+    debug_assert_eq!(x.dim(), (nf, nj, crate::motion::FEATURE_LEN), "features and keep mask disagree");
+    if ease == 0 || nf < 2 || x.dim() != (nf, nj, crate::motion::FEATURE_LEN) {
         return;
     }
-    let at = |f: usize, j: usize, k: usize| (f * nj + j) * fl + k;
     let w = |i: usize, len: usize| {
         let s = i as f32 / len as f32;
         1.0 - 3.0 * s * s + 2.0 * s * s * s
@@ -156,15 +154,15 @@ pub fn ease_seams(x: &mut [f32], keep: &Array2<bool>, ease: usize) {
             // kept frame `edge` beside the run, its kept neighbour away from the run (if kept), the run's frame at the seam
             let mut seam = |edge: usize, beyond: Option<usize>, first: usize, towards: isize| {
                 for k in EASED_POSE.chain(EASED_VELOCITY) {
-                    let last = x[at(edge, j, k)];
+                    let last = x[[edge, j, k]];
                     let step = match beyond {
-                        Some(b) if EASED_POSE.contains(&k) => last - x[at(b, j, k)],
+                        Some(b) if EASED_POSE.contains(&k) => last - x[[b, j, k]],
                         _ => 0.0,
                     };
-                    let d = last + step - x[at(first, j, k)];
+                    let d = last + step - x[[first, j, k]];
                     for i in 0..len {
                         let g = (first as isize + towards * i as isize) as usize;
-                        x[at(g, j, k)] += d * w(i, len);
+                        x[[g, j, k]] += d * w(i, len);
                     }
                 }
             };
@@ -252,9 +250,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
                 for mut clip in generate_with(ck, target, &one, Some(&ip), device)? {
                     // the overlap exactly as it was, the new frames eased onto it
                     clip.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
-                    let mut flat: Vec<f32> = clip.iter().copied().collect();
-                    ease_seams(&mut flat, &keep, SEAM_EASE);
-                    clip.iter_mut().zip(flat).for_each(|(v, e)| *v = e);
+                    ease_seams(&mut clip, &keep, SEAM_EASE);
                     res.push(clip);
                 }
             }
@@ -526,7 +522,7 @@ mod tests {
     use super::*;
 
     /// A clip of 2 joints moving at a constant step per frame, its middle replaced by motion that jumps away.
-    fn jumpy(nf: usize, a: usize, b: usize) -> (Vec<f32>, Array2<bool>) {
+    fn jumpy(nf: usize, a: usize, b: usize) -> (Array3<f32>, Array2<bool>) {
         let fl = crate::motion::FEATURE_LEN;
         let nj = 2;
         let mut x = vec![0f32; nf * nj * fl];
@@ -538,7 +534,7 @@ mod tests {
                 }
             }
         }
-        (x, Array2::from_shape_fn((nf, nj), |(f, _)| !(a..b).contains(&f)))
+        (Array3::from_shape_vec((nf, nj, fl), x).expect("shape"), Array2::from_shape_fn((nf, nj), |(f, _)| !(a..b).contains(&f)))
     }
 
     #[test]
@@ -548,7 +544,7 @@ mod tests {
         let (raw, keep) = jumpy(nf, a, b);
         let mut x = raw.clone();
         ease_seams(&mut x, &keep, ease);
-        let v = |x: &[f32], f: usize, k: usize| x[(f * 2 + 1) * fl + k];
+        let v = |x: &Array3<f32>, f: usize, k: usize| x[[f, 1, k]];
         for k in 0..fl {
             for f in (0..a).chain(b..nf) {
                 assert_eq!(v(&x, f, k), v(&raw, f, k), "kept frame {f} channel {k} changed");
