@@ -244,6 +244,26 @@ fn known_speeds_and_a_sliding_foot() {
         close(e, 1.0, 1e-5, "ceiling energy by thirds");
     }
 
+    // peak step: a clip that moves at a constant speed peaks at its mean step; one that then holds still too
+    close(q.generated.peak_step.unwrap(), 2.0, 1e-4, "peak step of a constant-speed clip");
+    close(q.real.peak_step.unwrap(), 1.0, 1e-4, "real peak step");
+    close(q.ceiling.peak_step.unwrap(), 1.0, 1e-4, "ceiling peak step");
+    assert_eq!(q.floor.peak_step, Some(0.0));
+    close(q3.generated.peak_step.unwrap(), 2.0, 1e-4, "peak step of a clip that stops");
+    // a clip that moves like the real one but jumps by 0.3 once (frame 29 -> 30): its energy barely rises,
+    // its peak step is that jump, (0.01 + 0.3) / 2 joints against the real mean step 0.01 / 2
+    let jumps = rig_clip(
+        60,
+        |t, j| if j == 1 { [0.01 * t as f32 + if t >= 30 { 0.3 } else { 0.0 }, 1.5, 0.0] } else { [0.2, 0.0, 0.0] },
+        |_, j| if j == 0 { [0.3, 0.0, 0.4] } else { [0.0; 3] },
+        |_, _| 0.0,
+    );
+    let gen4 = tmp.path().join("gen4");
+    write(&gen4, "rig_sample00.npy", &jumps);
+    let q4 = &evaluate(&opts(&gt, &gen4)).unwrap().quality["rig"];
+    close(q4.generated.energy.unwrap(), (58.0 * 0.01 + 0.31) / 59.0 / 0.01, 1e-4, "energy of a clip with one jump");
+    close(q4.generated.peak_step.unwrap(), 31.0, 1e-3, "peak step of a clip with one jump");
+
     // no joint ever in contact: skating is undefined, not zero
     let gen2 = tmp.path().join("gen2");
     write(&gen2, "rig_sample00.npy", &rig_clip(60, |t, _| [0.0, 1.0 + 0.01 * t as f32, 0.0], |_, _| [0.0; 3], |_, _| 0.0));

@@ -125,14 +125,15 @@ fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
 }
 
 /// The checks of the issue: every plant holds its foot within 1 % of the rig height, no joint ends below
-/// min(0, its height before), and frames away from every contact (more than the blend) are unchanged.
-fn check(r: &Rig, opts: &FootCleanup) -> (f64, f64) {
+/// min(0, its height before), and frames away from every contact (more than the blend) are unchanged; at
+/// least `min_planted` of the contact frames are planted.
+fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64) {
     let h = rest_height(&r.parents, &r.offsets);
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, opts).unwrap();
     let nf = r.clip.shape()[0];
     let nj = r.names.len();
     assert!(!rep.segments.is_empty(), "nothing planted");
-    assert!(rep.planted_frames * 2 >= rep.contact_frames, "only {} of {} contact frames planted", rep.planted_frames, rep.contact_frames);
+    assert!(rep.planted_frames as f64 >= min_planted * rep.contact_frames as f64, "only {} of {} contact frames planted", rep.planted_frames, rep.contact_frames);
     let before = fk_positions(r.clip.view(), &r.names, &r.parents, &r.offsets).unwrap();
     let after = fk_positions(out.view(), &r.names, &r.parents, &r.offsets).unwrap();
     for s in &rep.segments {
@@ -217,7 +218,7 @@ fn pinned_feet_stay_put_on_a_skating_biped() {
     assert!(!r.foot.is_empty());
     // left and right feet with long and short contacts, and frames with none
     skate(&mut r, 0.0015, &[vec![(5, 25), (40, 43), (50, nf - 20)], vec![(0, 12), (30, 45)]]);
-    let (before, after) = check(&r, &FootCleanup::default());
+    let (before, after) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("biped skating {before:.5} -> {after:.5} rig heights/frame");
     assert!(after < 0.5 * before, "skating {before} -> {after}");
 }
@@ -229,7 +230,7 @@ fn pinned_feet_stay_put_on_a_hexapod() {
     assert!(nf > 60, "{nf} frames");
     assert_eq!(tops(&r).len(), 6);
     skate(&mut r, 0.0015, &[vec![(5, 20)], vec![(10, 30)], vec![(0, 8), (25, 45)], vec![(30, 48)]]);
-    let (before, after) = check(&r, &FootCleanup::default());
+    let (before, after) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("hexapod skating {before:.5} -> {after:.5} rig heights/frame");
     // the hexapod's idle swings its feet (~1.6 % of its low height per frame): only the slow stretches of
     // the contact windows become plants (the wander rule), the rest keeps its motion
@@ -285,4 +286,25 @@ fn a_long_sliding_contact_becomes_plants_and_lifted_steps() {
         }
     }
     assert!(steps >= 2, "expected steps between plants, found {steps} ({} plants)", rep.segments.len());
+}
+
+/// A contact the body carries faster than the strict plant bound allows (the data's absolute contact rule
+/// still passes it): no plant fits `wander`, so without the loose bound the foot slides on, labelled in
+/// contact; with it the foot is planted in short plants that hold, and skates less.
+#[test]
+fn a_fast_sliding_contact_is_planted_within_the_loose_bound() {
+    let mut r = rig("biped__Idle.bvh");
+    let nf = r.clip.shape()[0];
+    let h = rest_height(&r.parents, &r.offsets);
+    skate(&mut r, 0.05, &[vec![(12, nf - 12)], vec![(12, nf - 12)]]);
+    let strict = FootCleanup { loose_wander: 0.0, ..FootCleanup::default() };
+    let (_, rs) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &strict).unwrap();
+    let loose = FootCleanup::default();
+    assert!(loose.loose_wander > loose.wander);
+    let (_, rl) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &loose).unwrap();
+    // short plants with a step between each two: about half the frames can be planted
+    let (before, after) = check(&r, &loose, 0.4);
+    eprintln!("fast slide: planted {} (strict) vs {} (loose) of {} contact frames; skating {before:.5} -> {after:.5}", rs.planted_frames, rl.planted_frames, rl.contact_frames);
+    assert!(rl.planted_frames >= rs.planted_frames + rl.contact_frames / 4, "the loose bound planted {} frames, the strict {}", rl.planted_frames, rs.planted_frames);
+    assert!(after < 0.5 * before, "skating {before} -> {after} ({h} rig height)");
 }

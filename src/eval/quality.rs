@@ -8,6 +8,8 @@
 //! - **energy** / **root-speed ratio**: mean root-relative joint speed (root horizontal speed) of the clips
 //!   over that of the real clips; **energy by thirds**: the same ratio over the first, middle and last third
 //!   of each clip's frames (a model that moves at first and then holds a pose shows it there);
+//! - **peak step**: each clip's largest single-frame step, averaged over the clips, over the real clips' mean
+//!   step (a model whose motion jumps from one frame to the next shows it there, not in the energy);
 //! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
@@ -155,6 +157,9 @@ struct Sums {
     skate: f64,
     contacts: usize,
     clips: usize,
+    /// Σ over clips with a transition of the clip's largest step (the summand of `joint`), and their number.
+    peak: f64,
+    peak_clips: usize,
 }
 
 /// The third (0, 1, 2) of a clip's `n` transitions that transition `t < n` falls in.
@@ -167,13 +172,19 @@ fn sums(set: &[&Kinematics]) -> Sums {
     for k in set {
         let c = &k.loc;
         let n = c.frames.saturating_sub(1);
+        let mut peak: Option<f64> = None;
         for t in (0..n).filter(|&t| !k.seam[t + 1]) {
             let (a, b) = (c.frame(t), c.frame(t + 1));
             let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
+            peak = Some(peak.unwrap_or(0.0).max(d / c.joints as f64));
             s.joint += d / c.joints as f64;
             s.transitions += 1;
             s.joint_thirds[third_of(t, n)] += d / c.joints as f64;
             s.transitions_thirds[third_of(t, n)] += 1;
+        }
+        if let Some(p) = peak {
+            s.peak += p;
+            s.peak_clips += 1;
         }
         s.root += k.root_speed.iter().sum::<f64>();
         s.frames += c.frames;
@@ -211,6 +222,10 @@ pub struct Row {
     pub energy_thirds: Option<[f64; 3]>,
     /// root_speed / the real clips' root_speed.
     pub root_speed_ratio: Option<f64>,
+    /// The largest single-frame step of a clip (mean over non-root joints of |Δ loc|), averaged over the
+    /// clips, / the real clips' joint_speed (their mean step): how jerky the motion is at its worst.
+    #[serde(default)]
+    pub peak_step: Option<f64>,
     /// Mean horizontal speed of joints in contact, rig heights per frame (`null`: no joint ever in contact).
     pub skating: Option<f64>,
     /// Real windows covered / evaluated, real clips reached / evaluated.
@@ -283,6 +298,7 @@ fn fill_motion(row: &mut Row, s: &Sums, real: &Sums, h: f64) {
     let thirds = [0, 1, 2].map(|k| ratio(per(s.joint_thirds[k], s.transitions_thirds[k]), per(real.joint, real.transitions)));
     row.energy_thirds = thirds.iter().all(Option::is_some).then(|| thirds.map(Option::unwrap_or_default));
     row.root_speed_ratio = ratio(row.root_speed, per(real.root, real.frames));
+    row.peak_step = ratio(per(s.peak, s.peak_clips), per(real.joint, real.transitions));
     row.skating = per(s.skate, s.contacts);
     row.clips = s.clips;
     row.frames = s.frames;
@@ -407,6 +423,8 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
         skate: 0.0,
         contacts: first.contacts[0] as usize * gen_frames,
         clips: gen.len(),
+        peak: 0.0,
+        peak_clips: gen.iter().filter(|k| k.frames() > 1).count(),
     };
     fill_motion(&mut floor, &floor_sums, &real_sums, h);
 
@@ -446,6 +464,7 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
                     (!v.is_empty()).then(|| [0, 1, 2].map(|k| v.iter().map(|t| t[k]).sum::<f64>() / v.len() as f64))
                 },
                 root_speed_ratio: mean(|r| r.root_speed_ratio),
+                peak_step: mean(|r| r.peak_step),
                 skating: mean(|r| r.skating),
                 covered_windows: sum(|r| r.covered_windows),
                 windows: sum(|r| r.windows),
@@ -468,12 +487,12 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
         100.0 * threshold_rel
     );
     s += &format!(
-        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10}\n",
-        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "energy thirds", "root ratio", "joint spd", "root spd", "skating"
+        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
+        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "energy thirds", "peak step", "root ratio", "joint spd", "root spd", "skating"
     );
     let line = |name: &str, which: &str, h: Option<f64>, r: &Row| {
         format!(
-            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10}\n",
+            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
             name,
             which,
             f(h, 4),
@@ -481,6 +500,7 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
             f(r.per_clip_coverage, 1),
             f(r.energy, 3),
             r.energy_thirds.map(|t| format!("{:.2}/{:.2}/{:.2}", t[0], t[1], t[2])).unwrap_or_else(|| "-".into()),
+            f(r.peak_step, 2),
             f(r.root_speed_ratio, 3),
             f(r.joint_speed, 5),
             f(r.root_speed, 5),

@@ -9,7 +9,9 @@
 //! - **Plants.** A run is pinned as one *plant* while the foot stays within [`FootCleanup::wander`] × the
 //!   rig's rest height of its mean position and the pin stays within the leg's reach; a run over which the
 //!   foot travels further (the model says "contact" while the foot moves) is split into plants with a
-//!   [`FootCleanup::blend`]-frame step from one pin to the next. A plant holds the foot at its mean
+//!   [`FootCleanup::blend`]-frame step from one pin to the next. Where no plant of
+//!   [`FootCleanup::min_frames`] frames fits that bound (the foot travels faster, the data's absolute contact
+//!   rule still passing it on a small rig), one within [`FootCleanup::loose_wander`] is tried. A plant holds the foot at its mean
 //!   position and its mean orientation (so the joints below it, a toe or a hoof tip, stay put too), raised
 //!   to the lowest height the foot may have in every frame of the plant (see the ground rule).
 //! - **Blends.** Before and after a plant the target is `p + w (pin − p)` (and the orientation likewise),
@@ -53,15 +55,23 @@ pub struct FootCleanup {
     /// A plant lasts while the foot stays within this fraction of the rig's rest height of its mean. At 10 %
     /// the skating of 15 seen rigs was at or below the real clips' on all 15 (5 %: 14), but the longer
     /// plants bent the legs further from the model's pose and cost up to 7 points of coverage @ 4 % (cow);
-    /// at 5 % coverage stays within a point of the uncleaned clips' (measured on the pose the BVH shows).
+    /// at 5 % coverage stays within about 2 points of the uncleaned clips' on the Quaternius rigs (measured on
+    /// the pose the BVH shows; not on every rig: the model card lists the boar's loss).
     pub wander: f64,
+    /// Where no plant within [`FootCleanup::wander`] can start (the foot travels further over the next
+    /// [`FootCleanup::min_frames`] frames while the contact label still passes the data's rule), a plant is
+    /// tried within this looser bound instead; 0 turns this off. Such feet slide visibly if left alone, and
+    /// the looser bound is used only there, so the plants that fit the strict bound stay as they were (15 %:
+    /// the wolfhound's skating 0.0044 → 0.0027 rig heights / frame, real 0.0029; no seen rig's coverage @ 4 %
+    /// moved by more than 0.3 points).
+    pub loose_wander: f64,
     /// Iterations of the basic IK that turns the pinned positions into rotations.
     pub ik_iterations: usize,
 }
 
 impl Default for FootCleanup {
     fn default() -> Self {
-        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, ik_iterations: 4 }
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, loose_wander: 0.15, ik_iterations: 4 }
     }
 }
 
@@ -239,9 +249,9 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
             (pin, orient)
         };
         // from each start, the longest stretch the foot stays near its mean, the pin within reach
-        let fits = |a: usize, b: usize| {
+        let fits = |a: usize, b: usize, wander: f64| {
             let m = mean_position(&orig, nj, j, a, b);
-            if !(a..b).all(|f| norm(sub(orig[f * nj + j], m)) <= opts.wander * height) {
+            if !(a..b).all(|f| norm(sub(orig[f * nj + j], m)) <= wander * height) {
                 return false;
             }
             let (pin, _) = pin_of(a, b);
@@ -250,9 +260,16 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         for (s, e) in runs {
             let mut a = s;
             while a < e {
-                let mut b = a;
-                while b < e && fits(a, b + 1) {
-                    b += 1;
+                let longest = |wander: f64| {
+                    let mut b = a;
+                    while b < e && fits(a, b + 1, wander) {
+                        b += 1;
+                    }
+                    b
+                };
+                let mut b = longest(opts.wander);
+                if b - a < opts.min_frames.max(1) && opts.loose_wander > opts.wander {
+                    b = longest(opts.loose_wander);
                 }
                 if b - a < opts.min_frames.max(1) {
                     a += 1;
