@@ -10,10 +10,11 @@
 //!   rig's rest height of its mean position and the pin stays within the leg's reach; a run over which the
 //!   foot travels further (the model says "contact" while the foot moves) is split into plants with a
 //!   [`FootCleanup::blend`]-frame step from one pin to the next. Where no plant of
-//!   [`FootCleanup::min_frames`] frames fits that bound (the foot travels faster, the data's absolute contact
-//!   rule still passing it on a small rig), one within [`FootCleanup::loose_wander`] is tried. A plant holds the foot at its mean
-//!   position and its mean orientation (so the joints below it, a toe or a hoof tip, stay put too), raised
-//!   to the lowest height the foot may have in every frame of the plant (see the ground rule).
+//!   [`FootCleanup::min_frames`] frames can start within that bound (the foot travels faster, the data's
+//!   absolute contact rule still passing it on a small rig), one within [`FootCleanup::loose_wander`] is
+//!   tried. A plant holds the foot at its mean position and its mean orientation (so the joints below it, a
+//!   toe or a hoof tip, stay put too), raised to the lowest height the foot may have in every frame of the
+//!   plant (see the ground rule).
 //! - **Blends.** Before and after a plant the target is `p + w (pin − p)` (and the orientation likewise),
 //!   `w` easing from 0 to 1 over [`FootCleanup::blend`] frames; between two plants of one foot the weights
 //!   sum to 1, a step from pin to pin, lifted on an arc (`4 w (1 − w)` × half the step's horizontal length,
@@ -60,8 +61,9 @@ pub struct FootCleanup {
     pub wander: f64,
     /// Where no plant within [`FootCleanup::wander`] can start (the foot travels further over the next
     /// [`FootCleanup::min_frames`] frames while the contact label still passes the data's rule), a plant is
-    /// tried within this looser bound instead; 0 turns this off. Such feet slide visibly if left alone, and
-    /// the looser bound is used only there, so the plants that fit the strict bound stay as they were (15 %:
+    /// tried within this looser bound instead; 0 turns this off. Such feet slide visibly if left alone; the
+    /// looser bound is used only where the strict one cannot start a plant, so clips whose contacts all fit
+    /// the strict bound are cleaned exactly as without it (15 %:
     /// the wolfhound's skating 0.0044 → 0.0027 rig heights / frame, real 0.0029; no seen rig's coverage @ 4 %
     /// moved by more than 0.3 points).
     pub loose_wander: f64,
