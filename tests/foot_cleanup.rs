@@ -1,7 +1,7 @@
 //! Foot-contact clean-up (`motion::feet`, `sample --clean-feet`) on generated clips with known contacts: the
 //! synthetic biped walk and quadruped clips (`anytop synth`), made to skate, with contact windows set by hand.
 
-use anytop::motion::feet::{clean_feet, fk_positions, rest_height, FootCleanup};
+use anytop::motion::feet::{clean_feet, fk_positions, rest_height, FootCleanup, FootReport};
 use ndarray::Array3;
 use std::path::PathBuf;
 
@@ -126,8 +126,8 @@ fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
 
 /// The checks of the issue: every plant holds its foot within 1 % of the rig height, no joint ends below
 /// min(0, its height before), and frames away from every contact (more than the blend) are unchanged; at
-/// least `min_planted` of the contact frames are planted.
-fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64) {
+/// least `min_planted` of the contact frames are planted. Returns the skating before and after, and the report.
+fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport) {
     let h = rest_height(&r.parents, &r.offsets);
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, opts).unwrap();
     let nf = r.clip.shape()[0];
@@ -207,7 +207,7 @@ fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64) {
             assert!(leg, "{} changed but is no leg joint", r.names[j]);
         }
     }
-    (skating(&r.clip, h), skating(&out, h))
+    (skating(&r.clip, h), skating(&out, h), rep)
 }
 
 #[test]
@@ -218,7 +218,7 @@ fn pinned_feet_stay_put_on_a_skating_biped() {
     assert!(!r.foot.is_empty());
     // left and right feet with long and short contacts, and frames with none
     skate(&mut r, 0.0015, &[vec![(5, 25), (40, 43), (50, nf - 20)], vec![(0, 12), (30, 45)]]);
-    let (before, after) = check(&r, &FootCleanup::default(), 0.5);
+    let (before, after, _) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("biped skating {before:.5} -> {after:.5} rig heights/frame");
     assert!(after < 0.5 * before, "skating {before} -> {after}");
 }
@@ -230,7 +230,7 @@ fn pinned_feet_stay_put_on_a_hexapod() {
     assert!(nf > 60, "{nf} frames");
     assert_eq!(tops(&r).len(), 6);
     skate(&mut r, 0.0015, &[vec![(5, 20)], vec![(10, 30)], vec![(0, 8), (25, 45)], vec![(30, 48)]]);
-    let (before, after) = check(&r, &FootCleanup::default(), 0.5);
+    let (before, after, _) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("hexapod skating {before:.5} -> {after:.5} rig heights/frame");
     // the hexapod's idle swings its feet (~1.6 % of its low height per frame): only the slow stretches of
     // the contact windows become plants (the wander rule), the rest keeps its motion
@@ -301,9 +301,8 @@ fn a_fast_sliding_contact_is_planted_within_the_loose_bound() {
     let (_, rs) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &strict).unwrap();
     let loose = FootCleanup::default();
     assert!(loose.loose_wander > loose.wander);
-    let (_, rl) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &loose).unwrap();
     // short plants with a step between each two: about half the frames can be planted
-    let (before, after) = check(&r, &loose, 0.4);
+    let (before, after, rl) = check(&r, &loose, 0.4);
     eprintln!("fast slide: planted {} (strict) vs {} (loose) of {} contact frames; skating {before:.5} -> {after:.5}", rs.planted_frames, rl.planted_frames, rl.contact_frames);
     assert!(rl.planted_frames >= rs.planted_frames + rl.contact_frames / 4, "the loose bound planted {} frames, the strict {}", rl.planted_frames, rs.planted_frames);
     assert!(after < 0.5 * before, "skating {before} -> {after} ({h} rig height)");

@@ -176,10 +176,11 @@ fn sums(set: &[&Kinematics]) -> Sums {
         for t in (0..n).filter(|&t| !k.seam[t + 1]) {
             let (a, b) = (c.frame(t), c.frame(t + 1));
             let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
-            peak = Some(peak.unwrap_or(0.0).max(d / c.joints as f64));
-            s.joint += d / c.joints as f64;
+            let step = d / c.joints as f64;
+            peak = Some(peak.map_or(step, |p: f64| p.max(step)));
+            s.joint += step;
             s.transitions += 1;
-            s.joint_thirds[third_of(t, n)] += d / c.joints as f64;
+            s.joint_thirds[third_of(t, n)] += step;
             s.transitions_thirds[third_of(t, n)] += 1;
         }
         if let Some(p) = peak {

@@ -63,9 +63,8 @@ pub struct FootCleanup {
     /// [`FootCleanup::min_frames`] frames while the contact label still passes the data's rule), a plant is
     /// tried within this looser bound instead; 0 turns this off. Such feet slide visibly if left alone; the
     /// looser bound is used only where the strict one cannot start a plant, so clips whose contacts all fit
-    /// the strict bound are cleaned exactly as without it (15 %:
-    /// the wolfhound's skating 0.0044 → 0.0027 rig heights / frame, real 0.0029; no seen rig's coverage @ 4 %
-    /// moved by more than 0.3 points).
+    /// the strict bound are cleaned exactly as without it (15 %: the wolfhound's skating 0.0044 → 0.0027 rig
+    /// heights / frame, real 0.0029; no seen rig's coverage @ 4 % moved by more than 0.3 points).
     pub loose_wander: f64,
     /// Iterations of the basic IK that turns the pinned positions into rotations.
     pub ik_iterations: usize,
@@ -262,16 +261,17 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         for (s, e) in runs {
             let mut a = s;
             while a < e {
-                let longest = |wander: f64| {
-                    let mut b = a;
+                // the stretch [a, b) grown from `b` while it fits `wander`
+                let grow = |mut b: usize, wander: f64| {
                     while b < e && fits(a, b + 1, wander) {
                         b += 1;
                     }
                     b
                 };
-                let mut b = longest(opts.wander);
+                let mut b = grow(a, opts.wander);
                 if b - a < opts.min_frames.max(1) && opts.loose_wander > opts.wander {
-                    b = longest(opts.loose_wander);
+                    // what fits the strict bound fits the loose one: go on from there
+                    b = grow(b, opts.loose_wander);
                 }
                 if b - a < opts.min_frames.max(1) {
                     a += 1;
