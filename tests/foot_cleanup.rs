@@ -124,9 +124,24 @@ fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
     }
 }
 
+/// Whether joint `j` is on a leg: a foot joint lies below it or below one of its `chain_bones + 1` ancestors.
+fn leg_joint(r: &Rig, opts: &FootCleanup, j: usize) -> bool {
+    let mut a = j as i64;
+    for _ in 0..=opts.chain_bones + 1 {
+        if a < 0 {
+            return false;
+        }
+        if anytop::skeleton::subtree(&r.parents, a as usize).iter().any(|d| r.foot.contains(d)) {
+            return true;
+        }
+        a = r.parents[a as usize];
+    }
+    false
+}
+
 /// The checks of the issue: every plant holds its foot within 1 % of the rig height, no joint ends below
-/// min(0, its height before), and frames away from every contact (more than the blend) are unchanged; at
-/// least `min_planted` of the contact frames are planted. Returns the skating before and after, and the report.
+/// min(0, its height before), frames away from every contact (more than the blend) are unchanged, joints off
+/// the legs move only with the root; at least `min_planted` of the contact frames are planted. Returns the skating before and after, and the report.
 fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport) {
     let h = rest_height(&r.parents, &r.offsets);
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, opts).unwrap();
@@ -191,21 +206,25 @@ fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport
         }
     }
     assert_eq!(cleared, rep.labels_cleared);
-    // joints that are no leg or foot never change
-    let moved: Vec<bool> = (0..nj).map(|j| (0..nf).any(|f| rep.changed[f * nj + j])).collect();
-    for (j, m) in moved.iter().enumerate() {
-        if *m {
-            let mut a = j as i64;
-            let mut leg = false;
-            for _ in 0..=opts.chain_bones + 1 {
-                if a < 0 {
-                    break;
-                }
-                leg |= anytop::skeleton::subtree(&r.parents, a as usize).iter().any(|d| r.foot.contains(d));
-                a = r.parents[a as usize];
+    // joints that are no leg or foot keep their pose: only their horizontal velocity channels change, by what
+    // the root's does (the slide taken off the root's path moves every joint with it)
+    for f in 0..nf {
+        let dx = [out[[f, 0, 9]] - r.clip[[f, 0, 9]], out[[f, 0, 11]] - r.clip[[f, 0, 11]]];
+        for j in 1..nj {
+            if leg_joint(r, opts, j) {
+                continue;
             }
-            assert!(leg, "{} changed but is no leg joint", r.names[j]);
+            for c in (0..13).filter(|&c| c != 9 && c != 11) {
+                assert_eq!(out[[f, j, c]].to_bits(), r.clip[[f, j, c]].to_bits(), "{} frame {f} channel {c} changed but is no leg joint", r.names[j]);
+            }
+            for (k, c) in [9, 11].into_iter().enumerate() {
+                let d = out[[f, j, c]] - r.clip[[f, j, c]];
+                assert!((d - dx[k]).abs() <= 1e-6 * (1.0 + r.clip[[f, j, c]].abs()), "{} frame {f} channel {c} changed by {d}, the root's by {}", r.names[j], dx[k]);
+            }
         }
+    }
+    if !opts.slide_root {
+        assert_eq!(rep.root_shift, 0.0);
     }
     (skating(&r.clip, h), skating(&out, h), rep)
 }
@@ -268,7 +287,8 @@ fn a_long_sliding_contact_becomes_plants_and_lifted_steps() {
     let mut r = rig("biped__Idle.bvh");
     let nf = r.clip.shape()[0];
     skate(&mut r, 0.01, &[vec![(5, nf - 5)], vec![(5, nf - 5)]]);
-    let opts = FootCleanup::default();
+    // the pins alone: with the root's slide taken off first, both feet would stand still on one plant each
+    let opts = FootCleanup { slide_root: false, ..FootCleanup::default() };
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &opts).unwrap();
     let nj = r.names.len();
     let after = fk_positions(out.view(), &r.names, &r.parents, &r.offsets).unwrap();
@@ -297,13 +317,66 @@ fn a_fast_sliding_contact_is_planted_within_the_loose_bound() {
     let nf = r.clip.shape()[0];
     let h = rest_height(&r.parents, &r.offsets);
     skate(&mut r, 0.05, &[vec![(12, nf - 12)], vec![(12, nf - 12)]]);
-    let strict = FootCleanup { loose_wander: 0.0, ..FootCleanup::default() };
+    // the pins alone (the body's path kept), so that the feet travel as the body carries them
+    let strict = FootCleanup { loose_wander: 0.0, slide_root: false, ..FootCleanup::default() };
     let (_, rs) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &strict).unwrap();
-    let loose = FootCleanup::default();
+    let loose = FootCleanup { slide_root: false, ..FootCleanup::default() };
     assert!(loose.loose_wander > loose.wander);
     // short plants with a step between each two: about half the frames can be planted
     let (before, after, rl) = check(&r, &loose, 0.4);
     eprintln!("fast slide: planted {} (strict) vs {} (loose) of {} contact frames; skating {before:.5} -> {after:.5}", rs.planted_frames, rl.planted_frames, rl.contact_frames);
     assert!(rl.planted_frames >= rs.planted_frames + rl.contact_frames / 4, "the loose bound planted {} frames, the strict {}", rl.planted_frames, rs.planted_frames);
     assert!(after < 0.5 * before, "skating {before} -> {after} ({h} rig height)");
+}
+
+/// Mean distance, over frames and foot joints, between the root-relative positions of two clips of one rig,
+/// in rig heights: how far the feet moved on the body, whatever the root's path did.
+fn feet_moved(r: &Rig, a: &Array3<f32>, b: &Array3<f32>) -> f64 {
+    let nj = r.names.len();
+    let pa = fk_positions(a.view(), &r.names, &r.parents, &r.offsets).unwrap();
+    let pb = fk_positions(b.view(), &r.names, &r.parents, &r.offsets).unwrap();
+    let rel = |p: &[[f64; 3]], i: usize| anytop::math::sub(p[i], p[i - i % nj]);
+    let feet: Vec<usize> = (0..pa.len()).filter(|i| r.foot.contains(&(i % nj))).collect();
+    let sum: f64 = feet.iter().map(|&i| anytop::math::norm(anytop::math::sub(rel(&pa, i), rel(&pb, i)))).sum();
+    sum / feet.len() as f64 / rest_height(&r.parents, &r.offsets)
+}
+
+/// The body slides with its feet (the model's ice skating): the slide the planted feet share is taken off
+/// the root's path, so the feet stand still while the legs keep the model's pose, where the pins alone
+/// bend the legs to hold the feet against the body's drift. Feet that do not slide leave the root alone.
+#[test]
+fn a_shared_slide_moves_the_root_not_the_legs() {
+    let mut r = rig("biped__Idle.bvh");
+    let h = rest_height(&r.parents, &r.offsets);
+    let drift = 0.01;
+    let windows = [vec![(5, 45)], vec![(5, 45)]];
+    skate(&mut r, drift, &windows);
+    let (before, after, rep) = check(&r, &FootCleanup::default(), 0.8);
+    let pins = FootCleanup { slide_root: false, ..FootCleanup::default() };
+    let (out_p, rep_p) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &pins).unwrap();
+    let (out_s, _) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup::default()).unwrap();
+    let (moved_s, moved_p) = (feet_moved(&r, &r.clip, &out_s), feet_moved(&r, &r.clip, &out_p));
+    // the drift `skate` adds over the contact window's frames: the most the root's path can move
+    let carried: f64 = (6..45).map(|f| drift as f64 * (((f as f64) * 0.05).cos().powi(2) + 0.49).sqrt()).sum::<f64>();
+    eprintln!(
+        "shared slide: skating {before:.5} -> {after:.5} (pins alone {:.5}); feet moved on the body {moved_s:.4} vs {moved_p:.4} rig heights; root path moved {:.3} of at most {carried:.3} rig heights ({} plants vs {})",
+        skating(&out_p, h),
+        rep.root_shift / h,
+        rep.segments.len(),
+        rep_p.segments.len()
+    );
+    assert!(after < 0.2 * before, "skating {before} -> {after}");
+    assert!(rep.root_shift > 0.5 * carried * h && rep.root_shift < 1.2 * carried * h, "root path moved {} rig heights, the feet were carried {carried}", rep.root_shift / h);
+    assert_eq!(rep_p.root_shift, 0.0);
+    // the same contacts on feet that stay where they are: the root keeps its path
+    let mut still = rig("biped__Idle.bvh");
+    skate(&mut still, 0.0, &windows);
+    let (out0, rep0) = clean_feet(&still.clip, &still.names, &still.parents, &still.offsets, &still.foot, &FootCleanup::default()).unwrap();
+    let moved_0 = feet_moved(&still, &still.clip, &out0);
+    eprintln!("standing: feet moved {moved_0:.4}, root path {:.4} rig heights", rep0.root_shift / h);
+    assert!(
+        moved_s - moved_0 < 0.5 * (moved_p - moved_0),
+        "the feet moved {moved_s} rig heights on the body with the root's slide taken off, {moved_p} with the pins alone ({moved_0} standing)"
+    );
+    assert!(rep0.root_shift < 0.2 * rep.root_shift, "standing feet moved the root's path by {} rig heights", rep0.root_shift / h);
 }

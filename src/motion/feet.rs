@@ -15,6 +15,15 @@
 //!   tried. A plant holds the foot at its mean position and its mean orientation (so the joints below it, a
 //!   toe or a hoof tip, stay put too), raised to the lowest height the foot may have in every frame of the
 //!   plant (see the ground rule).
+//! - **Root.** Where the model slides the whole body (the feet "in contact" drift with it), pinning the feet
+//!   alone would bend the legs against the drift. So first ([`FootCleanup::slide_root`]) the plants are
+//!   found on the clip as it is, and per frame the mean of the planted feet's steady slide (the slope of a
+//!   least-squares line through each foot's horizontal positions over its plant) is taken off the root's
+//!   horizontal path: with the body-relative pose kept, the root displacement that leaves the least squared
+//!   slide on those feet. Only the horizontal velocity channels change (9 and 11 of every joint, the root's
+//!   path being their integral); the plants are then found again and pinned on the moved clip. Feet that do
+//!   not slide leave the root's path as it was; a body whose legs sweep back under it now travels as its
+//!   legs say (the root speed follows the legs: on the shipped model, horse 0.79 → 1.31 × the real clips').
 //! - **Blends.** Before and after a plant the target is `p + w (pin − p)` (and the orientation likewise),
 //!   `w` easing from 0 to 1 over [`FootCleanup::blend`] frames; between two plants of one foot the weights
 //!   sum to 1, a step from pin to pin, lifted on an arc (`4 w (1 − w)` × half the step's horizontal length,
@@ -28,7 +37,8 @@
 //!   frame whose solve breaks that is solved again with the foot raised.
 //! - **Features.** The rotation slots of the moved joints change, and the moved joints' position and
 //!   velocity channels become those of the cleaned pose, blended with the clip's own with the same `w`:
-//!   frames away from the contacts keep their features bit for bit.
+//!   frames away from the contacts keep their features bit for bit (the root's moved path changes only the
+//!   velocity channels of frames inside a plant).
 //! - **Labels.** A foot joint's contact channel stays 1 only where the cleaned pose passes the rule that
 //!   labelled the training data (`process::features`: squared speed ≤ `FOOT_CONTACT_VEL_THRESH`, height ≤
 //!   `FOOT_CONTACT_HEIGHT_THRESH`) and the foot is not stepping from one plant to the next; the model's
@@ -68,11 +78,13 @@ pub struct FootCleanup {
     pub loose_wander: f64,
     /// Iterations of the basic IK that turns the pinned positions into rotations.
     pub ik_iterations: usize,
+    /// Take the slide the planted feet share off the root's path before pinning them (see the module doc).
+    pub slide_root: bool,
 }
 
 impl Default for FootCleanup {
     fn default() -> Self {
-        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, loose_wander: 0.15, ik_iterations: 4 }
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, loose_wander: 0.15, ik_iterations: 4, slide_root: true }
     }
 }
 
@@ -109,6 +121,8 @@ pub struct FootReport {
     pub planted_frames: usize,
     /// (frame, foot joint) contact labels cleared because the cleaned foot moves or is lifted there.
     pub labels_cleared: usize,
+    /// Largest horizontal distance the root's path moved ([`FootCleanup::slide_root`]), in the clip's units.
+    pub root_shift: f64,
 }
 
 /// Runs of contact frames `(start, end)` of the joints `joints` taken together (any of them with channel 12
@@ -179,65 +193,88 @@ struct Foot {
 /// A plant's pin: weight, position and orientation.
 type Pin = (f64, Vec3, Quat);
 
-/// Clean the feet of one clip: `feats` `(F, J, 13)` de-normalised features, the skeleton's joint names,
-/// parents and rest offsets (`cond.offsets`), `foot` its foot joints (`cond.foot_joints`).
-pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3], foot: &[usize], opts: &FootCleanup) -> Result<(Array3<f32>, FootReport)> {
-    let (nf, nj, nc) = feats.dim();
-    if nc != FEATURE_LEN || nj != parents.len() || nj != offsets.len() || nj != names.len() {
-        return Err(Error::invalid(format!("foot clean-up: features {:?} do not fit the {}-joint skeleton", feats.shape(), parents.len())));
-    }
-    if let Some(&j) = foot.iter().find(|&&j| j >= nj) {
-        return Err(Error::invalid(format!("foot clean-up: foot joint {j} is not in the {nj}-joint skeleton")));
-    }
-    let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
-    let mut anim = recover::animation_from_features(&flat, names, parents, offsets)?;
-    anim.check_order()?;
-    let (heading, root) = recover::root_trajectory(&flat, nj)?;
-    let orig_rot = anim.rotations.clone();
-    let (orig_grot, orig) = anim.global();
-    let children = crate::skeleton::children_of(parents);
-    let subtrees: Vec<Vec<usize>> = (0..nj).map(|j| crate::skeleton::subtree(parents, j)).collect();
-    let is_foot: Vec<bool> = (0..nj).map(|j| foot.contains(&j)).collect();
-    let height = rest_height(parents, offsets);
-    let mut report = FootReport { changed: vec![false; nf * nj], ..Default::default() };
+/// What the clean-up works on: the clip's animation and world pose (`F x J`), its root path, and its feet
+/// with their leg chains.
+struct Pose {
+    anim: Animation,
+    heading: Vec<Quat>,
+    root: Vec<Vec3>,
+    rotations: Vec<Quat>,
+    grot: Vec<Quat>,
+    pos: Vec<Vec3>,
+    children: Vec<Vec<usize>>,
+    subtrees: Vec<Vec<usize>>,
+    is_foot: Vec<bool>,
+    height: f64,
+    feet: Vec<Foot>,
+    unpinnable: Vec<usize>,
+}
 
-    // the feet: topmost foot joints (not the root) and their leg chains
-    let mut feet = Vec::new();
-    for j in 1..nj {
-        let mut a = parents[j];
-        while a >= 0 && !is_foot[a as usize] {
-            a = parents[a as usize];
+impl Pose {
+    fn new(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3], foot: &[usize], opts: &FootCleanup) -> Result<Pose> {
+        let nj = parents.len();
+        let flat: Vec<f64> = feats.iter().map(|&v| v as f64).collect();
+        let anim = recover::animation_from_features(&flat, names, parents, offsets)?;
+        anim.check_order()?;
+        let (heading, root) = recover::root_trajectory(&flat, nj)?;
+        let rotations = anim.rotations.clone();
+        let (grot, pos) = anim.global();
+        let children = crate::skeleton::children_of(parents);
+        let subtrees: Vec<Vec<usize>> = (0..nj).map(|j| crate::skeleton::subtree(parents, j)).collect();
+        let is_foot: Vec<bool> = (0..nj).map(|j| foot.contains(&j)).collect();
+        // the feet: topmost foot joints (not the root) and their leg chains
+        let (mut feet, mut unpinnable) = (Vec::new(), Vec::new());
+        for j in 1..nj {
+            let mut a = parents[j];
+            while a >= 0 && !is_foot[a as usize] {
+                a = parents[a as usize];
+            }
+            if !is_foot[j] || a >= 0 {
+                continue;
+            }
+            let mut chain = Vec::new();
+            let mut k = parents[j];
+            while k > 0 && chain.len() < opts.chain_bones && children[k as usize].len() == 1 {
+                chain.push(k as usize);
+                k = parents[k as usize];
+            }
+            chain.reverse();
+            if chain.is_empty() {
+                unpinnable.push(j);
+                continue;
+            }
+            let pts: Vec<usize> = chain.iter().copied().chain(std::iter::once(j)).collect();
+            let reach = pts.windows(2).map(|w| norm(sub(pos[w[1]], pos[w[0]]))).sum();
+            feet.push(Foot { joint: j, chain, reach });
         }
-        if !is_foot[j] || a >= 0 {
-            continue;
-        }
-        let mut chain = Vec::new();
-        let mut k = parents[j];
-        while k > 0 && chain.len() < opts.chain_bones && children[k as usize].len() == 1 {
-            chain.push(k as usize);
-            k = parents[k as usize];
-        }
-        chain.reverse();
-        if chain.is_empty() {
-            report.unpinnable.push(j);
-            continue;
-        }
-        let pts: Vec<usize> = chain.iter().copied().chain(std::iter::once(j)).collect();
-        let reach = pts.windows(2).map(|w| norm(sub(orig[w[1]], orig[w[0]]))).sum();
-        feet.push(Foot { joint: j, chain, reach });
+        let height = rest_height(parents, offsets);
+        Ok(Pose { anim, heading, root, rotations, grot, pos, children, subtrees, is_foot, height, feet, unpinnable })
     }
+}
 
-    // the plants, and per (frame, foot) the pins around it
-    let mut near: Vec<Vec<Pin>> = vec![Vec::new(); nf * nj];
-    for ft in &feet {
+/// A plant: the foot (an index into [`Pose::feet`]), its frames `[start, end)`, pin and orientation.
+struct Plant {
+    foot: usize,
+    start: usize,
+    end: usize,
+    pin: Vec3,
+    orient: Quat,
+}
+
+/// The plants of every foot (the plant rule of the module doc), and the number of contact frames of the feet.
+fn find_plants(feats: &Array3<f32>, p: &Pose, opts: &FootCleanup) -> (Vec<Plant>, usize) {
+    let nj = p.is_foot.len();
+    let (orig, orig_grot, subtrees, height) = (&p.pos, &p.grot, &p.subtrees, p.height);
+    let (mut plants, mut contact_frames) = (Vec::new(), 0);
+    for (k, ft) in p.feet.iter().enumerate() {
         let j = ft.joint;
-        let members: Vec<usize> = subtrees[j].iter().copied().filter(|&d| is_foot[d]).collect();
+        let members: Vec<usize> = subtrees[j].iter().copied().filter(|&d| p.is_foot[d]).collect();
         let runs = contact_runs(feats, &members, opts.bridge_gap);
-        report.contact_frames += runs.iter().map(|(s, e)| e - s).sum::<usize>();
+        contact_frames += runs.iter().map(|(s, e)| e - s).sum::<usize>();
         // the pin of frames [a, b): the mean position and orientation, raised so that no joint of the foot
         // is lower than it may be in any of the frames
         let pin_of = |a: usize, b: usize| -> (Vec3, Quat) {
-            let mut pin = mean_position(&orig, nj, j, a, b);
+            let mut pin = mean_position(orig, nj, j, a, b);
             let q0 = orig_grot[a * nj + j];
             let orient = (a..b).map(|f| aligned(orig_grot[f * nj + j], q0)).fold(Quat::new(0.0, 0.0, 0.0, 0.0), |m, q| m + q).normalized();
             for &d in &subtrees[j] {
@@ -251,7 +288,7 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         };
         // from each start, the longest stretch the foot stays near its mean, the pin within reach
         let fits = |a: usize, b: usize, wander: f64| {
-            let m = mean_position(&orig, nj, j, a, b);
+            let m = mean_position(orig, nj, j, a, b);
             if !(a..b).all(|f| norm(sub(orig[f * nj + j], m)) <= wander * height) {
                 return false;
             }
@@ -278,20 +315,115 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
                     continue;
                 }
                 let (pin, orient) = pin_of(a, b);
-                for f in a..b {
-                    near[f * nj + j].push((1.0, pin, orient));
-                }
-                for d in 1..=opts.blend {
-                    let w = smooth(1.0 - d as f64 / (opts.blend + 1) as f64);
-                    for f in [a.checked_sub(d), Some(b - 1 + d).filter(|&f| f < nf)].into_iter().flatten() {
-                        near[f * nj + j].push((w, pin, orient));
-                    }
-                }
-                report.planted_frames += b - a;
-                report.segments.push(Segment { joint: j, start: a, end: b, pin, drift: 0.0 });
+                plants.push(Plant { foot: k, start: a, end: b, pin, orient });
                 a = b + opts.blend;
             }
         }
+    }
+    (plants, contact_frames)
+}
+
+/// Per frame `f`, the horizontal displacement from frame `f − 1` to take off the root's path: the mean over
+/// the feet planted over both frames of their steady slide, the slope of a least-squares line through the
+/// foot's horizontal positions over its plant (zero where no foot is planted). The frame-to-frame jitter of
+/// a foot is left to its pin: taken off the root it would shake the whole body.
+fn root_slide(plants: &[Plant], p: &Pose, nf: usize) -> Vec<Vec3> {
+    let nj = p.is_foot.len();
+    let mut sum = vec![[0.0; 3]; nf];
+    let mut n = vec![0usize; nf];
+    for pl in plants {
+        let j = p.feet[pl.foot].joint;
+        let (a, b) = (pl.start, pl.end);
+        let t_mean = (a + b - 1) as f64 / 2.0;
+        let x_mean = mean_position(&p.pos, nj, j, a, b);
+        let (mut num, mut den) = ([0.0; 3], 0.0);
+        for f in a..b {
+            let t = f as f64 - t_mean;
+            let x = sub(p.pos[f * nj + j], x_mean);
+            num = add(num, scale([x[0], 0.0, x[2]], t));
+            den += t * t;
+        }
+        if den <= 0.0 {
+            continue;
+        }
+        let slope = scale(num, 1.0 / den);
+        for f in a + 1..b {
+            sum[f] = add(sum[f], slope);
+            n[f] += 1;
+        }
+    }
+    sum.iter().zip(&n).map(|(s, &k)| if k > 0 { scale(*s, 1.0 / k as f64) } else { [0.0; 3] }).collect()
+}
+
+/// Takes `slide[f]` off every joint's displacement from frame `f − 1` to `f`: the horizontal velocity channels
+/// (9 and 11, in frame `f`'s heading) of frame `f − 1`, from which the root's path is integrated; the position
+/// channels are root-relative and stay. Returns the largest distance the root's path moved.
+fn remove_slide(feats: &mut Array3<f32>, heading: &[Quat], slide: &[Vec3], changed: &mut [bool]) -> f64 {
+    let (nf, nj, _) = feats.dim();
+    let (mut shift, mut most) = ([0.0; 3], 0.0f64);
+    for f in 1..nf {
+        if slide[f] == [0.0; 3] {
+            continue;
+        }
+        shift = sub(shift, slide[f]);
+        most = most.max(norm(shift));
+        let v = heading[f].rotate(slide[f]);
+        for j in 0..nj {
+            feats[[f - 1, j, 9]] -= v[0] as f32;
+            feats[[f - 1, j, 11]] -= v[2] as f32;
+            changed[(f - 1) * nj + j] = true;
+        }
+    }
+    most
+}
+
+/// Clean the feet of one clip: `feats` `(F, J, 13)` de-normalised features, the skeleton's joint names,
+/// parents and rest offsets (`cond.offsets`), `foot` its foot joints (`cond.foot_joints`).
+pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offsets: &[Vec3], foot: &[usize], opts: &FootCleanup) -> Result<(Array3<f32>, FootReport)> {
+    let (nf, nj, nc) = feats.dim();
+    if nc != FEATURE_LEN || nj != parents.len() || nj != offsets.len() || nj != names.len() {
+        return Err(Error::invalid(format!("foot clean-up: features {:?} do not fit the {}-joint skeleton", feats.shape(), parents.len())));
+    }
+    if let Some(&j) = foot.iter().find(|&&j| j >= nj) {
+        return Err(Error::invalid(format!("foot clean-up: foot joint {j} is not in the {nj}-joint skeleton")));
+    }
+    let mut report = FootReport { changed: vec![false; nf * nj], ..Default::default() };
+    // the slide the planted feet share is the root's: taken off its path first, so that the pins bend the
+    // legs only for what is left
+    let slid;
+    let feats = if opts.slide_root {
+        let pose = Pose::new(feats, names, parents, offsets, foot, opts)?;
+        let (plants, _) = find_plants(feats, &pose, opts);
+        let slide = root_slide(&plants, &pose, nf);
+        let mut out = feats.clone();
+        report.root_shift = remove_slide(&mut out, &pose.heading, &slide, &mut report.changed);
+        slid = out;
+        &slid
+    } else {
+        feats
+    };
+    let pose = Pose::new(feats, names, parents, offsets, foot, opts)?;
+    let (plants, contact_frames) = find_plants(feats, &pose, opts);
+    let Pose { mut anim, heading, root, rotations: orig_rot, grot: orig_grot, pos: orig, children, subtrees, is_foot, height, feet, unpinnable } = pose;
+    report.contact_frames = contact_frames;
+    report.unpinnable = unpinnable;
+
+    // per (frame, foot) the pins around it
+    let mut near: Vec<Vec<Pin>> = vec![Vec::new(); nf * nj];
+    for pl in &plants {
+        let j = feet[pl.foot].joint;
+        let (a, b) = (pl.start, pl.end);
+        for f in a..b {
+            near[f * nj + j].push((1.0, pl.pin, pl.orient));
+        }
+        for d in 1..=opts.blend {
+            let w = smooth(1.0 - d as f64 / (opts.blend + 1) as f64);
+            for f in [a.checked_sub(d), Some(b - 1 + d).filter(|&f| f < nf)].into_iter().flatten() {
+                near[f * nj + j].push((w, pl.pin, pl.orient));
+            }
+        }
+        report.planted_frames += b - a;
+        report.segments.push(Segment { joint: j, start: a, end: b, pin: pl.pin, drift: 0.0 });
     }
 
     // the foot (its topmost joint) of each foot joint that is pinned

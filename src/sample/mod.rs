@@ -491,7 +491,7 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
         Ok((n > 0).then(|| speed / n as f64 / height))
     };
     let mut out = Vec::with_capacity(clips.len());
-    let (mut segments, mut drift, mut unpinnable, mut cleared) = (0, 0.0f64, 0, 0);
+    let (mut segments, mut drift, mut unpinnable, mut cleared, mut shift) = (0, 0.0f64, 0, 0, 0.0f64);
     for clip in clips {
         let clip = clip.as_standard_layout().to_owned();
         let (cleaned, rep) = crate::motion::feet::clean_feet(&clip, &c.joint_names, &c.parents, &offsets, &c.foot_joints, &opts)?;
@@ -499,12 +499,14 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
         unpinnable += rep.unpinnable.len();
         drift = drift.max(rep.max_drift);
         cleared += rep.labels_cleared;
+        shift = shift.max(rep.root_shift);
         out.push(cleaned);
     }
     let fmt = |v: Option<f64>| v.map(|x| format!("{x:.5}")).unwrap_or_else(|| "-".into());
     let mut note = format!(
-        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
+        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), root path moved up to {:.1} % of the rig height by the feet's shared slide, {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
         100.0 * drift / height,
+        100.0 * shift / height,
         fmt(skating(clips)?),
         fmt(skating(&out)?)
     );
