@@ -313,6 +313,17 @@ fn weights_without_relative_bias_load_at_zero() {
     drop(data);
     let moved = flat(&m2.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
     assert!(rel_err(&moved, &gold) > 1e-2, "a non-zero bias does not change the output");
+    // a checkpoint with one layer's bias and not the other's is damaged: both loaders say which tensor
+    let data = vm2.data().lock().unwrap();
+    let partial: std::collections::HashMap<String, Tensor> = data.iter().filter(|(k, _)| **k != rel_names[1]).map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+    drop(data);
+    let damaged = dir.path().join("damaged.safetensors");
+    candle_core::safetensors::save(&partial, &damaged).unwrap();
+    let err = AnyTop::load_weights(&mut vm2, &damaged).unwrap_err().to_string();
+    assert!(err.contains("damaged.safetensors"), "{err}");
+    let Err(err) = FastModel::load(&with, &damaged) else { panic!("the fast loader took a damaged checkpoint") };
+    let err = err.to_string();
+    assert!(err.contains(&rel_names[1]), "{err}");
 }
 
 #[test]

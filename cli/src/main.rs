@@ -170,8 +170,8 @@ struct SampleArgs {
     original_units: bool,
     #[command(flatten)]
     run: InferenceArgs,
-    /// Pin the feet where the generated contact channel marks them planted (IK on the legs, short blends),
-    /// before writing (the default).
+    /// Pin the feet where the generated contact channel marks them planted (the slide they share moves the
+    /// body's path, the rest is IK on the legs with short blends), before writing (the default).
     #[arg(long, overrides_with = "no_clean_feet")]
     clean_feet: bool,
     /// Write the clips as generated, feet unpinned.

@@ -88,7 +88,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     for out in outs.iter_mut() {
         if let Mode::Inbetween { ease_frames, .. } = mode {
-            crate::sample::ease_seams(out, &ip.keep, *ease_frames);
+            crate::sample::ease_seams(out, &ip.keep, *ease_frames)?;
         }
         for f in 0..nf {
             for j in 0..nj {

@@ -264,15 +264,17 @@ impl AnyTop {
     }
 
     /// Load weights (official key names) into a model built on `varmap`.
-    /// A checkpoint written before the model had temporal relative biases loads with them at zero.
+    /// A checkpoint written before the model had temporal relative biases (it has none of them) loads with
+    /// them at zero; one that has some layers' biases and lacks others is damaged, an error.
     pub fn load_weights(varmap: &mut candle_nn::VarMap, path: &std::path::Path) -> AResult<()> {
         let ce = |e| Error::codec(path, "cannot load model weights", e);
         // SAFETY: the file is only read, while this function runs (candle's `VarMap::load` does the same).
         let file = unsafe { candle_core::safetensors::MmapedSafetensors::new(path) }.map_err(ce)?;
         let names: std::collections::HashSet<String> = file.tensors().into_iter().map(|(n, _)| n).collect();
+        let older = !names.iter().any(|n| n.ends_with(RELATIVE_BIAS));
         let data = varmap.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?;
         for (name, var) in data.iter() {
-            let value = match names.contains(name) || !name.ends_with(RELATIVE_BIAS) {
+            let value = match names.contains(name) || !(older && name.ends_with(RELATIVE_BIAS)) {
                 true => file.load(name, var.device()).map_err(ce)?,
                 false => var.zeros_like().map_err(ce)?,
             };

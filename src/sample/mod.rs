@@ -122,11 +122,13 @@ const EASED_VELOCITY: std::ops::Range<usize> = 9..12;
 /// Linear per channel, so it may run on normalised or de-normalised features alike. Applied to the finished
 /// clip: easing every denoising step's x0 instead was measured to make the model's middle jerkier (largest
 /// step 6.1x the input's typical step against 4.4x on the horse walk).
-pub fn ease_seams(x: &mut Array3<f32>, keep: &Array2<bool>, ease: usize) {
+pub fn ease_seams(x: &mut Array3<f32>, keep: &Array2<bool>, ease: usize) -> Result<()> {
     let (nf, nj) = keep.dim();
-    debug_assert_eq!(x.dim(), (nf, nj, crate::motion::FEATURE_LEN), "features and keep mask disagree");
-    if ease == 0 || nf < 2 || x.dim() != (nf, nj, crate::motion::FEATURE_LEN) {
-        return;
+    if x.dim() != (nf, nj, crate::motion::FEATURE_LEN) {
+        return Err(Error::invalid(format!("easing the seams: features {:?} do not fit the ({nf}, {nj}) keep mask", x.shape())));
+    }
+    if ease == 0 || nf < 2 {
+        return Ok(());
     }
     let w = |i: usize, len: usize| {
         let s = i as f32 / len as f32;
@@ -176,6 +178,7 @@ pub fn ease_seams(x: &mut Array3<f32>, keep: &Array2<bool>, ease: usize) {
             }
         }
     }
+    Ok(())
 }
 
 /// Longest window one denoising pass generates (the reference's 120 frames); longer clips are built from
@@ -250,7 +253,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
                 for mut clip in generate_with(ck, target, &one, Some(&ip), device)? {
                     // the overlap exactly as it was, the new frames eased onto it
                     clip.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
-                    ease_seams(&mut clip, &keep, SEAM_EASE);
+                    ease_seams(&mut clip, &keep, SEAM_EASE)?;
                     res.push(clip);
                 }
             }
@@ -545,7 +548,7 @@ mod tests {
         let (nf, a, b, ease) = (60, 15, 45, 8);
         let (raw, keep) = jumpy(nf, a, b);
         let mut x = raw.clone();
-        ease_seams(&mut x, &keep, ease);
+        ease_seams(&mut x, &keep, ease).unwrap();
         let v = |x: &Array3<f32>, f: usize, k: usize| x[[f, 1, k]];
         for k in 0..fl {
             for f in (0..a).chain(b..nf) {
@@ -575,14 +578,19 @@ mod tests {
         // move, its middle frame 9 does not; ease 0 is the identity
         let (raw, keep) = jumpy(20, 8, 11);
         let mut x = raw.clone();
-        ease_seams(&mut x, &keep, 10);
+        ease_seams(&mut x, &keep, 10).unwrap();
         for k in 0..12 {
             assert_ne!(v(&x, 8, k), v(&raw, 8, k), "channel {k}: frame 8 eased");
             assert_ne!(v(&x, 10, k), v(&raw, 10, k), "channel {k}: frame 10 eased");
             assert_eq!(v(&x, 9, k), v(&raw, 9, k), "channel {k}: frame 9 is beyond both eases");
         }
         let mut y = raw.clone();
-        ease_seams(&mut y, &keep, 0);
+        ease_seams(&mut y, &keep, 0).unwrap();
         assert_eq!(y, raw);
+        // features that do not fit the mask are an error, not a silent no-op
+        let mut short = raw.slice(ndarray::s![..19, .., ..]).to_owned();
+        let err = ease_seams(&mut short, &keep, 10).unwrap_err().to_string();
+        assert!(err.contains("keep mask"), "{err}");
+        assert_eq!(short, raw.slice(ndarray::s![..19, .., ..]));
     }
 }

@@ -146,12 +146,14 @@ impl Layout {
 
     /// Fill a flat buffer from named tensors (extra names are ignored, e.g. the reference's unused
     /// `self_attn` modules); every entry must be present with its shape, except those read as zeros when
-    /// missing.
+    /// missing (all of them missing: a checkpoint older than the tensors).
     pub fn gather(&self, get: &mut NamedSource<'_>, what: &str) -> Result<Vec<f32>> {
         let mut out = vec![0f32; self.len];
+        // an older checkpoint lacks all of them; one that has some and lacks others is damaged
+        let older = !self.entries.iter().any(|e| e.zero_if_missing && get(&e.name).is_some());
         for e in &self.entries {
             let Some((shape, data)) = get(&e.name) else {
-                if e.zero_if_missing {
+                if e.zero_if_missing && older {
                     continue;
                 }
                 return Err(Error::invalid(format!("{what}: missing tensor {}", e.name)));
