@@ -366,6 +366,7 @@ fn a_shared_slide_moves_the_root_not_the_legs() {
         rep_p.segments.len()
     );
     assert!(after < 0.2 * before, "skating {before} -> {after}");
+    assert!(after < skating(&out_p, h), "skating {after} with the root's slide taken off, {} with the pins alone", skating(&out_p, h));
     assert!(rep.root_shift > 0.5 * carried * h && rep.root_shift < 1.2 * carried * h, "root path moved {} rig heights, the feet were carried {carried}", rep.root_shift / h);
     assert_eq!(rep_p.root_shift, 0.0);
     // the same contacts on feet that stay where they are: the root keeps its path
