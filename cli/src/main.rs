@@ -177,6 +177,10 @@ struct SampleArgs {
     /// Write the clips as generated, feet unpinned.
     #[arg(long, overrides_with = "clean_feet")]
     no_clean_feet: bool,
+    /// With the foot clean-up, keep the body's path as generated (root motion as the model made it): the feet
+    /// are held by IK on the legs alone.
+    #[arg(long)]
+    keep_root_path: bool,
     #[arg(long)]
     quiet: bool,
 }
@@ -759,6 +763,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         device: a.run.compute.device()?,
         inference: a.run.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
+        keep_root_path: a.keep_root_path,
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {

@@ -44,6 +44,9 @@ pub struct SampleOptions {
     /// Pin the feet where the generated contact channel says they are planted ([`crate::motion::feet`])
     /// before writing.
     pub clean_feet: bool,
+    /// With `clean_feet`, keep the body's path as generated: the feet are held by IK on the legs alone
+    /// ([`crate::motion::feet::FootCleanup::slide_root`] off), for users who author the root motion.
+    pub keep_root_path: bool,
 }
 
 /// Longest clip `sample` generates, most samples per call, and most frames in one batch (`frames × num`).
@@ -71,6 +74,7 @@ impl SampleOptions {
             device: Device::Cpu,
             inference: Default::default(),
             clean_feet: true,
+            keep_root_path: false,
         }
     }
 
@@ -431,7 +435,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let mut notes = Vec::new();
     let mut warnings = target.warnings.clone();
     if opts.clean_feet {
-        let (cleaned, note) = clean_clips(&target, &clips)?;
+        let (cleaned, note) = clean_clips(&target, &clips, !opts.keep_root_path)?;
         clips = cleaned;
         notes.push(note);
     }
@@ -474,10 +478,10 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
 
 /// The foot clean-up of every sample, and a line with its figures: skating (the mean horizontal speed of
 /// the joints in contact, `eval`'s formula) before and after, in rig heights per frame.
-fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32>>, String)> {
+fn clean_clips(target: &Target, clips: &[Array3<f32>], slide_root: bool) -> Result<(Vec<Array3<f32>>, String)> {
     let c = &target.cond;
     let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
-    let opts = crate::motion::feet::FootCleanup::default();
+    let opts = crate::motion::feet::FootCleanup { slide_root, ..Default::default() };
     let ys = c.tpos_first_frame.column(1);
     let height = (ys.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) - ys.iter().fold(f32::INFINITY, |m, &v| m.min(v))).max(1e-6) as f64;
     // the feet's speed in the pose the BVH shows (the model's velocity channel need not agree with it)
@@ -507,9 +511,12 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>]) -> Result<(Vec<Array3<f32
     }
     let fmt = |v: Option<f64>| v.map(|x| format!("{x:.5}")).unwrap_or_else(|| "-".into());
     let mut note = format!(
-        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), root path moved up to {:.1} % of the rig height by the feet's shared slide, {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
+        "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), {}, {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
         100.0 * drift / height,
-        100.0 * shift / height,
+        match slide_root {
+            true => format!("root path moved up to {:.1} % of the rig height by the feet's shared slide", 100.0 * shift / height),
+            false => "root path kept as generated".to_string(),
+        },
         fmt(skating(clips)?),
         fmt(skating(&out)?)
     );
