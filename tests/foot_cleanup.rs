@@ -141,8 +141,8 @@ fn leg_joint(r: &Rig, opts: &FootCleanup, j: usize) -> bool {
 
 /// The checks of the issue: every plant holds its foot within 1 % of the rig height, no joint ends below
 /// min(0, its height before), frames away from every contact (more than the blend) are unchanged, joints off
-/// the legs move only with the root; at least `min_planted` of the contact frames are planted. Returns the skating before and after, and the report.
-fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport) {
+/// the legs move only with the root; at least `min_planted` of the contact frames are planted. Returns the skating before and after, the report and the cleaned clip.
+fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport, Array3<f32>) {
     let h = rest_height(&r.parents, &r.offsets);
     let (out, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, opts).unwrap();
     let nf = r.clip.shape()[0];
@@ -224,9 +224,15 @@ fn check(r: &Rig, opts: &FootCleanup, min_planted: f64) -> (f64, f64, FootReport
         }
     }
     if !opts.slide_root {
+        // the body's path as it was: the root's horizontal velocity channels untouched
         assert_eq!(rep.root_shift, 0.0);
+        for f in 0..nf {
+            for c in [9, 11] {
+                assert_eq!(out[[f, 0, c]].to_bits(), r.clip[[f, 0, c]].to_bits(), "frame {f}: root channel {c} changed with slide_root off");
+            }
+        }
     }
-    (skating(&r.clip, h), skating(&out, h), rep)
+    (skating(&r.clip, h), skating(&out, h), rep, out)
 }
 
 #[test]
@@ -237,7 +243,7 @@ fn pinned_feet_stay_put_on_a_skating_biped() {
     assert!(!r.foot.is_empty());
     // left and right feet with long and short contacts, and frames with none
     skate(&mut r, 0.0015, &[vec![(5, 25), (40, 43), (50, nf - 20)], vec![(0, 12), (30, 45)]]);
-    let (before, after, _) = check(&r, &FootCleanup::default(), 0.5);
+    let (before, after, ..) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("biped skating {before:.5} -> {after:.5} rig heights/frame");
     assert!(after < 0.5 * before, "skating {before} -> {after}");
 }
@@ -249,7 +255,7 @@ fn pinned_feet_stay_put_on_a_hexapod() {
     assert!(nf > 60, "{nf} frames");
     assert_eq!(tops(&r).len(), 6);
     skate(&mut r, 0.0015, &[vec![(5, 20)], vec![(10, 30)], vec![(0, 8), (25, 45)], vec![(30, 48)]]);
-    let (before, after, _) = check(&r, &FootCleanup::default(), 0.5);
+    let (before, after, ..) = check(&r, &FootCleanup::default(), 0.5);
     eprintln!("hexapod skating {before:.5} -> {after:.5} rig heights/frame");
     // the hexapod's idle swings its feet (~1.6 % of its low height per frame): only the slow stretches of
     // the contact windows become plants (the wander rule), the rest keeps its motion
@@ -323,7 +329,7 @@ fn a_fast_sliding_contact_is_planted_within_the_loose_bound() {
     let loose = FootCleanup { slide_root: false, ..FootCleanup::default() };
     assert!(loose.loose_wander > loose.wander);
     // short plants with a step between each two: about half the frames can be planted
-    let (before, after, rl) = check(&r, &loose, 0.4);
+    let (before, after, rl, _) = check(&r, &loose, 0.4);
     eprintln!("fast slide: planted {} (strict) vs {} (loose) of {} contact frames; skating {before:.5} -> {after:.5}", rs.planted_frames, rl.planted_frames, rl.contact_frames);
     assert!(rl.planted_frames >= rs.planted_frames + rl.contact_frames / 4, "the loose bound planted {} frames, the strict {}", rl.planted_frames, rs.planted_frames);
     assert!(after < 0.5 * before, "skating {before} -> {after} ({h} rig height)");
@@ -351,10 +357,9 @@ fn a_shared_slide_moves_the_root_not_the_legs() {
     let drift = 0.01;
     let windows = [vec![(5, 45)], vec![(5, 45)]];
     skate(&mut r, drift, &windows);
-    let (before, after, rep) = check(&r, &FootCleanup::default(), 0.8);
+    let (before, after, rep, out_s) = check(&r, &FootCleanup::default(), 0.8);
     let pins = FootCleanup { slide_root: false, ..FootCleanup::default() };
     let (out_p, rep_p) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &pins).unwrap();
-    let (out_s, _) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup::default()).unwrap();
     let (moved_s, moved_p) = (feet_moved(&r, &r.clip, &out_s), feet_moved(&r, &r.clip, &out_p));
     // the drift `skate` adds over the contact window's frames: the most the root's path can move
     let carried: f64 = (6..45).map(|f| drift as f64 * (((f as f64) * 0.05).cos().powi(2) + 0.49).sqrt()).sum::<f64>();

@@ -189,18 +189,6 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let npy = anytop::io::read_npy_f32(&rep.files[0]).unwrap();
         assert_eq!(npy.shape()[0], 60);
         assert!(npy.iter().all(|v| v.is_finite()));
-        if skeleton == "biped" {
-            // `keep_root_path`: the feet are cleaned, the root's path (its velocity channels) is the raw clip's
-            let first = |o: &anytop::sample::SampleOptions| anytop::io::read_npy_f32(&anytop::sample::sample(o).unwrap().files[0]).unwrap();
-            let raw = first(&anytop::sample::SampleOptions { clean_feet: false, out: out.join("raw"), ..so.clone() });
-            let kept = first(&anytop::sample::SampleOptions { keep_root_path: true, out: out.join("kept"), ..so.clone() });
-            assert_ne!(kept, raw, "the clean-up changed nothing");
-            for f in 0..60 {
-                for c in [9, 11] {
-                    assert_eq!(kept[[f, 0, c]].to_bits(), raw[[f, 0, c]].to_bits(), "frame {f}: root velocity channel {c} moved");
-                }
-            }
-        }
     }
 }
 

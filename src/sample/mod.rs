@@ -78,6 +78,11 @@ impl SampleOptions {
         }
     }
 
+    /// The foot clean-up these options ask for (`keep_root_path`: without the root slide).
+    pub fn foot_cleanup(&self) -> crate::motion::feet::FootCleanup {
+        crate::motion::feet::FootCleanup { slide_root: !self.keep_root_path, ..Default::default() }
+    }
+
     /// The numeric options (`--frames`, `--num`, `--steps`); errors name the option.
     pub fn validate(&self) -> Result<()> {
         if self.frames < 2 {
@@ -435,7 +440,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let mut notes = Vec::new();
     let mut warnings = target.warnings.clone();
     if opts.clean_feet {
-        let (cleaned, note) = clean_clips(&target, &clips, !opts.keep_root_path)?;
+        let (cleaned, note) = clean_clips(&target, &clips, &opts.foot_cleanup())?;
         clips = cleaned;
         notes.push(note);
     }
@@ -478,10 +483,9 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
 
 /// The foot clean-up of every sample, and a line with its figures: skating (the mean horizontal speed of
 /// the joints in contact, `eval`'s formula) before and after, in rig heights per frame.
-fn clean_clips(target: &Target, clips: &[Array3<f32>], slide_root: bool) -> Result<(Vec<Array3<f32>>, String)> {
+fn clean_clips(target: &Target, clips: &[Array3<f32>], opts: &crate::motion::feet::FootCleanup) -> Result<(Vec<Array3<f32>>, String)> {
     let c = &target.cond;
     let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
-    let opts = crate::motion::feet::FootCleanup { slide_root, ..Default::default() };
     let ys = c.tpos_first_frame.column(1);
     let height = (ys.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) - ys.iter().fold(f32::INFINITY, |m, &v| m.min(v))).max(1e-6) as f64;
     // the feet's speed in the pose the BVH shows (the model's velocity channel need not agree with it)
@@ -501,7 +505,7 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>], slide_root: bool) -> Resu
     let (mut segments, mut drift, mut unpinnable, mut cleared, mut shift) = (0, 0.0f64, 0, 0, 0.0f64);
     for clip in clips {
         let clip = clip.as_standard_layout().to_owned();
-        let (cleaned, rep) = crate::motion::feet::clean_feet(&clip, &c.joint_names, &c.parents, &offsets, &c.foot_joints, &opts)?;
+        let (cleaned, rep) = crate::motion::feet::clean_feet(&clip, &c.joint_names, &c.parents, &offsets, &c.foot_joints, opts)?;
         segments += rep.segments.len();
         unpinnable += rep.unpinnable.len();
         drift = drift.max(rep.max_drift);
@@ -513,7 +517,7 @@ fn clean_clips(target: &Target, clips: &[Array3<f32>], slide_root: bool) -> Resu
     let mut note = format!(
         "foot clean-up: {segments} plants (largest drift {:.2} % of the rig height), {}, {cleared} contact labels cleared where the cleaned foot moves; skating {} -> {} rig heights/frame",
         100.0 * drift / height,
-        match slide_root {
+        match opts.slide_root {
             true => format!("root path moved up to {:.1} % of the rig height by the feet's shared slide", 100.0 * shift / height),
             false => "root path kept as generated".to_string(),
         },
@@ -547,6 +551,13 @@ mod tests {
             }
         }
         (Array3::from_shape_vec((nf, nj, fl), x).expect("shape"), Array2::from_shape_fn((nf, nj), |(f, _)| !(a..b).contains(&f)))
+    }
+
+    #[test]
+    fn keep_root_path_turns_the_root_slide_off() {
+        let o = SampleOptions::new("m", "horse", "out");
+        assert!(o.foot_cleanup().slide_root);
+        assert!(!SampleOptions { keep_root_path: true, ..o }.foot_cleanup().slide_root);
     }
 
     #[test]
