@@ -92,3 +92,56 @@ fn feature_channels_are_well_formed() {
     assert!(!stats.zero_variance);
     assert!(stats.std.iter().all(|&s| s > 0.0));
 }
+
+#[test]
+fn posed_features_keep_processed_data() {
+    let a = synthetic(60);
+    let (feats, rest, _) = encode(&a);
+    let (posed, _) = recover::posed_features(&feats, &a.names, &a.parents, &rest.offsets).unwrap();
+    let worst = feats.iter().zip(&posed).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-9, "processed features moved by {worst}");
+}
+
+#[test]
+fn posed_features_follow_the_rotations() {
+    // a "generated" clip: the processed features with noise on the position and velocity channels
+    let a = synthetic(60);
+    let (mut feats, rest, _) = encode(&a);
+    let nj = a.num_joints();
+    let nf = feats.len() / (nj * 13);
+    let clean = feats.clone();
+    let mut rng = 12345u64;
+    for (i, v) in feats.iter_mut().enumerate() {
+        let c = i % 13;
+        if ((9..12).contains(&c) || c < 3) && i / 13 % nj != 0 {
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            *v += ((rng >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.2;
+        }
+    }
+    let bvh_pose = recover::animation_from_features(&feats, &a.names, &a.parents, &rest.offsets).unwrap().global_positions();
+    assert!(max_dist(&recover::positions_from_features(&feats, nj).unwrap(), &bvh_pose) > 0.01, "the noise must show");
+    let (posed, pos) = recover::posed_features(&feats, &a.names, &a.parents, &rest.offsets).unwrap();
+    assert!(max_dist(&pos, &bvh_pose) < 1e-12);
+    // its position channels decode to the pose its rotations show
+    let d = max_dist(&recover::positions_from_features(&posed, nj).unwrap(), &bvh_pose);
+    assert!(d < 1e-9, "posed positions differ from the rotations' pose by {d}");
+    // velocities: the pose's displacement to the next frame, as the encoder (the noise-free clip's channels)
+    for f in 0..nf - 1 {
+        for j in 1..nj {
+            for c in 9..12 {
+                let i = (f * nj + j) * 13 + c;
+                assert!((posed[i] - clean[i]).abs() < 1e-9, "velocity f{f} j{j} c{c}: {} vs {}", posed[i], clean[i]);
+            }
+        }
+    }
+    // rotations, contacts, the root's path and the last frame's velocities are left as they were
+    for (i, (p, g)) in posed.iter().zip(&feats).enumerate() {
+        let (c, j, f) = (i % 13, i / 13 % nj, i / 13 / nj);
+        if (3..9).contains(&c) || c == 12 || (j == 0 && c != 10) || (f == nf - 1 && c >= 9) {
+            assert_eq!(p, g, "channel {c} of joint {j} frame {f} changed");
+        }
+    }
+    // and posing is idempotent
+    let (again, _) = recover::posed_features(&posed, &a.names, &a.parents, &rest.offsets).unwrap();
+    assert!(posed.iter().zip(&again).all(|(x, y)| (x - y).abs() < 1e-12));
+}

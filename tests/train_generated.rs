@@ -189,6 +189,17 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let npy = anytop::io::read_npy_f32(&rep.files[0]).unwrap();
         assert_eq!(npy.shape()[0], 60);
         assert!(npy.iter().all(|v| v.is_finite()));
+        // the .npy and the BVH are the same motion: its position channels are the BVH's pose
+        let (nf, nj) = (npy.shape()[0], npy.shape()[1]);
+        let flat: Vec<f64> = npy.iter().map(|&v| v as f64).collect();
+        let from_npy = anytop::motion::recover::positions_from_features(&flat, nj).unwrap();
+        let bvh = anytop::bvh::read_bvh(&rep.files[1]).unwrap().to_animation().without_redundant_root();
+        assert_eq!(bvh.names.len(), nj, "{skeleton}");
+        let from_bvh = bvh.global_positions();
+        let ys: Vec<f64> = from_bvh.iter().map(|p| p[1]).collect();
+        let height = ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min);
+        let worst = from_npy.iter().zip(&from_bvh).map(|(a, b)| anytop::math::norm(anytop::math::sub(*a, *b))).fold(0.0, f64::max);
+        assert!(worst < 1e-4 * height, "{skeleton}: .npy positions {worst} from the BVH's (height {height}) over {nf} frames");
     }
 }
 

@@ -134,7 +134,8 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
     let mut files = Vec::new();
     for (k, o) in outs.iter().enumerate() {
-        files.extend(crate::sample::write_clip(&clip.target, o, staging.path(), &format!("{stem}_inpaint{k:02}"))?);
+        let o = crate::sample::posed_clip(&clip.target, o)?;
+        files.extend(crate::sample::write_clip(&clip.target, &o, staging.path(), &format!("{stem}_inpaint{k:02}"))?);
     }
     staging.commit(&files)
 }

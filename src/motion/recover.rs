@@ -88,20 +88,36 @@ pub fn animation_from_features(feats: &[f64], names: &[String], parents: &[i64],
 
 /// The features of the pose the rotation channels show: `feats` with the non-root position channels (0:3)
 /// replaced by the forward kinematics of its rotations on `rest_offsets` (root-relative, in the heading
-/// frame, as [`super::process::features`] writes them); returns them and the world positions (`F x J`).
-/// For processed data nothing changes; a generated clip's position channels are a separate output of the
-/// model and need not agree with its rotations, which are what its BVH shows.
+/// frame, as [`super::process::features`] writes them) and the velocity channels (9:12) by that pose's
+/// displacement to the next frame (in the next frame's heading, as the encoder); returns them and the world
+/// positions (`F x J`). Left as they are: the root's horizontal velocity (9, 11: the root's path is their
+/// integral, the same either way), every rotation and contact channel, and the last frame's velocities (they
+/// need the frame after it, which the clip does not have). For processed data nothing changes; a generated
+/// clip's position and velocity channels are separate outputs of the model and need not agree with its
+/// rotations, which are what its BVH shows.
 pub fn posed_features(feats: &[f64], names: &[String], parents: &[i64], rest_offsets: &[Vec3]) -> Result<(Vec<f64>, Vec<Vec3>)> {
     let nj = parents.len();
     let anim = animation_from_features(feats, names, parents, rest_offsets)?;
     let pos = anim.global_positions();
     let (heading, root) = root_trajectory(feats, nj)?;
+    let nf = root.len();
     let mut out = feats.to_vec();
     for (f, (h, r)) in heading.iter().zip(&root).enumerate() {
-        for j in 1..nj {
-            let p = pos[f * nj + j];
-            let rel = h.rotate([p[0] - r[0], p[1], p[2] - r[2]]);
-            out[(f * nj + j) * FEATURE_LEN..(f * nj + j) * FEATURE_LEN + 3].copy_from_slice(&rel);
+        for j in 0..nj {
+            let b = (f * nj + j) * FEATURE_LEN;
+            if j > 0 {
+                let p = pos[f * nj + j];
+                out[b..b + 3].copy_from_slice(&h.rotate([p[0] - r[0], p[1], p[2] - r[2]]));
+            }
+            if f + 1 < nf {
+                let (p, q) = (pos[f * nj + j], pos[(f + 1) * nj + j]);
+                let v = heading[f + 1].rotate([q[0] - p[0], q[1] - p[1], q[2] - p[2]]);
+                if j == 0 {
+                    out[b + 10] = v[1];
+                } else {
+                    out[b + 9..b + 12].copy_from_slice(&v);
+                }
+            }
         }
     }
     Ok((out, pos))

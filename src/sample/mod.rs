@@ -386,6 +386,18 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
     Ok(outs)
 }
 
+/// The clip with its position and velocity channels made those of the pose its rotations show
+/// ([`crate::motion::recover::posed_features`]), so that its `.npy` and its BVH / GLB are the same motion:
+/// the model predicts the two separately and they disagree by 7–12 % of the rig height per joint. A
+/// deviation from the reference, which writes the model's position channels as they come (`docs/deviations.md`).
+pub fn posed_clip(target: &Target, clip: &Array3<f32>) -> Result<Array3<f32>> {
+    let c = &target.cond;
+    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+    let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+    let (posed, _) = crate::motion::recover::posed_features(&feats, &c.joint_names, &c.parents, &offsets)?;
+    Array3::from_shape_vec(clip.raw_dim(), posed.iter().map(|&v| v as f32).collect()).map_err(|e| Error::invalid(format!("posed clip: {e}")))
+}
+
 /// Write de-normalised features as `<dir>/<stem>.npy` and a BVH (rest-relative rotations on the rest
 /// offsets) at the target's frame rate, and for a glTF rig `<stem>_animated.glb` (the user's file with the
 /// clip added as an animation); returns the paths.
@@ -444,6 +456,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
         clips = cleaned;
         notes.push(note);
     }
+    let clips: Vec<Array3<f32>> = clips.iter().map(|c| posed_clip(&target, c)).collect::<Result<_>>()?;
     let rig = match (&target.origin, opts.original_units) {
         (_, false) => None,
         (Some((rest, placement)), true) => Some(crate::motion::retarget::OriginalRig::load(rest, &target.cond.joint_names, &target.cond.face_joints, *placement)?),
