@@ -170,6 +170,12 @@ fn req_clone(r: &anytop::segment::SegmentRequest) -> anytop::segment::SegmentReq
     }
 }
 
+/// The rig height of a clip's first frame (max - min of the joints' y channel).
+fn rig_height(feats: &ndarray::Array3<f32>) -> f64 {
+    let ys: Vec<f64> = (0..feats.dim().1).map(|j| feats[[0, j, 1]] as f64).collect();
+    ys.iter().cloned().fold(f64::MIN, f64::max) - ys.iter().cloned().fold(f64::MAX, f64::min)
+}
+
 /// Largest per-frame joint displacement of a feature clip, per frame step.
 fn steps_of(feats: &ndarray::Array3<f32>) -> Vec<f64> {
     let (nf, nj, _) = feats.dim();
@@ -186,9 +192,32 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     let (a, b) = ((0.25 * nf as f64) as usize, (0.75 * nf as f64) as usize);
     let in_steps = steps_of(&input.motion);
     let typical = in_steps.iter().sum::<f64>() / in_steps.len() as f64;
-    let inbetween = |ease_frames| anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75, ease_frames };
-    let raw = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(0), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
-    let outs = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(anytop::inpaint::DEFAULT_EASE_FRAMES), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    let inbetween = |ease_frames, anchor_end| anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75, ease_frames, anchor_end };
+    let ease_n = anytop::inpaint::DEFAULT_EASE_FRAMES;
+    let raw = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(0, false), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    let eased = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(ease_n, false), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    let outs = anytop::inpaint::inpaint(&r.ck, &input, &inbetween(ease_n, true), &draws(2, 3, Some(25)), &Device::Cpu).unwrap();
+    // the kept end where the input has it: the root's path there, against the input's
+    let height = rig_height(&input.motion);
+    let root_at = |x: &ndarray::Array3<f32>, f: usize| {
+        let flat: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        anytop::motion::recover::root_trajectory(&flat, nj).unwrap().1[f]
+    };
+    let end_offset = |clips: &[ndarray::Array3<f32>]| {
+        clips.iter().flat_map(|o| (b..nf).map(|f| anytop::math::norm(anytop::math::sub(root_at(o, f), root_at(&input.motion, f))))).fold(0.0, f64::max) / height
+    };
+    let (free, anchored) = (end_offset(&eased), end_offset(&outs));
+    println!("in-betweening: the kept end {free:.4} rig heights from the input's place with --free-end, {anchored:.2e} anchored");
+    assert!(anchored < 1e-5, "anchored end {anchored} rig heights off");
+    assert!(free > 10.0 * anchored.max(1e-7), "the model's middle did not move the end ({free}): the anchor is not tested");
+    // anchoring changes only the root's horizontal velocity channels of the generated middle
+    for (e, o) in eased.iter().zip(&outs) {
+        for ((f, j, c), v) in o.indexed_iter() {
+            if !(j == 0 && (c == 9 || c == 11) && (a..b).contains(&f)) {
+                assert_eq!(*v, e[[f, j, c]], "anchoring changed frame {f} joint {j} channel {c}");
+            }
+        }
+    }
     let worst = |clips: &[ndarray::Array3<f32>]| clips.iter().flat_map(|o| [a - 1, b - 1].map(|seam| steps_of(o)[seam])).fold(0.0, f64::max) / typical;
     let (raw_worst, eased_worst) = (worst(&raw), worst(&outs));
     println!("in-betweening seams: largest step {raw_worst:.2}x the input's typical step as generated, {eased_worst:.2}x eased");
@@ -196,7 +225,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     assert!(eased_worst < raw_worst, "easing made the seams worse: {eased_worst:.2}x vs {raw_worst:.2}x");
     // the same draws: easing changes only the generated frames next to a seam
     let ease = anytop::inpaint::DEFAULT_EASE_FRAMES.min((b - a) / 2);
-    for (r0, o) in raw.iter().zip(&outs) {
+    for (r0, o) in raw.iter().zip(&eased) {
         for f in (0..a).chain(a + ease..b - ease).chain(b..nf) {
             assert_eq!(o.slice(ndarray::s![f, .., ..]), r0.slice(ndarray::s![f, .., ..]), "frame {f} away from the seams changed");
         }
@@ -231,10 +260,37 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     assert!(bad(anytop::inpaint::Mode::BodyPart { joints: vec![names[0].clone()] }).contains("keeps nothing"));
     assert!(bad(inbetween_with(0.6, 0.4)).contains("prefix < suffix"));
     assert!(bad(inbetween_with(0.0, 1.0)).contains("keeps nothing"));
+
+    // as written by `anytop inpaint`: kept frames the input's bit for bit, generated ones the BVH's pose
+    let out = r._tmp.path().join("edit");
+    let req = anytop::inpaint::InpaintRequest {
+        model: Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"),
+        inputs: vec![clip(&r, "horse", "Walk")],
+        skeleton: spec(&r),
+        mode: inbetween_with(0.25, 0.75),
+        num: 1,
+        seed: 3,
+        steps: Some(10),
+        out: out.clone(),
+        progress: anytop::progress::Progress::none(),
+        device: Device::Cpu,
+        inference: anytop::model::Inference::default(),
+    };
+    let files = anytop::inpaint::run(&req).unwrap();
+    let npy = anytop::io::read_npy_f32(files.iter().find(|p| p.extension().unwrap() == "npy").unwrap()).unwrap();
+    for f in (0..a).chain(b..nf) {
+        assert_eq!(npy.slice(ndarray::s![f, .., ..]), input.motion.slice(ndarray::s![f, .., ..]), "written kept frame {f} differs");
+    }
+    let flat: Vec<f64> = npy.iter().map(|&v| v as f64).collect();
+    let from_npy = anytop::motion::recover::positions_from_features(&flat, nj).unwrap();
+    let bvh = anytop::bvh::read_bvh(files.iter().find(|p| p.extension().unwrap() == "bvh").unwrap()).unwrap().to_animation().without_redundant_root();
+    let from_bvh = bvh.global_positions();
+    let worst = (a..b).flat_map(|f| (0..nj).map(move |j| f * nj + j)).map(|i| anytop::math::norm(anytop::math::sub(from_npy[i], from_bvh[i]))).fold(0.0, f64::max);
+    assert!(worst < 1e-4 * height, "generated frames: .npy positions {worst} from the BVH's (rig height {height})");
 }
 
 fn inbetween_with(keep_prefix: f64, keep_suffix: f64) -> anytop::inpaint::Mode {
-    anytop::inpaint::Mode::Inbetween { keep_prefix, keep_suffix, ease_frames: anytop::inpaint::DEFAULT_EASE_FRAMES }
+    anytop::inpaint::Mode::Inbetween { keep_prefix, keep_suffix, ease_frames: anytop::inpaint::DEFAULT_EASE_FRAMES, anchor_end: true }
 }
 
 fn draws(num: usize, seed: u64, steps: Option<usize>) -> anytop::inpaint::Draws {

@@ -296,6 +296,10 @@ struct InpaintArgs {
     /// (0: the model's output unchanged, which may jump at the seams).
     #[arg(long, default_value_t = anytop::inpaint::DEFAULT_EASE_FRAMES, value_parser = count::<0, 1000>)]
     ease_frames: usize,
+    /// In-betweening: let the kept end follow the root path generated for the middle (by default the
+    /// middle's path is bent so that the kept end stays where the input has it).
+    #[arg(long)]
+    free_end: bool,
     /// Body-part editing: root joint(s) of the regenerated part, by name.
     #[arg(long, num_args = 1..)]
     joints: Vec<String>,
@@ -870,7 +874,9 @@ fn segment(a: SegmentArgs) -> Result<()> {
 
 fn inpaint(a: InpaintArgs) -> Result<()> {
     let mode = match a.mode {
-        InpaintModeArg::Inbetween => anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix, ease_frames: a.ease_frames },
+        InpaintModeArg::Inbetween => {
+            anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix, ease_frames: a.ease_frames, anchor_end: !a.free_end }
+        }
         InpaintModeArg::BodyPart => anytop::inpaint::Mode::BodyPart { joints: a.joints },
     };
     let req = anytop::inpaint::InpaintRequest {

@@ -18,7 +18,9 @@ use ndarray::{Array2, Array3};
 pub enum Mode {
     /// Keep frames `[0, floor(prefix·F))` and `[floor(suffix·F), F)`; generate the rest, eased onto the kept
     /// motion over `ease_frames` frames at each seam ([`crate::sample::ease_seams`]; 0 = as the model gives it).
-    Inbetween { keep_prefix: f64, keep_suffix: f64, ease_frames: usize },
+    /// With `anchor_end`, the kept end stays where the input has it ([`anchor_end`]); without, it follows the
+    /// root path the model generated for the middle.
+    Inbetween { keep_prefix: f64, keep_suffix: f64, ease_frames: usize, anchor_end: bool },
     /// Generate the subtrees of these joints (by name), keep every other joint.
     BodyPart { joints: Vec<String> },
 }
@@ -86,6 +88,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
     let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, progress: draws.progress.clone() };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
+    let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
         if let Mode::Inbetween { ease_frames, .. } = mode {
             crate::sample::ease_seams(out, &ip.keep, *ease_frames)?;
@@ -99,8 +102,58 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
                 }
             }
         }
+        if let (Mode::Inbetween { anchor_end: true, .. }, Some(&a), Some(&last)) = (mode, generated.first(), generated.last()) {
+            anchor_end(out, &clip.motion, a, last + 1)?;
+        }
     }
     Ok(outs)
+}
+
+/// In-betweening on a root-velocity representation: the root's path is the integral of its velocity channels,
+/// so a generated middle that travels farther or less far than the input's moves the whole kept end with it
+/// (the drift MDM users report for in-betweening, MDM issue 108). This bends the middle's path so that the
+/// kept end starts exactly where the input has it: the world displacement `δ = p_input(b) − p_out(b)` of the
+/// root at frame `b` (the first kept frame after the middle) is spread over the middle's steps `f → f + 1`,
+/// `f ∈ [a, b)`, with weights `w ∝ sin²(π (f − a + ½) / (b − a))` (zero slope at both seams, so the seams'
+/// speeds are kept), each step's share rotated into frame `f + 1`'s heading and added to the root's horizontal
+/// velocity channels (9, 11) of frame `f`. Nothing else changes; returns `|δ|`. No-op without a kept end.
+pub fn anchor_end(out: &mut Array3<f32>, input: &Array3<f32>, a: usize, b: usize) -> Result<f64> {
+    let (nf, nj, fl) = out.dim();
+    if input.dim() != (nf, nj, fl) {
+        return Err(Error::invalid(format!("anchor_end: clip of shape {:?} against an input of {:?}", out.dim(), input.dim())));
+    }
+    if a >= b || b >= nf {
+        return Ok(0.0);
+    }
+    let flat = |x: &Array3<f32>| -> Vec<f64> { x.iter().map(|&v| v as f64).collect() };
+    let (heading, path) = crate::motion::recover::root_trajectory(&flat(out), nj)?;
+    let (_, want) = crate::motion::recover::root_trajectory(&flat(input), nj)?;
+    let delta = [want[b][0] - path[b][0], 0.0, want[b][2] - path[b][2]];
+    let n = b - a;
+    let w: Vec<f64> = (0..n).map(|i| (std::f64::consts::PI * (i as f64 + 0.5) / n as f64).sin().powi(2)).collect();
+    let total: f64 = w.iter().sum();
+    for (i, f) in (a..b).enumerate() {
+        let share = w[i] / total;
+        let v = heading[f + 1].rotate([delta[0] * share, 0.0, delta[2] * share]);
+        out[[f, 0, 9]] += v[0] as f32;
+        out[[f, 0, 11]] += v[2] as f32;
+    }
+    Ok((delta[0] * delta[0] + delta[2] * delta[2]).sqrt())
+}
+
+/// An edit as written: the generated entries' position and velocity channels those of the pose their
+/// rotations show ([`crate::sample::posed_clip`], so the `.npy` and the BVH are one motion), the kept
+/// entries the input's bit for bit.
+fn posed_edit(clip: &ClipInput, out: &Array3<f32>, mode: &Mode) -> Result<Array3<f32>> {
+    let c = &clip.target.cond;
+    let keep = keep_mask(&c.joint_names, &c.parents, out.dim().0, mode)?;
+    let mut posed = crate::sample::posed_clip(&clip.target, out)?;
+    for ((f, j), &kept) in keep.indexed_iter() {
+        if kept {
+            posed.slice_mut(ndarray::s![f, j, ..]).assign(&clip.motion.slice(ndarray::s![f, j, ..]));
+        }
+    }
+    Ok(posed)
 }
 
 /// One `anytop inpaint` call.
@@ -134,7 +187,7 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     let stem = req.inputs[0].file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "clip".into());
     let mut files = Vec::new();
     for (k, o) in outs.iter().enumerate() {
-        let o = crate::sample::posed_clip(&clip.target, o)?;
+        let o = posed_edit(&clip, o, &req.mode)?;
         files.extend(crate::sample::write_clip(&clip.target, &o, staging.path(), &format!("{stem}_inpaint{k:02}"))?);
     }
     staging.commit(&files)
