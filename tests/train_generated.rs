@@ -345,3 +345,47 @@ fn resume_turns_on_the_temporal_relative_bias() {
     o.resume = true;
     assert_eq!(train::train(&o).unwrap().step, 5);
 }
+
+/// A tensor whose optimizer moments start on a resume (the temporal relative bias turned on at step 5,000)
+/// gets Adam's bias correction for its own step count, as a fresh Adam: its first update is at most the
+/// learning rate per weight (with the run's count it was ~3.2x), for either engine; the start is saved, so a
+/// later resume keeps counting from it.
+#[test]
+fn late_moments_count_their_own_steps() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let lr = train::preset("tiny", 32).unwrap().1.lr as f32;
+    for engine in [anytop::model::Engine::Fast, anytop::model::Engine::Candle] {
+        let run = tmp.path().join(format!("{engine:?}"));
+        train::train(&TrainOptions { engine, ..opts(&ds, &run, "tiny", 3) }).unwrap();
+        // as if the run had gone on to step 5,000 (Adam's bias correction has faded by then)
+        let state = std::fs::read_to_string(run.join("state.json")).unwrap().replace("\"step\": 3", "\"step\": 5000");
+        std::fs::write(run.join("state.json"), state).unwrap();
+        let mut opt = anytop::candle_core::safetensors::load(run.join("optimizer.safetensors"), &Device::Cpu).unwrap();
+        opt.insert("step".into(), anytop::candle_core::Tensor::new(&[5000u32], &Device::Cpu).unwrap());
+        anytop::candle_core::safetensors::save(&opt, run.join("optimizer.safetensors")).unwrap();
+        let resume = |steps: u64| {
+            let o = TrainOptions { engine, resume: true, temporal_relative_bias: true, ..opts(&ds, &run, "tiny", steps) };
+            train::train(&o).unwrap()
+        };
+        resume(5001);
+        let load = |f: &str| anytop::candle_core::safetensors::load(run.join(f), &Device::Cpu).unwrap();
+        let (w, opt) = (load("model.safetensors"), load("optimizer.safetensors"));
+        let mut largest = 0f32;
+        for (k, t) in w.iter().filter(|(k, _)| k.ends_with(anytop::model::RELATIVE_BIAS)) {
+            let v: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            largest = v.iter().fold(largest, |m, x| m.max(x.abs()));
+            let t0: Vec<u32> = opt[&format!("t0.{k}")].to_vec1().unwrap();
+            assert_eq!(t0, vec![5000], "{engine:?}: {k}'s start step");
+        }
+        assert!(largest <= 1.001 * lr && largest > 0.5 * lr, "{engine:?}: the biases' first update reached {largest} (lr {lr})");
+        // a later resume keeps the start; tensors that started with the run have none
+        resume(5002);
+        let opt = load("optimizer.safetensors");
+        assert!(opt.keys().filter(|k| k.starts_with("t0.")).all(|k| k.ends_with(anytop::model::RELATIVE_BIAS)));
+        assert_eq!(opt.keys().filter(|k| k.starts_with("t0.")).count(), train::preset("tiny", 32).unwrap().0.num_layers, "{engine:?}");
+        for (k, t) in opt.iter().filter(|(k, _)| k.starts_with("t0.")) {
+            assert_eq!(t.to_vec1::<u32>().unwrap(), vec![5000], "{engine:?}: {k} after a second resume");
+        }
+    }
+}

@@ -146,22 +146,54 @@ pub struct FlatAdamW {
     pub t: u64,
     pub m: Vec<f32>,
     pub v: Vec<f32>,
+    /// Tensors whose moments started after the run's first step (turned on by a resume): their bias
+    /// correction counts their own steps, `t − start`, as a fresh Adam would. Saved as `t0.<param>`.
+    pub late: Vec<LateStart>,
+}
+
+/// A tensor of the flat buffer, `[offset, offset + len)`, whose moments started at step `start`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LateStart {
+    pub name: String,
+    pub offset: usize,
+    pub len: usize,
+    pub start: u64,
 }
 
 impl FlatAdamW {
     pub fn new(lr: f64, weight_decay: f64, len: usize) -> Self {
-        FlatAdamW { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, t: 0, m: vec![0.0; len], v: vec![0.0; len] }
+        FlatAdamW { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, t: 0, m: vec![0.0; len], v: vec![0.0; len], late: Vec::new() }
     }
 
     pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
         self.t += 1;
+        // the buffer in spans of one step count each: the late tensors' own, the run's between them
+        let mut late = self.late.clone();
+        late.sort_by_key(|l| l.offset);
+        let mut spans = Vec::with_capacity(2 * late.len() + 1);
+        let mut at = 0;
+        for l in &late {
+            spans.push((at, l.offset, self.t));
+            spans.push((l.offset, l.offset + l.len, self.t - l.start.min(self.t - 1)));
+            at = l.offset + l.len;
+        }
+        spans.push((at, params.len(), self.t));
+        for (a, b, t) in spans.into_iter().filter(|(a, b, _)| a < b) {
+            self.update(&mut params[a..b], &grads[a..b], a, t);
+        }
+    }
+
+    /// The AdamW update of `params` (the flat buffer from `offset` on) with bias correction for step `t`.
+    fn update(&mut self, params: &mut [f32], grads: &[f32], offset: usize, t: u64) {
         let (b1, b2) = (self.beta1 as f32, self.beta2 as f32);
-        let c1 = (1.0 - self.beta1.powi(self.t as i32)) as f32;
-        let c2 = (1.0 - self.beta2.powi(self.t as i32)) as f32;
+        let c1 = (1.0 - self.beta1.powi(t as i32)) as f32;
+        let c2 = (1.0 - self.beta2.powi(t as i32)) as f32;
         let (lr, eps) = (self.lr as f32, self.eps as f32);
         let decay = (1.0 - self.lr * self.weight_decay) as f32;
+        let n = params.len();
+        let (m, v) = (&mut self.m[offset..offset + n], &mut self.v[offset..offset + n]);
         const CH: usize = 1 << 14;
-        params.par_chunks_mut(CH).zip(grads.par_chunks(CH)).zip(self.m.par_chunks_mut(CH).zip(self.v.par_chunks_mut(CH))).for_each(|((p, g), (m, v))| {
+        params.par_chunks_mut(CH).zip(grads.par_chunks(CH)).zip(m.par_chunks_mut(CH).zip(v.par_chunks_mut(CH))).for_each(|((p, g), (m, v))| {
             for i in 0..p.len() {
                 let gi = g[i];
                 m[i] = b1 * m[i] + (1.0 - b1) * gi;
@@ -172,7 +204,7 @@ impl FlatAdamW {
         });
     }
 
-    /// Moments as named tensors.
+    /// Moments as named tensors, and the late tensors' start steps (`t0.<param>`, u32).
     pub fn tensors(&self, model: &FastModel) -> Result<HashMap<String, Tensor>> {
         let mut out = HashMap::new();
         for (k, t) in model.named_tensors(&self.m)? {
@@ -180,6 +212,10 @@ impl FlatAdamW {
         }
         for (k, t) in model.named_tensors(&self.v)? {
             out.insert(format!("v.{k}"), t);
+        }
+        for l in &self.late {
+            let t = Tensor::new(&[l.start as u32], &candle_core::Device::Cpu).map_err(|e| Error::compute("an optimizer start step", e))?;
+            out.insert(format!("t0.{}", l.name), t);
         }
         Ok(out)
     }
@@ -198,6 +234,20 @@ impl FlatAdamW {
         self.v = moments.pop().unwrap_or_default();
         self.m = moments.pop().unwrap_or_default();
         self.t = t;
+        // tensors the file has no moments for start now; those that started late earlier keep their start
+        self.late.clear();
+        for e in &model.layout.entries {
+            let start = match (tensors.contains_key(&format!("m.{}", e.name)), tensors.get(&format!("t0.{}", e.name))) {
+                (false, _) => Some(t),
+                (true, Some(s)) => {
+                    Some(s.to_vec1::<u32>().ok().and_then(|v| v.first().copied()).ok_or_else(|| Error::file(what, format!("t0.{} is not one u32 step", e.name)))? as u64)
+                }
+                (true, None) => None,
+            };
+            if let Some(start) = start.filter(|&s| s > 0) {
+                self.late.push(LateStart { name: e.name.clone(), offset: e.offset, len: e.len, start });
+            }
+        }
         Ok(())
     }
 }
