@@ -387,5 +387,13 @@ fn late_moments_count_their_own_steps() {
         for (k, t) in opt.iter().filter(|(k, _)| k.starts_with("t0.")) {
             assert_eq!(t.to_vec1::<u32>().unwrap(), vec![5000], "{engine:?}: {k} after a second resume");
         }
+        // a damaged start step is refused, naming the file and the tensor
+        let mut bad = opt.clone();
+        let key = bad.keys().find(|k| k.starts_with("t0.")).unwrap().clone();
+        bad.insert(key.clone(), anytop::candle_core::Tensor::new(&[1u32, 2], &Device::Cpu).unwrap());
+        anytop::candle_core::safetensors::save(&bad, run.join("optimizer.safetensors")).unwrap();
+        let Err(e) = train::train(&TrainOptions { engine, resume: true, ..opts(&ds, &run, "tiny", 5003) }) else { panic!("{engine:?}: a damaged start step was accepted") };
+        let e = e.to_string();
+        assert!(e.contains("optimizer.safetensors") && e.contains(&key), "{engine:?}: {e}");
     }
 }

@@ -78,6 +78,11 @@ impl SkeletonCond {
         self.parents.len()
     }
 
+    /// The rest offsets as f64 vectors (what forward kinematics and the decoders take).
+    pub fn rest_offsets(&self) -> Vec<[f64; 3]> {
+        self.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect()
+    }
+
     pub fn write(&self, dir: &Path) -> Result<()> {
         write_npy(&dir.join("parents.npy"), &Array1::from(self.parents.clone()))?;
         write_npy(&dir.join("offsets.npy"), &self.offsets)?;

@@ -218,7 +218,7 @@ struct Posing {
 
 impl Posing {
     fn of(cond: &crate::dataset::SkeletonCond) -> Posing {
-        let offsets = cond.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+        let offsets = cond.rest_offsets();
         Posing { names: cond.joint_names.clone(), parents: cond.parents.clone(), offsets }
     }
 }

@@ -392,7 +392,7 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
 /// deviation from the reference, which writes the model's position channels as they come (`docs/deviations.md`).
 pub fn posed_clip(target: &Target, clip: &Array3<f32>) -> Result<Array3<f32>> {
     let c = &target.cond;
-    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+    let offsets = c.rest_offsets();
     let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
     let (posed, _) = crate::motion::recover::posed_features(&feats, &c.joint_names, &c.parents, &offsets)?;
     Array3::from_shape_vec(clip.raw_dim(), posed.iter().map(|&v| v as f32).collect()).map_err(|e| Error::invalid(format!("posed clip: {e}")))
@@ -476,7 +476,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
         if let Some(rig) = &rig {
             let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
             let c = &target.cond;
-            let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+            let offsets = c.rest_offsets();
             let anim = crate::motion::recover::animation_from_features(&feats, &c.joint_names, &c.parents, &offsets)?;
             let p = dir.join(format!("{stem}_on_rig.bvh"));
             let pos = crate::motion::recover::positions_from_features(&feats, c.num_joints())?;
@@ -498,7 +498,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
 /// the joints in contact, `eval`'s formula) before and after, in rig heights per frame.
 fn clean_clips(target: &Target, clips: &[Array3<f32>], opts: &crate::motion::feet::FootCleanup) -> Result<(Vec<Array3<f32>>, String)> {
     let c = &target.cond;
-    let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
+    let offsets = c.rest_offsets();
     let ys = c.tpos_first_frame.column(1);
     let height = (ys.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) - ys.iter().fold(f32::INFINITY, |m, &v| m.min(v))).max(1e-6) as f64;
     // the feet's speed in the pose the BVH shows (the model's velocity channel need not agree with it)

@@ -146,8 +146,9 @@ pub struct FlatAdamW {
     pub t: u64,
     pub m: Vec<f32>,
     pub v: Vec<f32>,
-    /// Tensors whose moments started after the run's first step (turned on by a resume): their bias
-    /// correction counts their own steps, `t − start`, as a fresh Adam would. Saved as `t0.<param>`.
+    /// Tensors whose moments started after the run's first step (turned on by a resume), in the layout's
+    /// order: their bias correction counts their own steps, `t − start`, as a fresh Adam would. Saved as
+    /// `t0.<param>`.
     pub late: Vec<LateStart>,
 }
 
@@ -167,12 +168,11 @@ impl FlatAdamW {
 
     pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
         self.t += 1;
-        // the buffer in spans of one step count each: the late tensors' own, the run's between them
-        let mut late = self.late.clone();
-        late.sort_by_key(|l| l.offset);
-        let mut spans = Vec::with_capacity(2 * late.len() + 1);
+        // the buffer in spans of one step count each: the late tensors' own, the run's between them (`late`
+        // is in the layout's order, by offset)
+        let mut spans = Vec::with_capacity(2 * self.late.len() + 1);
         let mut at = 0;
-        for l in &late {
+        for l in &self.late {
             spans.push((at, l.offset, self.t));
             spans.push((l.offset, l.offset + l.len, self.t - l.start.min(self.t - 1)));
             at = l.offset + l.len;
@@ -240,7 +240,7 @@ impl FlatAdamW {
             let start = match (tensors.contains_key(&format!("m.{}", e.name)), tensors.get(&format!("t0.{}", e.name))) {
                 (false, _) => Some(t),
                 (true, Some(s)) => {
-                    Some(s.to_vec1::<u32>().ok().and_then(|v| v.first().copied()).ok_or_else(|| Error::file(what, format!("t0.{} is not one u32 step", e.name)))? as u64)
+                    Some(s.to_vec1::<u32>().ok().filter(|v| v.len() == 1).map(|v| v[0]).ok_or_else(|| Error::file(what, format!("t0.{} is not one u32 step", e.name)))? as u64)
                 }
                 (true, None) => None,
             };

@@ -574,8 +574,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         Engine::Candle => {
             let mut opt = AdamW::new(cfg.lr, cfg.weight_decay);
-            if let Some((t, _)) = restored {
-                opt.restore(t, state.step);
+            if let Some((t, p)) = restored {
+                opt.restore(t, state.step, &p)?;
             }
             let vars = sorted_vars(&vm);
             Trainer::Candle { model, vm, vars, opt, config: model_cfg.clone() }

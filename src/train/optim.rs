@@ -72,7 +72,9 @@ impl AdamW {
         out
     }
 
-    pub fn restore(&mut self, tensors: HashMap<String, Tensor>, t: u64) {
+    /// Restore the moments and start steps saved by [`AdamW::tensors`] (or by the fast path's optimizer) from
+    /// the file `what`, at step `t`.
+    pub fn restore(&mut self, tensors: HashMap<String, Tensor>, t: u64, what: &std::path::Path) -> crate::error::Result<()> {
         self.t = t;
         self.resumed_at = Some(t);
         self.state.clear();
@@ -84,10 +86,11 @@ impl AdamW {
                 }
             }
             if let Some(name) = k.strip_prefix("t0.") {
-                if let Some(&start) = m.to_vec1::<u32>().ok().and_then(|v| v.first().copied()).as_ref() {
-                    self.late.insert(name.to_string(), start as u64);
-                }
+                let start = m.to_vec1::<u32>().ok().filter(|v| v.len() == 1).map(|v| v[0]);
+                let start = start.ok_or_else(|| crate::error::Error::file(what, format!("{k} is not one u32 step")))?;
+                self.late.insert(name.to_string(), start as u64);
             }
         }
+        Ok(())
     }
 }
