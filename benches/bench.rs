@@ -320,7 +320,7 @@ pub fn model_bench() {
         if train_rows {
             let step = time(5, || {
                 seed += 1;
-                trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, seed).unwrap();
+                trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None }, seed).unwrap();
             });
             let official = (preset == "paper").then_some(4.8);
             model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
@@ -329,7 +329,7 @@ pub fn model_bench() {
                 let t0 = Instant::now();
                 for _ in 0..3 {
                     seed += 1;
-                    trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, seed).unwrap();
+                    trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None }, seed).unwrap();
                 }
                 print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
             }
@@ -342,8 +342,14 @@ pub fn model_bench() {
                 let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
                 let dr = anytop::model::Dropper::new(1);
                 let s = time(1, || {
-                    anytop::train::train_step(&model, &vars, &mut opt, &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, &dr)
-                        .unwrap();
+                    anytop::train::train_step(
+                        &model,
+                        &vars,
+                        &mut opt,
+                        &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None },
+                        &dr,
+                    )
+                    .unwrap();
                 });
                 model_row("  same step, candle autograd path", s, step_flops, None);
             }
@@ -424,7 +430,14 @@ fn cuda_model_bench() {
         let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
         let dr = anytop::model::Dropper::new(1);
         let step = time(5, || {
-            anytop::train::train_step(&model, &vars, &mut opt, &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0 }, &dr).unwrap();
+            anytop::train::train_step(
+                &model,
+                &vars,
+                &mut opt,
+                &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None },
+                &dr,
+            )
+            .unwrap();
             sync(&dev);
         });
         model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, (preset == "paper").then_some(4.8));

@@ -203,7 +203,7 @@ fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], 
             Some(u) => assert!(rel_err(&gold, u) > 1e-2, "dropout does not change the output"),
         }
         // the real training loss agrees ...
-        let ((loss, _, _), _) = loss_grad(&fb, ws.x0(), &case.batch, 1.0).unwrap();
+        let ((loss, _, _), _) = loss_grad(&fb, ws.x0(), &case.batch, 1.0, None).unwrap();
         let mse = anytop::diffusion::masked_mse(&case.batch.x0, &out.x0, &valid, &c.lengths, &c.n_joints).unwrap();
         let geo = anytop::diffusion::geodesic_loss(&case.batch.x0, &out.x0, &case.batch.mean, &case.batch.std, &valid, &c.lengths, &c.n_joints).unwrap();
         let lc = (mse + geo).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap() as f64;
@@ -261,6 +261,38 @@ fn fast_gradients_match_candle_with_temporal_relative_bias() {
     let (mut small, _) = train::preset("cpu-small", 32).unwrap();
     small.temporal_relative_bias = true;
     check_against_candle(&small, &[9, 14], &[40, 25], 40);
+}
+
+/// With the noisy input's skip (`x0 = sqrt(ᾱ_t) x_t + sqrt(1 − ᾱ_t) F`): the fast forward and every
+/// gradient equal candle's, and candle's output is exactly that combination of the same network without the
+/// skip (timesteps 0, 37 and 74 of the 100-step cosine schedule).
+#[test]
+fn fast_gradients_match_candle_with_the_input_skip() {
+    let _k = kernels_lock();
+    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    tiny.x0_skip_schedule = Some(100);
+    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
+    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
+    small.x0_skip_schedule = Some(100);
+    small.temporal_relative_bias = true;
+    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+
+    let plain = ModelConfig { x0_skip_schedule: None, ..tiny.clone() };
+    let (with, _) = candle_model(&tiny, 3);
+    let (without, _) = candle_model(&plain, 3);
+    let case = random_case(&tiny, &[7, 12, 5], &[70, 31, 9], 70, 5);
+    let c = &case.batch.cond;
+    let a = flat(&with.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    let f = flat(&without.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    let x = flat(&case.x_t);
+    let diff = anytop::diffusion::Diffusion::cosine(100);
+    let per = a.len() / case.t.len();
+    for (i, ((&ai, &fi), &xi)) in a.iter().zip(&f).zip(&x).enumerate() {
+        let t = case.t[i / per] as usize;
+        let want = diff.sqrt_alphas_cumprod[t] as f32 * xi + diff.sqrt_one_minus_alphas_cumprod[t] as f32 * fi;
+        assert!((ai - want).abs() <= 1e-5 * (1.0 + want.abs()), "entry {i} (t = {t}): {ai} vs {want}");
+    }
+    assert!(rel_err(&a, &f) > 0.1, "the skip changes the prediction");
 }
 
 /// A checkpoint without relative biases loads into a model that has them (at zero) on both engines, and
@@ -356,7 +388,7 @@ fn deterministic(cfg: &ModelConfig) {
     let run = |ws: &mut Workspace| {
         fm.forward(ws, &fb, Pass { drop: spec, store: true, ..Default::default() }).unwrap();
         let x0 = ws.x0().to_vec();
-        let ((_, _, _), dx0) = loss_grad(&fb, &x0, &case.batch, 1.0).unwrap();
+        let ((_, _, _), dx0) = loss_grad(&fb, &x0, &case.batch, 1.0, None).unwrap();
         let mut g = vec![0f32; fm.layout.len];
         fm.backward(ws, &fb, spec, &dx0, &mut g).unwrap();
         (x0, dx0, g)
@@ -384,13 +416,25 @@ fn direct_loss_gradient_equals_candle_autograd() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(k as u64);
         let x0 = fb.padded_to_frames(&flat(&case.batch.x0), 40, 14);
         let pred: Vec<f32> = x0.iter().map(|v| v + noise * rng.random_range(-1.0f32..1.0)).collect();
-        let ((l1, m1, g1), d1) = train::fast::loss_grad(&fb, &pred, &case.batch, 1.0).unwrap();
-        let ((l2, m2, g2), d2) = train::fast::loss_grad_direct(&fb, &pred, &case.batch, 1.0).unwrap();
-        for (a, b, what) in [(l1, l2, "loss"), (m1, m2, "mse"), (g1, g2, "geodesic")] {
-            assert!((a - b).abs() <= 1e-5 * a.abs().max(1e-3), "{what}: candle {a} direct {b}");
+        // uniform, and per-sample MSE weights (the `v` weighting's 1 / (1 - abar_t) spans 1 to ~1600)
+        let mut unweighted = None;
+        for weights in [None, Some(vec![0.5, 3.0, 40.0])] {
+            let w = weights.as_deref();
+            let ((l1, m1, g1), d1) = train::fast::loss_grad(&fb, &pred, &case.batch, 1.0, w).unwrap();
+            let ((l2, m2, g2), d2) = train::fast::loss_grad_direct(&fb, &pred, &case.batch, 1.0, w).unwrap();
+            for (a, b, what) in [(l1, l2, "loss"), (m1, m2, "mse"), (g1, g2, "geodesic")] {
+                assert!((a - b).abs() <= 1e-5 * a.abs().max(1e-3), "{what}: candle {a} direct {b} (weights {w:?})");
+            }
+            let e = rel_err(&d2, &d1);
+            assert!(e < 1e-3, "loss gradient rel err {e} (noise {noise}, weights {w:?})");
+            match unweighted {
+                None => unweighted = Some((l1, m1)),
+                Some((l, m)) => {
+                    assert_eq!(m, m1, "the reported MSE is unweighted");
+                    assert!((l1 - l).abs() > 0.1 * l, "the weights change the loss: {l} vs {l1}");
+                }
+            }
         }
-        let e = rel_err(&d2, &d1);
-        assert!(e < 1e-3, "loss gradient rel err {e} (noise {noise})");
     }
 }
 

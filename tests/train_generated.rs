@@ -29,6 +29,8 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         lr: None,
         frame_positions: None,
         temporal_relative_bias: false,
+        x0_skip: false,
+        loss_weighting: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: anytop::progress::Progress::none(),
@@ -396,4 +398,23 @@ fn late_moments_count_their_own_steps() {
         let e = e.to_string();
         assert!(e.contains("optimizer.safetensors") && e.contains(&key), "{engine:?}: {e}");
     }
+}
+
+/// `--x0-skip` is chosen when a run starts: the run records it, resumes with it (with or without the flag),
+/// and a run without it refuses it on `--resume`, naming the run's config.
+#[test]
+fn the_input_skip_is_fixed_for_a_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (plain, skip) = (tmp.path().join("plain"), tmp.path().join("skip"));
+    train::train(&opts(&ds, &plain, "tiny", 2)).unwrap();
+    train::train(&TrainOptions { x0_skip: true, ..opts(&ds, &skip, "tiny", 2) }).unwrap();
+    assert_eq!(train::RunConfig::read(&plain).unwrap().model.x0_skip_schedule, None);
+    assert_eq!(train::RunConfig::read(&skip).unwrap().model.x0_skip_schedule, Some(100));
+    for flag in [false, true] {
+        let r = train::train(&TrainOptions { resume: true, x0_skip: flag, ..opts(&ds, &skip, "tiny", 3 + flag as u64) }).unwrap();
+        assert_eq!(r.step, 3 + flag as u64);
+    }
+    let e = train::train(&TrainOptions { resume: true, x0_skip: true, ..opts(&ds, &plain, "tiny", 3) }).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("--x0-skip"), "{e}");
 }

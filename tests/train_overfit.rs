@@ -41,6 +41,8 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         lr: None,
         frame_positions: None,
         temporal_relative_bias: false,
+        x0_skip: false,
+        loss_weighting: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
         resume: false,
         progress: anytop::progress::Progress::none(),

@@ -121,6 +121,15 @@ struct TrainArgs {
     /// zero). With --resume, turns it on for a run that has none: the run continues from the same function.
     #[arg(long)]
     temporal_relative_bias: bool,
+    /// Predict x0 as sqrt(ᾱ_t)·x_t + sqrt(1−ᾱ_t)·F (the network learns the rest of the noisy input; not in
+    /// the paper, see docs/deviations.md). Chosen when a run starts.
+    #[arg(long)]
+    x0_skip: bool,
+    /// Weight of each sample's x0 MSE by its noise level: `uniform` (the reference; the default) or `v`
+    /// (1 / (1 − ᾱ_t): the MSE of the skip network's own output, for use with --x0-skip); with --resume,
+    /// the run continues with this one.
+    #[arg(long, value_enum)]
+    loss_weighting: Option<LossWeightingArg>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -686,6 +695,12 @@ enum FramePositionsArg {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum LossWeightingArg {
+    Uniform,
+    V,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum EngineArg {
     Fast,
     Candle,
@@ -726,6 +741,11 @@ fn train(a: TrainArgs) -> Result<()> {
             FramePositionsArg::Crop => anytop::train::FramePositions::Crop,
         }),
         temporal_relative_bias: a.temporal_relative_bias,
+        x0_skip: a.x0_skip,
+        loss_weighting: a.loss_weighting.map(|w| match w {
+            LossWeightingArg::Uniform => anytop::train::LossWeighting::Uniform,
+            LossWeightingArg::V => anytop::train::LossWeighting::V,
+        }),
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

@@ -46,9 +46,27 @@ pub struct ModelConfig {
     /// frames are, which the absolute sinusoidal positions alone do poorly in the small presets.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub temporal_relative_bias: bool,
+    /// The noisy input's skip to the output (not in the paper or the official code, so off for their
+    /// sizes and in older runs): with `Some(n)` the prediction is
+    /// `x0 = sqrt(ᾱ_t) · x_t + sqrt(1 − ᾱ_t) · F(x_t, t)`, `ᾱ` of the cosine schedule of `n` steps (the run's
+    /// diffusion steps), instead of `x0 = F(x_t, t)`. The loss stays on x0. It is the unit-variance
+    /// preconditioning of Karras et al. 2022 (EDM) with σ_data = 1 (the features are normalised), i.e. the
+    /// network predicts −v of Salimans & Ho 2022: at low noise the prediction is near x_t by construction,
+    /// where the reference's network has to learn to copy its input through every layer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x0_skip_schedule: Option<usize>,
 }
 
 impl ModelConfig {
+    /// The skip's weights `(sqrt(ᾱ_t), sqrt(1 − ᾱ_t))` per timestep ([`ModelConfig::x0_skip_schedule`]),
+    /// `None` without it.
+    pub fn skip_weights(&self) -> Option<(Vec<f32>, Vec<f32>)> {
+        self.x0_skip_schedule.map(|n| {
+            let d = crate::diffusion::Diffusion::cosine(n);
+            (d.sqrt_alphas_cumprod.iter().map(|&v| v as f32).collect(), d.sqrt_one_minus_alphas_cumprod.iter().map(|&v| v as f32).collect())
+        })
+    }
+
     /// Frames a temporal query sees on each side, `half = (W - 1) / 2` (the reference's window reaches one
     /// frame further forward: `i - half ..= i + half + 1`).
     pub fn temporal_half(&self) -> usize {
@@ -77,6 +95,7 @@ impl Default for ModelConfig {
             d_max: 5,
             num_relations: 6,
             temporal_relative_bias: false,
+            x0_skip_schedule: None,
         }
     }
 }
@@ -259,7 +278,17 @@ impl AnyTop {
             }
         }
         let y = Self::split_linear(&h, &self.root_out, &self.joint_out)?;
-        let x0 = y.narrow(1, 1, nf)?;
+        let mut x0 = y.narrow(1, 1, nf)?;
+        if let Some((a, b)) = self.config.skip_weights() {
+            let per_sample = |w: &[f32]| -> Result<Tensor> {
+                let v = timesteps
+                    .iter()
+                    .map(|&t| w.get(t as usize).copied().ok_or_else(|| candle_core::Error::Msg(format!("timestep {t} outside the skip's {}-step schedule", w.len()))))
+                    .collect::<Result<Vec<f32>>>()?;
+                Tensor::from_vec(v, (timesteps.len(), 1, 1, 1), dev)
+            };
+            x0 = (x.broadcast_mul(&per_sample(&a)?)? + x0.broadcast_mul(&per_sample(&b)?)?)?;
+        }
         Ok(Output { x0, layers: outs, input: keep_layers.then_some(tokens) })
     }
 

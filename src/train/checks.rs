@@ -77,6 +77,9 @@ impl ModelConfig {
         if !(6..=1024).contains(&self.num_relations) {
             return Err(Error::invalid(format!("model.num_relations must be between 6 (the relation codes 0..5) and 1024, not {}", self.num_relations)));
         }
+        if let Some(n) = self.x0_skip_schedule {
+            check_count(&f("x0_skip_schedule"), n as u64, 100_000)?;
+        }
         Ok(())
     }
 }

@@ -15,7 +15,7 @@ pub type LossValues = (f64, f64, f64);
 
 /// The training loss of predicted x0 rows `pred` (ragged, `fb`'s layout) against the batch, and its
 /// gradient with respect to `pred`.
-pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
+pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64, mse_weights: Option<&[f64]>) -> Result<(LossValues, Vec<f32>)> {
     let ce = |e: candle_core::Error| Error::compute("training loss failed", e);
     let (b, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
     let dev = batch.x0.device();
@@ -24,7 +24,11 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64)
     let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, dev).map_err(ce)?;
     let mse = masked_mse(&batch.x0, p.as_tensor(), &mask, &c.lengths, &c.n_joints).map_err(ce)?;
     let geo = geodesic_loss(&batch.x0, p.as_tensor(), &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-    let loss = (&mse + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
+    let weighted = match mse_weights {
+        Some(w) => (&mse * Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), b, dev).map_err(ce)?).map_err(ce)?,
+        None => mse.clone(),
+    };
+    let loss = (&weighted + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
     let grads = loss.backward().map_err(ce)?;
     let g = grads.get(p.as_tensor()).ok_or_else(|| Error::invalid("training loss: no gradient for the prediction"))?;
     let g: Vec<f32> = g.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
@@ -32,10 +36,11 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64)
     Ok(((s(&loss)?, s(&mse)?, s(&geo)?), fb.padded_to_frames(&g, nf, nj)))
 }
 
-/// [`loss_grad`] written out: the same loss (masked MSE over all 13 channels plus `lambda_geo` times the
-/// geodesic angle between de-normalised 6D rotations, `anytop-reference.md` §4.2) and its gradient with
-/// respect to `pred`, computed per element in f64 without building a graph.
-pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64) -> Result<(LossValues, Vec<f32>)> {
+/// [`loss_grad`] written out: the same loss (masked MSE over all 13 channels, times the sample's weight
+/// when given, plus `lambda_geo` times the geodesic angle between de-normalised 6D rotations,
+/// `anytop-reference.md` §4.2) and its gradient with respect to `pred`, computed per element in f64
+/// without building a graph. The reported MSE is unweighted; the loss is weighted.
+pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64, mse_weights: Option<&[f64]>) -> Result<(LossValues, Vec<f32>)> {
     let ce = |e: candle_core::Error| Error::compute("training loss failed", e);
     let (nb, nf, nj, fl) = batch.x0.dims4().map_err(ce)?;
     let x0: Vec<f32> = batch.x0.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
@@ -45,10 +50,14 @@ pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_ge
         return Err(Error::invalid("training loss: prediction and batch do not match"));
     }
     let mut grad = vec![0f32; pred.len()];
-    let (mut mse_sum, mut geo_sum) = (0f64, 0f64);
+    if mse_weights.is_some_and(|w| w.len() != nb) {
+        return Err(Error::invalid("training loss: one MSE weight per sample expected"));
+    }
+    let (mut mse_sum, mut weighted_sum, mut geo_sum) = (0f64, 0f64, 0f64);
     let inv_b = 1.0 / nb as f64;
     for (b, s) in fb.samples.iter().enumerate() {
         let (len, n) = (s.frames.min(nf), s.joints.min(nj));
+        let weight = mse_weights.map_or(1.0, |w| w[b]);
         let (wm, wg) = (1.0 / (len * n * fl) as f64, 1.0 / (len * n) as f64);
         let (mut mse, mut geo) = (0f64, 0f64);
         for f in 0..len {
@@ -61,7 +70,7 @@ pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_ge
                 for c in 0..fl {
                     let e = p[c] as f64 - x0[xr + c] as f64;
                     mse += e * e;
-                    g[c] = (2.0 * e * wm * inv_b) as f32;
+                    g[c] = (2.0 * e * wm * weight * inv_b) as f32;
                 }
                 if fl >= 9 {
                     let de = |v: &[f32], c: usize| v[c] as f64 * std[sr + c] as f64 + mean[sr + c] as f64;
@@ -77,10 +86,11 @@ pub fn loss_grad_direct(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_ge
             }
         }
         mse_sum += mse * wm;
+        weighted_sum += mse * wm * weight;
         geo_sum += geo * wg;
     }
-    let (mse, geo) = (mse_sum * inv_b, geo_sum * inv_b);
-    Ok(((mse + lambda_geo * geo, mse, geo), grad))
+    let (mse, weighted, geo) = (mse_sum * inv_b, weighted_sum * inv_b, geo_sum * inv_b);
+    Ok(((weighted + lambda_geo * geo, mse, geo), grad))
 }
 
 /// Gram–Schmidt columns of a 6D rotation (`rotation_6d_to_matrix_safe`: norms with +1e-8).
@@ -268,7 +278,7 @@ impl FastTrainer {
 
     /// One optimisation step (the fast counterpart of [`super::train_step`]), dropout drawn from `drop_seed`.
     pub fn step(&mut self, step: &super::StepInputs, drop_seed: u64) -> Result<LossValues> {
-        let super::StepInputs { diff, batch, t, noise, lambda_geo } = *step;
+        let super::StepInputs { diff, batch, t, noise, lambda_geo, mse_weights } = *step;
         let ce = |e: candle_core::Error| Error::compute("training step failed", e);
         let cfg = &self.model.config;
         let fb = fast::profile::timed(14, || {
@@ -278,7 +288,7 @@ impl FastTrainer {
         })?;
         let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
         self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;
-        let (losses, dx0) = fast::profile::timed(15, || loss_grad_direct(&fb, self.ws.x0(), batch, lambda_geo))?;
+        let (losses, dx0) = fast::profile::timed(15, || loss_grad_direct(&fb, self.ws.x0(), batch, lambda_geo, mse_weights))?;
         self.model.backward(&mut self.ws, &fb, drop, &dx0, &mut self.grads)?;
         fast::profile::timed(16, || self.opt.step(&mut self.model.params, &self.grads));
         Ok(losses)

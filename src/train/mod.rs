@@ -54,6 +54,39 @@ pub struct TrainConfig {
     /// the choice existed read as `crop` (what they were trained with, and the default).
     #[serde(default)]
     pub frame_positions: FramePositions,
+    /// Weight of each sample's x0 MSE by its timestep ([`LossWeighting`]). Runs written before the choice
+    /// existed read as `uniform` (the reference).
+    #[serde(default, skip_serializing_if = "LossWeighting::is_uniform")]
+    pub loss_weighting: LossWeighting,
+}
+
+/// How the x0 MSE of a training sample is weighted by its timestep (the geodesic term is never weighted).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossWeighting {
+    /// Every timestep alike (the reference).
+    #[default]
+    Uniform,
+    /// `1 / (1 − ᾱ_t)` = SNR + 1: with the input skip ([`ModelConfig::x0_skip_schedule`],
+    /// `x0 = sqrt(ᾱ_t) x_t + sqrt(1 − ᾱ_t) F`) this is the MSE of the network's own output F against its
+    /// target (−v of Salimans & Ho 2022), so every noise level counts alike in what the network learns.
+    /// Without it the skip's network is hardly asked to remove the last noise (its x0 error there is
+    /// `(1 − ᾱ_t)` times smaller), and samples keep that noise as frame-to-frame jitter.
+    V,
+}
+
+impl LossWeighting {
+    pub fn is_uniform(&self) -> bool {
+        *self == LossWeighting::Uniform
+    }
+
+    /// Per-sample MSE weights for training timesteps `t` (indices of `diff`); `None` when uniform.
+    pub fn weights(&self, diff: &Diffusion, t: &[usize]) -> Option<Vec<f64>> {
+        match self {
+            LossWeighting::Uniform => None,
+            LossWeighting::V => Some(t.iter().map(|&i| 1.0 / (1.0 - diff.alphas_cumprod[i])).collect()),
+        }
+    }
 }
 
 fn default_ema_decay() -> f64 {
@@ -134,6 +167,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         log_every: 50,
         ema_decay: 0.999,
         frame_positions: FramePositions::Crop,
+        loss_weighting: LossWeighting::Uniform,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
@@ -212,6 +246,12 @@ pub struct TrainOptions {
     /// Turn on the temporal relative biases ([`ModelConfig::temporal_relative_bias`]); with `resume`, for a
     /// run that has none (they start at zero, so the run's function is unchanged; recorded in `config.json`).
     pub temporal_relative_bias: bool,
+    /// A new run's network predicts through the noisy input's skip ([`ModelConfig::x0_skip_schedule`],
+    /// over the run's diffusion steps). Fixed for the life of a run: with `resume` it must match the run.
+    pub x0_skip: bool,
+    /// Timestep weighting of the x0 MSE (default: the preset's, uniform); with `resume`, replaces the run's
+    /// from the current step on (recorded in `config.json`).
+    pub loss_weighting: Option<LossWeighting>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -391,11 +431,13 @@ pub struct StepInputs<'a> {
     pub t: &'a [usize],
     pub noise: &'a Tensor,
     pub lambda_geo: f64,
+    /// Per-sample weights of the x0 MSE ([`LossWeighting::weights`]); `None`: all 1.
+    pub mse_weights: Option<&'a [f64]>,
 }
 
 /// One optimisation step of the candle model on a batch; returns (loss, mse, geodesic) batch means.
 pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut AdamW, step: &StepInputs, drop: &Dropper) -> Result<(f64, f64, f64)> {
-    let StepInputs { diff, batch, t, noise, lambda_geo } = *step;
+    let StepInputs { diff, batch, t, noise, lambda_geo, mse_weights } = *step;
     let ce = |e: candle_core::Error| Error::compute("training step failed", e);
     let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
     let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
@@ -405,7 +447,11 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
     let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, batch.x0.device()).map_err(ce)?;
     let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
     let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-    let loss = (&mse + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
+    let weighted = match mse_weights {
+        Some(w) => (&mse * Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), b, batch.x0.device()).map_err(ce)?).map_err(ce)?,
+        None => mse.clone(),
+    };
+    let loss = (&weighted + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
     let grads = loss.backward().map_err(ce)?;
     opt.step(vars, &grads).map_err(ce)?;
     let s = |t: &Tensor| -> Result<f64> { Ok(t.mean_all().and_then(|v| v.to_scalar::<f32>()).map_err(ce)? as f64) };
@@ -482,9 +528,18 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(p) = opts.frame_positions {
             t.frame_positions = p;
         }
+        if let Some(w) = opts.loss_weighting {
+            t.loss_weighting = w;
+        }
         let mut m = rc.model.clone();
         m.temporal_relative_bias |= opts.temporal_relative_bias;
-        if opts.lr.is_some() || opts.frame_positions.is_some() || m != rc.model {
+        if opts.x0_skip && m.x0_skip_schedule.is_none() {
+            return Err(Error::file(
+                run.join("config.json"),
+                "the run predicts x0 without the input skip; --x0-skip changes what the network's output means, so it is chosen when a run starts",
+            ));
+        }
+        if opts.lr.is_some() || opts.frame_positions.is_some() || opts.loss_weighting.is_some() || m != rc.model {
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), model: m.clone(), ..rc.clone() };
@@ -515,9 +570,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(p) = opts.frame_positions {
             t.frame_positions = p;
         }
+        if let Some(w) = opts.loss_weighting {
+            t.loss_weighting = w;
+        }
+        m.x0_skip_schedule = opts.x0_skip.then_some(t.diffusion_steps);
         (t, m, opts.text_encoder.clone())
     };
     cfg.validate()?;
+    if let Some(n) = model_cfg.x0_skip_schedule.filter(|&n| n != cfg.diffusion_steps) {
+        return Err(Error::file(run.join("config.json"), format!("model.x0_skip_schedule is {n} steps but train.diffusion_steps {}: they must agree", cfg.diffusion_steps)));
+    }
     let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
@@ -603,7 +665,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let lr = cfg.lr * cfg.lr_decay.powi((step / cfg.lr_decay_every.max(1)) as i32);
         trainer.set_lr(lr);
         let (batch, t, noise, drop_seed) = step_inputs(&data, &cfg, &model_cfg, &diff, step, &opts.device)?;
-        let (loss, mse, geo) = trainer.step(&StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: cfg.lambda_geo }, drop_seed)?;
+        let mse_weights = cfg.loss_weighting.weights(&diff, &t);
+        let (loss, mse, geo) =
+            trainer.step(&StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: cfg.lambda_geo, mse_weights: mse_weights.as_deref() }, drop_seed)?;
         trainer.update_ema(&mut ema, step)?;
         if !loss.is_finite() {
             return Err(Error::invalid(format!("loss became {loss} at step {step}; lower the learning rate")));
@@ -635,7 +699,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
 }
 
 /// A deterministic validation loss: `n` batches drawn with `seed` (no augmentation, no dropout), timesteps
-/// spread evenly over the schedule. Used to check that training makes progress.
+/// spread evenly over the schedule. Used to check that training makes progress. It is the unweighted x0
+/// loss whatever the run's [`LossWeighting`], so that runs compare.
 pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let ce = |e: candle_core::Error| Error::compute("validation loss", e);

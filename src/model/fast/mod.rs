@@ -442,6 +442,11 @@ impl FastModel {
         if b.samples.is_empty() {
             return Err(Error::invalid("empty batch"));
         }
+        if let (Some(n), Some(&t)) = (c.x0_skip_schedule, b.timesteps.iter().max()) {
+            if t as usize >= n {
+                return Err(Error::invalid(format!("timestep {t} outside the skip's {n}-step schedule")));
+            }
+        }
         Ok(())
     }
 
@@ -829,6 +834,7 @@ impl FastModel {
         let (d, fl) = (c.latent_dim, c.feature_len);
         let l = &self.layout;
         let y = &ws.layers[slot].y3;
+        let skip = self.skip_weights(batch);
         let x0 = Shared::new(&mut ws.x0);
         (0..nchunks).into_par_iter().for_each(|ci| {
             for row in chunk(batch.tokens, nchunks, ci) {
@@ -846,8 +852,22 @@ impl FastModel {
                 for k in 0..fl {
                     out[k] = bb[k] + kernels::dot(&w[k * d..(k + 1) * d], yr);
                 }
+                if let Some(sk) = &skip {
+                    let (a, c) = sk[b as usize];
+                    let xr = &batch.x[fr * fl..(fr + 1) * fl];
+                    for k in 0..fl {
+                        out[k] = a * xr[k] + c * out[k];
+                    }
+                }
             }
         });
+    }
+
+    /// Per sample, the skip's `(sqrt(ᾱ_t), sqrt(1 − ᾱ_t))` ([`ModelConfig::x0_skip_schedule`]); timesteps
+    /// outside the schedule (refused by `check_batch`) take its last entry.
+    fn skip_weights(&self, batch: &Batch) -> Option<Vec<(f32, f32)>> {
+        let (a, b) = self.config.skip_weights()?;
+        Some(batch.timesteps.iter().map(|&t| (t as usize).min(a.len() - 1)).map(|t| (a[t], b[t])).collect())
     }
 
     /// Backward pass of the last stored forward: from `dx0 (frame_rows, 13)`, the gradient of the loss
@@ -926,6 +946,7 @@ impl FastModel {
         let (d, fl) = (c.latent_dim, c.feature_len);
         let l = &self.layout;
         let y = &ws.layers[c.num_layers - 1].y3;
+        let skip = self.skip_weights(batch);
         let dy = Shared::new(&mut ws.dy);
         let chunks = share_chunks(&mut ws.chunks);
         (0..nchunks).into_par_iter().for_each(|ci| {
@@ -941,7 +962,12 @@ impl FastModel {
                 let s = &batch.samples[b as usize];
                 let fr = s.frow0 + (t as usize - 1) * s.joints + j as usize;
                 let (w, bb) = if j == 0 { (l.root_out_w, l.root_out_b) } else { (l.joint_out_w, l.joint_out_b) };
-                let g = &dx0[fr * fl..(fr + 1) * fl];
+                let mut g = [0f32; crate::motion::FEATURE_LEN];
+                g[..fl].copy_from_slice(&dx0[fr * fl..(fr + 1) * fl]);
+                if let Some(sk) = &skip {
+                    // x0 = a x_t + c F: only F depends on the weights
+                    g[..fl].iter_mut().for_each(|v| *v *= sk[b as usize].1);
+                }
                 let yr = &y[row * d..(row + 1) * d];
                 out.fill(0.0);
                 for k in 0..fl {
