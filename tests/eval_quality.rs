@@ -444,3 +444,32 @@ fn quality_figures_follow_the_pose_not_the_position_and_velocity_channels() {
     let by_channel = k.contact_speed.iter().sum::<f64>();
     assert!(by_channel < 1e-9, "velocity-channel skating {by_channel}");
 }
+
+/// Jitter: the share of the joint speed a `[1, 2, 1] / 4` smoothing removes. The real clips score it low,
+/// a held pose has none to measure, and the same clips with frame-to-frame noise on their rotations (which the
+/// energy counts as more motion) score it high.
+#[test]
+fn jitter_tells_frame_to_frame_noise_from_motion() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    let (same, noisy) = (tmp.path().join("same"), tmp.path().join("noisy"));
+    for (k, c) in clips.iter().enumerate() {
+        write(&same, &format!("biped_gen_{k}.npy"), c);
+        let mut n = c.clone();
+        for ((f, j, ch), v) in n.indexed_iter_mut() {
+            if j > 0 && (3..9).contains(&ch) {
+                *v += if (f + ch) % 2 == 0 { 0.03 } else { -0.03 };
+            }
+        }
+        write(&noisy, &format!("biped_gen_{k}.npy"), &n);
+    }
+    let q = &evaluate(&opts(&ds, &same)).unwrap().quality["biped"];
+    let real = q.real.jitter.unwrap();
+    assert!(real > 0.0 && real < 0.25, "real clips' jitter {real}");
+    close(q.generated.jitter.unwrap(), real, 1e-12, "the real clips as generated");
+    assert_eq!(q.floor.jitter, None, "a held pose has no speed to smooth");
+    let qn = &evaluate(&opts(&ds, &noisy)).unwrap().quality["biped"];
+    let (j, e) = (qn.generated.jitter.unwrap(), qn.generated.energy.unwrap());
+    assert!(j > 0.5 && j > 3.0 * real, "noisy clips' jitter {j} (real {real})");
+    assert!(e > 1.2, "the energy counts the noise as motion: {e}");
+}

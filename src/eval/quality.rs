@@ -10,6 +10,10 @@
 //!   of each clip's frames (a model that moves at first and then holds a pose shows it there);
 //! - **peak step**: each clip's largest single-frame step, averaged over the clips, over the real clips' mean
 //!   step (a model whose motion jumps from one frame to the next shows it there, not in the energy);
+//! - **jitter**: the share of the joint speed that a `[1, 2, 1] / 4` smoothing of the positions over
+//!   time removes (`1 − Σ|Δ smoothed| / Σ|Δ raw|` over the transitions whose both ends have neighbours in the
+//!   clip): frame-to-frame noise on top of the motion counts in the energy as motion, and shows here (real
+//!   clips ~0.1);
 //! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
@@ -160,6 +164,10 @@ struct Sums {
     /// Σ over clips with a transition of the clip's largest step (the summand of `joint`), and their number.
     peak: f64,
     peak_clips: usize,
+    /// Over the transitions t -> t+1 whose frames t-1 and t+2 are in the same clip piece: Σ of the step of
+    /// the raw positions and of the `[1, 2, 1] / 4`-smoothed positions (mean over non-root joints).
+    raw_inner: f64,
+    smoothed_inner: f64,
 }
 
 /// The third (0, 1, 2) of a clip's `n` transitions that transition `t < n` falls in.
@@ -186,6 +194,20 @@ fn sums(set: &[&Kinematics]) -> Sums {
         if let Some(p) = peak {
             s.peak += p;
             s.peak_clips += 1;
+        }
+        // transitions t -> t+1 with frames t-1 .. t+2 in one piece (no seam starts at t, t+1 or t+2)
+        for t in (1..n.saturating_sub(1)).filter(|&t| !k.seam[t] && !k.seam[t + 1] && !k.seam[t + 2]) {
+            let smooth = |u: usize, d: usize| 0.25 * c.frame(u - 1)[d] + 0.5 * c.frame(u)[d] + 0.25 * c.frame(u + 1)[d];
+            let (mut raw, mut sm) = (0.0, 0.0);
+            for j in 0..c.joints {
+                let (a, b) = (c.frame(t), c.frame(t + 1));
+                let r: f64 = (0..3).map(|x| (b[3 * j + x] - a[3 * j + x]).powi(2)).sum();
+                let q: f64 = (0..3).map(|x| (smooth(t + 1, 3 * j + x) - smooth(t, 3 * j + x)).powi(2)).sum();
+                raw += r.sqrt();
+                sm += q.sqrt();
+            }
+            s.raw_inner += raw / c.joints as f64;
+            s.smoothed_inner += sm / c.joints as f64;
         }
         s.root += k.root_speed.iter().sum::<f64>();
         s.frames += c.frames;
@@ -227,6 +249,10 @@ pub struct Row {
     /// clips, / the real clips' joint_speed (their mean step): how jerky the motion is at its worst.
     #[serde(default)]
     pub peak_step: Option<f64>,
+    /// Share of the joint speed that a `[1, 2, 1] / 4` temporal smoothing of the positions removes
+    /// (`null`: no transition with neighbours, or no motion).
+    #[serde(default)]
+    pub jitter: Option<f64>,
     /// Mean horizontal speed of joints in contact, rig heights per frame (`null`: no joint ever in contact).
     pub skating: Option<f64>,
     /// Real windows covered / evaluated, real clips reached / evaluated.
@@ -300,6 +326,7 @@ fn fill_motion(row: &mut Row, s: &Sums, real: &Sums, h: f64) {
     row.energy_thirds = thirds.iter().all(Option::is_some).then(|| thirds.map(Option::unwrap_or_default));
     row.root_speed_ratio = ratio(row.root_speed, per(real.root, real.frames));
     row.peak_step = ratio(per(s.peak, s.peak_clips), per(real.joint, real.transitions));
+    row.jitter = (s.raw_inner > 0.0).then(|| 1.0 - s.smoothed_inner / s.raw_inner);
     row.skating = per(s.skate, s.contacts);
     row.clips = s.clips;
     row.frames = s.frames;
@@ -426,6 +453,8 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
         clips: gen.len(),
         peak: 0.0,
         peak_clips: gen.iter().filter(|k| k.frames() > 1).count(),
+        raw_inner: 0.0,
+        smoothed_inner: 0.0,
     };
     fill_motion(&mut floor, &floor_sums, &real_sums, h);
 
@@ -466,6 +495,7 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
                 },
                 root_speed_ratio: mean(|r| r.root_speed_ratio),
                 peak_step: mean(|r| r.peak_step),
+                jitter: mean(|r| r.jitter),
                 skating: mean(|r| r.skating),
                 covered_windows: sum(|r| r.covered_windows),
                 windows: sum(|r| r.windows),
@@ -488,12 +518,12 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
         100.0 * threshold_rel
     );
     s += &format!(
-        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
-        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "energy thirds", "peak step", "root ratio", "joint spd", "root spd", "skating"
+        "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>7} {:>10} {:>10} {:>10} {:>10}\n",
+        "skeleton", "row", "rig h", "cov@rel %", "per-clip %", "energy", "energy thirds", "peak step", "jitter", "root ratio", "joint spd", "root spd", "skating"
     );
     let line = |name: &str, which: &str, h: Option<f64>, r: &Row| {
         format!(
-            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>10} {:>10} {:>10} {:>10}\n",
+            "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>7} {:>10} {:>10} {:>10} {:>10}\n",
             name,
             which,
             f(h, 4),
@@ -502,6 +532,7 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
             f(r.energy, 3),
             r.energy_thirds.map(|t| format!("{:.2}/{:.2}/{:.2}", t[0], t[1], t[2])).unwrap_or_else(|| "-".into()),
             f(r.peak_step, 2),
+            f(r.jitter, 3),
             f(r.root_speed_ratio, 3),
             f(r.joint_speed, 5),
             f(r.root_speed, 5),
