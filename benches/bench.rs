@@ -287,6 +287,16 @@ fn print_profile(total: f64, reps: f64) {
     anytop::model::fast::profile::enable(false);
 }
 
+/// The inputs of one benchmarked training step (the reference loss: geodesic weight 1, uniform MSE).
+fn step_inputs<'a>(
+    diff: &'a anytop::diffusion::Diffusion,
+    batch: &'a anytop::train::Batch,
+    t: &'a [usize],
+    noise: &'a anytop::candle_core::Tensor,
+) -> anytop::train::StepInputs<'a> {
+    anytop::train::StepInputs { diff, batch, t, noise, lambda_geo: 1.0, mse_weights: None }
+}
+
 /// Training-step and sampling timings (chicken-sized batches), run with `bench model [--candle]`: the
 /// FLOPs of each row and the achieved rate beside this machine's sgemm rate measured in the same run.
 pub fn model_bench() {
@@ -320,7 +330,7 @@ pub fn model_bench() {
         if train_rows {
             let step = time(5, || {
                 seed += 1;
-                trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None }, seed).unwrap();
+                trainer.step(&step_inputs(&diff, &batch, &t, &noise), seed).unwrap();
             });
             let official = (preset == "paper").then_some(4.8);
             model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, official);
@@ -329,7 +339,7 @@ pub fn model_bench() {
                 let t0 = Instant::now();
                 for _ in 0..3 {
                     seed += 1;
-                    trainer.step(&anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None }, seed).unwrap();
+                    trainer.step(&step_inputs(&diff, &batch, &t, &noise), seed).unwrap();
                 }
                 print_profile(t0.elapsed().as_secs_f64() / 3.0, 3.0);
             }
@@ -342,14 +352,7 @@ pub fn model_bench() {
                 let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
                 let dr = anytop::model::Dropper::new(1);
                 let s = time(1, || {
-                    anytop::train::train_step(
-                        &model,
-                        &vars,
-                        &mut opt,
-                        &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None },
-                        &dr,
-                    )
-                    .unwrap();
+                    anytop::train::train_step(&model, &vars, &mut opt, &step_inputs(&diff, &batch, &t, &noise), &dr).unwrap();
                 });
                 model_row("  same step, candle autograd path", s, step_flops, None);
             }
@@ -430,14 +433,7 @@ fn cuda_model_bench() {
         let mut opt = anytop::train::AdamW::new(1e-4, 0.0);
         let dr = anytop::model::Dropper::new(1);
         let step = time(5, || {
-            anytop::train::train_step(
-                &model,
-                &vars,
-                &mut opt,
-                &anytop::train::StepInputs { diff: &diff, batch: &batch, t: &t, noise: &noise, lambda_geo: 1.0, mse_weights: None },
-                &dr,
-            )
-            .unwrap();
+            anytop::train::train_step(&model, &vars, &mut opt, &step_inputs(&diff, &batch, &t, &noise), &dr).unwrap();
             sync(&dev);
         });
         model_row(&format!("training step, {preset}, B={b}, 40 frames, 40 joints"), step, step_flops, (preset == "paper").then_some(4.8));
