@@ -30,6 +30,14 @@ pub fn masked_mse(x0: &Tensor, pred: &Tensor, mask: &Tensor, lengths: &[usize], 
     se / Tensor::from_vec(denom, x0.dim(0)?, x0.device())?
 }
 
+/// Each sample's MSE `(B,)` times its weight (`None`: unchanged), e.g. [`crate::train::LossWeighting::weights`].
+pub fn weighted_mse(mse: &Tensor, weights: Option<&[f64]>) -> Result<Tensor> {
+    match weights {
+        Some(w) => mse * Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), mse.dim(0)?, mse.device())?,
+        None => Ok(mse.clone()),
+    }
+}
+
 /// 6D (two columns) → rotation matrix columns `(…, 3, 3)` by Gram–Schmidt (`rotation_6d_to_matrix_safe`).
 fn rot6d_to_matrix(x: &Tensor) -> Result<Tensor> {
     let a1 = x.narrow(D::Minus1, 0, 3)?;

@@ -4,7 +4,7 @@
 
 mod loss;
 
-pub use loss::{geodesic_loss, masked_mse, valid_mask, LossTerms};
+pub use loss::{geodesic_loss, masked_mse, valid_mask, weighted_mse, LossTerms};
 
 use candle_core::{Result, Tensor};
 

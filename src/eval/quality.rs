@@ -13,7 +13,7 @@
 //! - **jitter**: the share of the joint speed that a `[1, 2, 1] / 4` smoothing of the positions over
 //!   time removes (`1 − Σ|Δ smoothed| / Σ|Δ raw|` over the transitions whose both ends have neighbours in the
 //!   clip): frame-to-frame noise on top of the motion counts in the energy as motion, and shows here (real
-//!   clips ~0.1);
+//!   clips 0.04–0.07);
 //! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
 //!   real clips tiled end to end, cut to the generated lengths (ceiling).
@@ -175,16 +175,23 @@ fn third_of(t: usize, n: usize) -> usize {
     (3 * t / n).min(2)
 }
 
+/// Mean over joints of the distance between two frames of 3-D positions.
+fn mean_joint_distance(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
+    d / (a.len() / 3) as f64
+}
+
 fn sums(set: &[&Kinematics]) -> Sums {
     let mut s = Sums { clips: set.len(), ..Default::default() };
     for k in set {
         let c = &k.loc;
         let n = c.frames.saturating_sub(1);
         let mut peak: Option<f64> = None;
+        // step[t] of each transition t -> t+1 inside a piece
+        let mut steps = vec![None; n];
         for t in (0..n).filter(|&t| !k.seam[t + 1]) {
-            let (a, b) = (c.frame(t), c.frame(t + 1));
-            let d: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).sum();
-            let step = d / c.joints as f64;
+            let step = mean_joint_distance(c.frame(t), c.frame(t + 1));
+            steps[t] = Some(step);
             peak = Some(peak.map_or(step, |p: f64| p.max(step)));
             s.joint += step;
             s.transitions += 1;
@@ -196,18 +203,17 @@ fn sums(set: &[&Kinematics]) -> Sums {
             s.peak_clips += 1;
         }
         // transitions t -> t+1 with frames t-1 .. t+2 in one piece (no seam starts at t, t+1 or t+2)
+        let smoothed = |u: usize| -> Vec<f64> { (0..c.joints * 3).map(|d| 0.25 * c.frame(u - 1)[d] + 0.5 * c.frame(u)[d] + 0.25 * c.frame(u + 1)[d]).collect() };
+        let mut prev: Option<(usize, Vec<f64>)> = None;
         for t in (1..n.saturating_sub(1)).filter(|&t| !k.seam[t] && !k.seam[t + 1] && !k.seam[t + 2]) {
-            let smooth = |u: usize, d: usize| 0.25 * c.frame(u - 1)[d] + 0.5 * c.frame(u)[d] + 0.25 * c.frame(u + 1)[d];
-            let (mut raw, mut sm) = (0.0, 0.0);
-            for j in 0..c.joints {
-                let (a, b) = (c.frame(t), c.frame(t + 1));
-                let r: f64 = (0..3).map(|x| (b[3 * j + x] - a[3 * j + x]).powi(2)).sum();
-                let q: f64 = (0..3).map(|x| (smooth(t + 1, 3 * j + x) - smooth(t, 3 * j + x)).powi(2)).sum();
-                raw += r.sqrt();
-                sm += q.sqrt();
-            }
-            s.raw_inner += raw / c.joints as f64;
-            s.smoothed_inner += sm / c.joints as f64;
+            let here = match prev.take() {
+                Some((u, p)) if u == t => p,
+                _ => smoothed(t),
+            };
+            let next = smoothed(t + 1);
+            s.raw_inner += steps[t].expect("no seam at t + 1");
+            s.smoothed_inner += mean_joint_distance(&here, &next);
+            prev = Some((t + 1, next));
         }
         s.root += k.root_speed.iter().sum::<f64>();
         s.frames += c.frames;

@@ -24,10 +24,7 @@ pub fn loss_grad(fb: &fast::Batch, pred: &[f32], batch: &Batch, lambda_geo: f64,
     let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, dev).map_err(ce)?;
     let mse = masked_mse(&batch.x0, p.as_tensor(), &mask, &c.lengths, &c.n_joints).map_err(ce)?;
     let geo = geodesic_loss(&batch.x0, p.as_tensor(), &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-    let weighted = match mse_weights {
-        Some(w) => (&mse * Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), b, dev).map_err(ce)?).map_err(ce)?,
-        None => mse.clone(),
-    };
+    let weighted = crate::diffusion::weighted_mse(&mse, mse_weights).map_err(ce)?;
     let loss = (&weighted + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
     let grads = loss.backward().map_err(ce)?;
     let g = grads.get(p.as_tensor()).ok_or_else(|| Error::invalid("training loss: no gradient for the prediction"))?;

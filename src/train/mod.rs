@@ -16,7 +16,7 @@ pub use batch::{collate, draw, Batch, Drawn, SkeletonData};
 pub use optim::AdamW;
 
 use crate::dataset::{Dataset, SkeletonCond};
-use crate::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
+use crate::diffusion::{geodesic_loss, masked_mse, valid_mask, weighted_mse, Diffusion};
 use crate::error::{Error, Result};
 use crate::model::{AnyTop, Denoiser, Dropper, Engine, ModelConfig};
 use crate::text::TextEncoder;
@@ -447,10 +447,7 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
     let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, batch.x0.device()).map_err(ce)?;
     let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
     let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-    let weighted = match mse_weights {
-        Some(w) => (&mse * Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), b, batch.x0.device()).map_err(ce)?).map_err(ce)?,
-        None => mse.clone(),
-    };
+    let weighted = weighted_mse(&mse, mse_weights).map_err(ce)?;
     let loss = (&weighted + (&geo * lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?;
     let grads = loss.backward().map_err(ce)?;
     opt.step(vars, &grads).map_err(ce)?;
