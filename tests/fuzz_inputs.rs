@@ -1296,6 +1296,8 @@ fn numeric_options_are_validated_by_the_library() {
         ("--num", samp(&|o| o.num = 0)),
         ("--num", samp(&|o| o.num = 1 << 40)),
         ("--steps", samp(&|o| o.steps = Some(usize::MAX))),
+        ("--eta", samp(&|o| o.sampler = anytop::diffusion::Sampler::Ddim { eta: f64::NAN })),
+        ("--eta", samp(&|o| o.sampler = anytop::diffusion::Sampler::Ddim { eta: 1.5 })),
     ] {
         expect(&mut fz, &format!("sample {flag}"), flag, &mut || anytop::sample::sample(&o).map(|_| ()));
     }

@@ -1,7 +1,7 @@
 //! Diffusion schedule, posterior, ancestral step and losses against `../shared/reference/model`.
 
 mod common;
-use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion};
+use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion, Sampler};
 use candle_core::{Device, Tensor};
 use std::path::Path;
 
@@ -99,4 +99,68 @@ fn respaced_process_is_consistent() {
         assert!((r.alphas_cumprod[i] - full.alphas_cumprod[k as usize]).abs() < 1e-12);
     }
     assert!(Diffusion::respaced(100, 100).betas == full.betas);
+}
+
+/// A fixed pseudo-random vector (no RNG crate needed for the arithmetic checks below).
+fn pseudo(n: usize, salt: u32) -> Vec<f32> {
+    (0..n).map(|i| (((i as u32).wrapping_mul(2_654_435_761) ^ salt.wrapping_mul(40_503)) % 2001) as f32 / 1000.0 - 1.0).collect()
+}
+
+#[test]
+fn ddim_with_eta_one_is_the_ancestral_step() {
+    // sigma^2 at eta = 1 is the posterior variance and the mean is the posterior mean (Song et al. 2021, §4.1)
+    for d in [Diffusion::cosine(100), Diffusion::respaced(100, 25)] {
+        let (x0, xt, z) = (pseudo(64, 1), pseudo(64, 2), pseudo(64, 3));
+        for t in 1..d.num_steps() {
+            let (mut ddpm, mut ddim) = (xt.clone(), xt.clone());
+            d.p_sample_slice(&x0, &mut ddpm, t, &z);
+            d.step_slice(Sampler::Ddim { eta: 1.0 }, &x0, &mut ddim, t, &z);
+            let err = ddpm.iter().zip(&ddim).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(err < 2e-5, "step {t} of {}: DDIM eta 1 differs from DDPM by {err}", d.num_steps());
+        }
+    }
+}
+
+#[test]
+fn ddim_with_eta_zero_follows_the_noise_of_a_correct_x0() {
+    // x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps and the model's x0 exact: one deterministic step lands on
+    // sqrt(abar_{t-1}) x0 + sqrt(1 - abar_{t-1}) eps (the same eps), and the last step returns x0
+    let d = Diffusion::respaced(100, 25);
+    let (x0, eps, z) = (pseudo(64, 4), pseudo(64, 5), pseudo(64, 6));
+    let noised = |ac: f64| -> Vec<f32> { x0.iter().zip(&eps).map(|(&a, &e)| ac.sqrt() as f32 * a + (1.0 - ac).sqrt() as f32 * e).collect() };
+    for t in 0..d.num_steps() {
+        let mut x = noised(d.alphas_cumprod[t]);
+        d.step_slice(Sampler::Ddim { eta: 0.0 }, &x0, &mut x, t, &z);
+        let want = noised(d.alphas_cumprod_prev[t]);
+        let err = x.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(err < 1e-4, "step {t}: {err}");
+    }
+    // and with eta > 0 the fresh noise enters: the step depends on z
+    let mut a = noised(d.alphas_cumprod[10]);
+    let mut b = a.clone();
+    d.step_slice(Sampler::Ddim { eta: 0.5 }, &x0, &mut a, 10, &z);
+    d.step_slice(Sampler::Ddim { eta: 0.5 }, &x0, &mut b, 10, &eps);
+    assert!(a.iter().zip(&b).any(|(p, q)| (p - q).abs() > 1e-3));
+}
+
+#[test]
+fn ddim_with_eta_one_samples_what_ddpm_samples() {
+    // the shipped model, the same seed and noise stream: eta = 1 is the ancestral sampler, eta = 0 differs
+    use anytop::inference::{resolve_skeleton, Checkpoint, SkeletonSpec};
+    use anytop::sample::{generate, Generation};
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let ck = Checkpoint::load(&model, &Device::Cpu).unwrap();
+    let (target, _) = resolve_skeleton(&ck, &SkeletonSpec { skeleton: "horse".into(), ..Default::default() }).unwrap();
+    let run = |sampler: Sampler| {
+        let g = Generation { frames: 30, num: 2, seed: 5, steps: Some(6), sampler, progress: anytop::progress::Progress::none() };
+        generate(&ck, &target, &g, &Device::Cpu).unwrap()
+    };
+    let diff = |a: &[ndarray::Array3<f32>], b: &[ndarray::Array3<f32>]| -> f32 {
+        a.iter().zip(b).flat_map(|(x, y)| x.iter().zip(y.iter()).map(|(p, q)| (p - q).abs())).fold(0.0, f32::max)
+    };
+    let (ddpm, eta1, eta0) = (run(Sampler::Ddpm), run(Sampler::Ddim { eta: 1.0 }), run(Sampler::Ddim { eta: 0.0 }));
+    let scale = ddpm.iter().flat_map(|x| x.iter().map(|v| v.abs())).fold(0.0, f32::max);
+    assert!(diff(&ddpm, &eta1) < 1e-3 * scale, "DDIM eta 1 vs DDPM: {} (scale {scale})", diff(&ddpm, &eta1));
+    assert!(diff(&ddpm, &eta0) > 1e-2 * scale, "DDIM eta 0 should differ from DDPM");
+    assert!(eta0.iter().all(|x| x.iter().all(|v| v.is_finite())));
 }

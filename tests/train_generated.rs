@@ -153,6 +153,8 @@ fn cpu_small_loss_falls_and_sampling_works() {
             num: 2,
             seed: 1,
             steps: Some(20),
+            // the unseen rig sampled with DDIM
+            sampler: if skeleton == "biped" { anytop::diffusion::Sampler::Ddpm } else { anytop::diffusion::Sampler::Ddim { eta: 0.0 } },
             out: out.clone(),
             stats_from: None,
             face_joints: None,

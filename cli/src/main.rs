@@ -5,7 +5,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 mod bars;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -162,6 +162,14 @@ struct SampleArgs {
     /// Denoising steps: fewer than the checkpoint's 100 uses a respaced schedule (faster; not the paper's).
     #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
+    /// How each denoising step draws x_{t-1}: `ddpm` (ancestral, the paper's) or `ddim` (Song et al. 2021;
+    /// its fresh noise scaled by --eta).
+    #[arg(long, value_enum, default_value = "ddpm")]
+    sampler: SamplerArg,
+    /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
+    /// sampler's variance. Only with --sampler ddim.
+    #[arg(long)]
+    eta: Option<f64>,
     /// Output folder.
     #[arg(long, short)]
     out: PathBuf,
@@ -318,6 +326,14 @@ struct InpaintArgs {
     /// Denoising steps (respaced schedule; default: the full 100).
     #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
+    /// How each denoising step draws x_{t-1}: `ddpm` (ancestral, the paper's) or `ddim` (Song et al. 2021;
+    /// its fresh noise scaled by --eta).
+    #[arg(long, value_enum, default_value = "ddpm")]
+    sampler: SamplerArg,
+    /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
+    /// sampler's variance. Only with --sampler ddim.
+    #[arg(long)]
+    eta: Option<f64>,
     #[command(flatten)]
     skel: ClipSkeletonArgs,
     #[arg(long, short)]
@@ -451,6 +467,8 @@ enum PresetArg {
     Paper,
     /// Latent 64, 2 layers, FFN 256, batch 8: trainable on a CPU.
     CpuSmall,
+    /// Latent 64, 4 layers, FFN 512, batch 8: about half cpu-small's speed, more capacity for many rigs.
+    CpuMedium,
     /// For demos and tests (seconds).
     Tiny,
 }
@@ -460,6 +478,7 @@ impl PresetArg {
         match self {
             PresetArg::Paper => "paper",
             PresetArg::CpuSmall => "cpu-small",
+            PresetArg::CpuMedium => "cpu-medium",
             PresetArg::Tiny => "tiny",
         }
     }
@@ -770,6 +789,20 @@ fn train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SamplerArg {
+    Ddpm,
+    Ddim,
+}
+
+fn sampler(s: SamplerArg, eta: Option<f64>) -> Result<anytop::diffusion::Sampler> {
+    match (s, eta) {
+        (SamplerArg::Ddpm, None) => Ok(anytop::diffusion::Sampler::Ddpm),
+        (SamplerArg::Ddpm, Some(_)) => bail!("--eta is DDIM's noise scale: use it with --sampler ddim"),
+        (SamplerArg::Ddim, eta) => Ok(anytop::diffusion::Sampler::Ddim { eta: eta.unwrap_or(0.0) }),
+    }
+}
+
 fn sample(a: SampleArgs) -> Result<()> {
     let opts = anytop::sample::SampleOptions {
         model: anytop::inference::model_dir(a.run.model)?,
@@ -778,6 +811,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         num: a.num,
         seed: a.run.seed,
         steps: a.steps,
+        sampler: sampler(a.sampler, a.eta)?,
         out: a.out.clone(),
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
@@ -907,6 +941,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         num: a.num,
         seed: a.run.seed,
         steps: a.steps,
+        sampler: sampler(a.sampler, a.eta)?,
         out: a.out,
         progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,

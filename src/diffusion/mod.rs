@@ -1,12 +1,34 @@
 //! Gaussian diffusion as the reference configures it (`anytop-reference.md` §4): cosine schedule, T = 100,
 //! the network predicts x0, fixed-small (posterior) variance, ancestral DDPM sampling; plus a respaced
-//! sampler with fewer steps (a documented deviation from the paper, for speed), and the training losses.
+//! sampler with fewer steps (a documented deviation from the paper, for speed), an optional DDIM sampler
+//! (Song et al. 2021, not the paper's), and the training losses.
 
 mod loss;
 
 pub use loss::{geodesic_loss, masked_mse, valid_mask, weighted_mse, LossTerms};
 
 use candle_core::{Result, Tensor};
+
+/// How the reverse process steps from `x_t` and the model's `x0`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Sampler {
+    /// Ancestral DDPM with the fixed-small posterior variance (the paper's).
+    #[default]
+    Ddpm,
+    /// DDIM (Song et al. 2021, eq. 12): `eta` scales the fresh noise of each step, 0 draws none after the
+    /// first step (deterministic), 1 has the ancestral sampler's variance.
+    Ddim { eta: f64 },
+}
+
+impl Sampler {
+    /// DDIM's `eta` must lie in [0, 1] (the error names `--eta`).
+    pub fn validate(&self) -> crate::error::Result<()> {
+        match *self {
+            Sampler::Ddim { eta } if !(0.0..=1.0).contains(&eta) => Err(crate::error::Error::invalid(format!("--eta must be between 0 and 1, not {eta}"))),
+            _ => Ok(()),
+        }
+    }
+}
 
 /// The noise schedule and the derived posterior coefficients, in f64.
 #[derive(Clone, Debug)]
@@ -123,6 +145,29 @@ impl Diffusion {
         let sd = if t > 0 { (0.5 * self.posterior_log_variance_clipped[t]).exp() as f32 } else { 0.0 };
         for ((xv, &x0v), &zv) in x.iter_mut().zip(x0).zip(z) {
             *xv = (x0v * c1 + *xv * c2) + zv * sd;
+        }
+    }
+
+    /// One DDIM step on plain arrays (Song et al. 2021, eq. 12), all samples at step `t`:
+    /// `eps = (x_t - sqrt(abar_t) x0) / sqrt(1 - abar_t)`,
+    /// `sigma = eta sqrt((1 - abar_{t-1}) / (1 - abar_t)) sqrt(1 - abar_t / abar_{t-1})`,
+    /// `x_{t-1} = sqrt(abar_{t-1}) x0 + sqrt(1 - abar_{t-1} - sigma^2) eps + sigma z` (`x0` itself at t = 0).
+    pub fn ddim_step_slice(&self, x0: &[f32], x: &mut [f32], t: usize, eta: f64, z: &[f32]) {
+        let (ac, acp) = (self.alphas_cumprod[t], self.alphas_cumprod_prev[t]);
+        let sigma = eta * ((1.0 - acp) / (1.0 - ac)).sqrt() * (1.0 - ac / acp).max(0.0).sqrt();
+        let dir = (1.0 - acp - sigma * sigma).max(0.0).sqrt() / (1.0 - ac).sqrt();
+        let (a, e_x, e_x0, sd) = (acp.sqrt() as f32, dir as f32, (dir * ac.sqrt()) as f32, sigma as f32);
+        for ((xv, &x0v), &zv) in x.iter_mut().zip(x0).zip(z) {
+            // sqrt(abar_{t-1}) x0 + dir (x_t - sqrt(abar_t) x0) + sigma z
+            *xv = a * x0v + e_x * *xv - e_x0 * x0v + sd * zv;
+        }
+    }
+
+    /// One step of `sampler` on plain arrays ([`Diffusion::p_sample_slice`] or [`Diffusion::ddim_step_slice`]).
+    pub fn step_slice(&self, sampler: Sampler, x0: &[f32], x: &mut [f32], t: usize, z: &[f32]) {
+        match sampler {
+            Sampler::Ddpm => self.p_sample_slice(x0, x, t, z),
+            Sampler::Ddim { eta } => self.ddim_step_slice(x0, x, t, eta, z),
         }
     }
 

@@ -71,6 +71,7 @@ pub struct Draws {
     pub num: usize,
     pub seed: u64,
     pub steps: Option<usize>,
+    pub sampler: crate::diffusion::Sampler,
     pub progress: crate::progress::Progress,
 }
 
@@ -86,7 +87,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
-    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, progress: draws.progress.clone() };
+    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, sampler: draws.sampler, progress: draws.progress.clone() };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
@@ -165,6 +166,8 @@ pub struct InpaintRequest {
     pub num: usize,
     pub seed: u64,
     pub steps: Option<usize>,
+    /// Ancestral DDPM (the paper's) or DDIM.
+    pub sampler: crate::diffusion::Sampler,
     pub out: std::path::PathBuf,
     pub progress: crate::progress::Progress,
     pub device: Device,
@@ -178,9 +181,10 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     if let Some(s) = req.steps {
         crate::error::check_count("--steps", s as u64, 100_000)?;
     }
+    req.sampler.validate()?;
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
-    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, progress: req.progress.clone() };
+    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, sampler: req.sampler, progress: req.progress.clone() };
     let outs = inpaint(&ck, &clip, &req.mode, &draws, &req.device)?;
     // written into a staging folder, moved into --out once complete
     let staging = crate::io::Staging::new(&req.out)?;

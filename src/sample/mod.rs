@@ -1,11 +1,12 @@
 //! `sample`: generate motion for a skeleton — one the model was trained on (by name) or any rig given as a
-//! BVH. Ancestral DDPM over the checkpoint's 100 steps (or a respaced schedule with `--steps`), all samples
+//! BVH. Ancestral DDPM over the checkpoint's 100 steps (or a respaced schedule with `--steps`, or DDIM with
+//! `--sampler ddim`), all samples
 //! in one batch; writes de-normalised features (`.npy`, the format `eval` reads) and a BVH per sample with
 //! the skeleton's joint names, hierarchy and rest offsets, at the dataset's frame rate. Clips longer than one
 //! window come from overlapping windows ([`generate_long`]). Checkpoints, skeletons and statistics:
 //! [`crate::inference`].
 
-use crate::diffusion::Diffusion;
+use crate::diffusion::{Diffusion, Sampler};
 use crate::error::{Error, Result};
 use crate::inference::{conditions, denormalise, normalise, resolve_skeleton, skeleton_inputs, Checkpoint, SkeletonSpec, Target};
 use crate::model::fast;
@@ -28,6 +29,8 @@ pub struct SampleOptions {
     pub seed: u64,
     /// Respaced sampling with this many steps (default: the full schedule).
     pub steps: Option<usize>,
+    /// Ancestral DDPM (the paper's, the default) or DDIM.
+    pub sampler: Sampler,
     pub out: PathBuf,
     pub stats_from: Option<String>,
     pub face_joints: Option<[String; 4]>,
@@ -65,6 +68,7 @@ impl SampleOptions {
             num: 3,
             seed: 10,
             steps: None,
+            sampler: Sampler::Ddpm,
             out: out.into(),
             stats_from: None,
             face_joints: None,
@@ -96,7 +100,7 @@ impl SampleOptions {
         if let Some(s) = self.steps {
             crate::error::check_count("--steps", s as u64, 100_000)?;
         }
-        Ok(())
+        self.sampler.validate()
     }
 }
 
@@ -240,7 +244,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
         let len = end - start;
         let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
         let clips = if k == 0 {
-            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, progress: Progress::none() }, device)?
+            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, sampler: g.sampler, progress: Progress::none() }, device)?
         } else {
             // each sample continues its own clip: one call per sample (the known motion differs)
             let overlap = prev_end - start;
@@ -258,7 +262,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
                 let mut known = Array3::<f32>::zeros((len, nj, fl));
                 known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
                 let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
-                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, progress: Progress::none() };
+                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, sampler: g.sampler, progress: Progress::none() };
                 for mut clip in generate_with(ck, target, &one, Some(&ip), device)? {
                     // the overlap exactly as it was, the new frames eased onto it
                     clip.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
@@ -286,6 +290,8 @@ pub struct Generation {
     pub num: usize,
     pub seed: u64,
     pub steps: Option<usize>,
+    /// How each step goes from `x_t` to `x_{t-1}` (ancestral DDPM, the paper's, by default).
+    pub sampler: Sampler,
     pub progress: Progress,
 }
 
@@ -374,7 +380,7 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
             }
         }
         let z = randn(n);
-        diff.p_sample_slice(&x0, &mut x, i, &z);
+        diff.step_slice(g.sampler, &x0, &mut x, i, &z);
         bar.inc(1);
     }
     bar.finish();
@@ -437,7 +443,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     opts.validate()?;
     let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, progress: opts.progress.clone() };
+    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, progress: opts.progress.clone() };
     let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights

@@ -148,7 +148,9 @@ impl Ema {
 
 /// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4). `cpu-small`: latent 64,
 /// 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps — about 0.5–1.3 steps/s on two cores (a usable model of a few
-/// rigs in 15–30 minutes). `tiny`: for demos and tests (seconds).
+/// rigs in 15–30 minutes). `cpu-medium`: cpu-small twice as deep with twice the FFN (latent 64, 4 layers, FFN
+/// 512, batch 8), ~0.4x its speed — more capacity for the many-rig default, where cpu-small stops improving. `tiny`: for
+/// demos and tests (seconds).
 pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)> {
     let base = TrainConfig {
         preset: name.to_string(),
@@ -175,11 +177,15 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
             ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
+        "cpu-medium" => Ok((
+            ModelConfig { latent_dim: 64, ff_size: 512, num_layers: 4, num_heads: 4, text_dim, ..ModelConfig::default() },
+            TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
+        )),
         "tiny" => Ok((
             ModelConfig { latent_dim: 32, ff_size: 64, num_layers: 1, num_heads: 2, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 4, crop_frames: 16, steps: 200, lr: 1e-3, save_every: 100, log_every: 10, ..base },
         )),
-        other => Err(Error::invalid(format!("unknown preset '{other}' (paper, cpu-small, tiny)"))),
+        other => Err(Error::invalid(format!("unknown preset '{other}' (paper, cpu-medium, cpu-small, tiny)"))),
     }
 }
 
