@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Evaluate a trained model on every skeleton of a processed dataset, the way the model card reports it:
-# NUM samples x 120 frames per skeleton (STEPS denoising steps), skeletons the model was trained on by name,
+# NUM samples x 120 frames per skeleton (STEPS denoising steps of SAMPLER, default the paper's ddpm; SAMPLER=ddim
+# for the command's default sampler), skeletons the model was trained on by name,
 # the others (held out) from one BVH clip alone (a walk if there is one); then `anytop eval` (paper metrics + body-relative
 # figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt.
 #
@@ -24,7 +25,7 @@ EOF
 while IFS=$'\t' read -r name kind rest; do
   if [ "$kind" = seen ]; then skel=$name; else skel=$rest; fi
   rm -rf "$out/tmp" && mkdir -p "$out/tmp"
-  "$bin" sample --model "$model" --skeleton "$skel" --frames 120 --num "$num" --steps "$steps" --out "$out/tmp" --quiet "$@" >/dev/null
+  "$bin" sample --model "$model" --skeleton "$skel" --frames 120 --num "$num" --steps "$steps" --sampler "${SAMPLER:-ddpm}" --out "$out/tmp" --quiet "$@" >/dev/null
   k=0
   for f in "$out"/tmp/*_sample[0-9][0-9].npy; do
     cp "$f" "$out/gen/${name}_sample$(printf %02d $k).npy"; k=$((k + 1))

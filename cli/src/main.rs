@@ -159,12 +159,14 @@ struct SampleArgs {
     /// Number of samples (generated in one batch).
     #[arg(long, default_value_t = 3, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
-    /// Denoising steps: fewer than the checkpoint's 100 uses a respaced schedule (faster; not the paper's).
+    /// Denoising steps: fewer than the checkpoint's 100 use a respaced schedule (default: 25 with ddim, the
+    /// full 100 with ddpm).
     #[arg(long, value_parser = count::<1, 100_000>)]
     steps: Option<usize>,
-    /// How each denoising step draws x_{t-1}: `ddpm` (ancestral, the paper's) or `ddim` (Song et al. 2021;
-    /// its fresh noise scaled by --eta).
-    #[arg(long, value_enum, default_value = "ddpm")]
+    /// How each denoising step draws x_{t-1}: `ddim` (Song et al. 2021, the default: its fresh noise scaled
+    /// by --eta; on the shipped model it covers more of the real motion than ddpm, in a quarter of the time)
+    /// or `ddpm` (ancestral, the paper's protocol: `--sampler ddpm` samples the full 100 steps).
+    #[arg(long, value_enum, default_value = "ddim")]
     sampler: SamplerArg,
     /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
     /// sampler's variance. Only with --sampler ddim.
@@ -803,14 +805,20 @@ fn sampler(s: SamplerArg, eta: Option<f64>) -> Result<anytop::diffusion::Sampler
     }
 }
 
+/// `sample`'s denoising steps: `--steps`, else the sampler's default (25 for DDIM, the full schedule for DDPM).
+fn sample_steps(a: &SampleArgs) -> Result<Option<usize>> {
+    Ok(a.steps.or(sampler(a.sampler, a.eta)?.default_steps()))
+}
+
 fn sample(a: SampleArgs) -> Result<()> {
+    let steps = sample_steps(&a)?;
     let opts = anytop::sample::SampleOptions {
         model: anytop::inference::model_dir(a.run.model)?,
         skeleton: a.skeleton,
         frames: a.frames,
         num: a.num,
         seed: a.run.seed,
-        steps: a.steps,
+        steps,
         sampler: sampler(a.sampler, a.eta)?,
         out: a.out.clone(),
         stats_from: a.stats_from,
@@ -974,4 +982,33 @@ fn import(a: ImportArgs) -> Result<()> {
         println!("{}", f.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anytop::diffusion::Sampler;
+
+    fn sample_args(extra: &[&str]) -> Result<SampleArgs> {
+        let argv = ["anytop", "sample", "--skeleton", "horse", "--out", "x"].iter().chain(extra).copied();
+        match Cli::try_parse_from(argv)?.command {
+            Command::Sample(a) => Ok(a),
+            _ => bail!("not sample"),
+        }
+    }
+
+    fn sampling(extra: &[&str]) -> Result<(Sampler, Option<usize>)> {
+        let a = sample_args(extra)?;
+        Ok((sampler(a.sampler, a.eta)?, sample_steps(&a)?))
+    }
+
+    #[test]
+    fn sample_defaults_to_25_ddim_steps_and_ddpm_to_the_full_schedule() {
+        assert_eq!(sampling(&[]).unwrap(), (Sampler::Ddim { eta: 0.0 }, Some(25)));
+        assert_eq!(sampling(&["--eta", "0.5", "--steps", "50"]).unwrap(), (Sampler::Ddim { eta: 0.5 }, Some(50)));
+        assert_eq!(sampling(&["--sampler", "ddpm"]).unwrap(), (Sampler::Ddpm, None));
+        assert_eq!(sampling(&["--sampler", "ddpm", "--steps", "10"]).unwrap(), (Sampler::Ddpm, Some(10)));
+        let err = sampling(&["--sampler", "ddpm", "--eta", "0.5"]).unwrap_err().to_string();
+        assert!(err.contains("--eta") && err.contains("ddim"), "{err}");
+    }
 }

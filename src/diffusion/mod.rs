@@ -20,7 +20,20 @@ pub enum Sampler {
     Ddim { eta: f64 },
 }
 
+/// Steps `anytop sample` takes with DDIM unless `--steps` says otherwise (a respaced schedule: on the shipped
+/// model 25 DDIM steps cover as much of the real motion as 100, `docs/deviations.md`).
+pub const DDIM_DEFAULT_STEPS: usize = 25;
+
 impl Sampler {
+    /// The respaced steps `anytop sample` uses with this sampler when none are given: [`DDIM_DEFAULT_STEPS`]
+    /// for DDIM, the full schedule (`None`) for DDPM, the paper's protocol.
+    pub fn default_steps(&self) -> Option<usize> {
+        match self {
+            Sampler::Ddpm => None,
+            Sampler::Ddim { .. } => Some(DDIM_DEFAULT_STEPS),
+        }
+    }
+
     /// DDIM's `eta` must lie in [0, 1] (the error names `--eta`).
     pub fn validate(&self) -> crate::error::Result<()> {
         match *self {

@@ -1,6 +1,6 @@
 //! `sample`: generate motion for a skeleton — one the model was trained on (by name) or any rig given as a
-//! BVH. Ancestral DDPM over the checkpoint's 100 steps (or a respaced schedule with `--steps`, or DDIM with
-//! `--sampler ddim`), all samples
+//! BVH. DDIM over 25 respaced steps by default (`anytop sample`; the paper's ancestral DDPM over the 100 steps with
+//! `--sampler ddpm`, [`crate::diffusion::Sampler`]), all samples
 //! in one batch; writes de-normalised features (`.npy`, the format `eval` reads) and a BVH per sample with
 //! the skeleton's joint names, hierarchy and rest offsets, at the dataset's frame rate. Clips longer than one
 //! window come from overlapping windows ([`generate_long`]). Checkpoints, skeletons and statistics:
@@ -58,8 +58,10 @@ pub const MAX_SAMPLES: usize = 1_000;
 pub const MAX_BATCH_FRAMES: usize = 200_000;
 
 impl SampleOptions {
-    /// The options of `anytop sample --model MODEL --skeleton SKELETON --out OUT` with every other flag at
-    /// its default (120 frames, 3 samples, seed 10, the full schedule, foot clean-up on, the CPU).
+    /// The options of `anytop sample --model MODEL --skeleton SKELETON --out OUT --sampler ddpm` with every
+    /// other flag at its default (120 frames, 3 samples, seed 10, the paper's DDPM over the full schedule,
+    /// foot clean-up on, the CPU). The command's own default sampler is DDIM with
+    /// [`crate::diffusion::DDIM_DEFAULT_STEPS`] steps.
     pub fn new(model: impl Into<PathBuf>, skeleton: impl Into<String>, out: impl Into<PathBuf>) -> SampleOptions {
         SampleOptions {
             model: model.into(),
