@@ -469,7 +469,7 @@ enum PresetArg {
     Paper,
     /// Latent 64, 2 layers, FFN 256, batch 8: trainable on a CPU.
     CpuSmall,
-    /// Latent 64, 4 layers, FFN 512, batch 8: about half cpu-small's speed, more capacity for many rigs.
+    /// Latent 64, 4 layers, FFN 512, batch 8: ~0.4x cpu-small's speed, more capacity for many rigs.
     CpuMedium,
     /// For demos and tests (seconds).
     Tiny,

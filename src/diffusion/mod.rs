@@ -1,7 +1,7 @@
 //! Gaussian diffusion as the reference configures it (`anytop-reference.md` §4): cosine schedule, T = 100,
 //! the network predicts x0, fixed-small (posterior) variance, ancestral DDPM sampling; plus a respaced
-//! sampler with fewer steps (a documented deviation from the paper, for speed), an optional DDIM sampler
-//! (Song et al. 2021, not the paper's), and the training losses.
+//! sampler with fewer steps (a documented deviation from the paper, for speed), a DDIM sampler (Song et al.
+//! 2021; not the paper's, but `anytop sample`'s default), and the training losses.
 
 mod loss;
 
