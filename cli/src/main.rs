@@ -805,13 +805,15 @@ fn sampler(s: SamplerArg, eta: Option<f64>) -> Result<anytop::diffusion::Sampler
     }
 }
 
-/// `sample`'s denoising steps: `--steps`, else the sampler's default (25 for DDIM, the full schedule for DDPM).
-fn sample_steps(a: &SampleArgs) -> Result<Option<usize>> {
-    Ok(a.steps.or(sampler(a.sampler, a.eta)?.default_steps()))
+/// `sample`'s sampler and denoising steps: `--steps`, else the sampler's default (25 for DDIM, the full
+/// schedule for DDPM).
+fn sampling(a: &SampleArgs) -> Result<(anytop::diffusion::Sampler, Option<usize>)> {
+    let s = sampler(a.sampler, a.eta)?;
+    Ok((s, a.steps.or(s.default_steps())))
 }
 
 fn sample(a: SampleArgs) -> Result<()> {
-    let steps = sample_steps(&a)?;
+    let (sampler, steps) = sampling(&a)?;
     let opts = anytop::sample::SampleOptions {
         model: anytop::inference::model_dir(a.run.model)?,
         skeleton: a.skeleton,
@@ -819,7 +821,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         num: a.num,
         seed: a.run.seed,
         steps,
-        sampler: sampler(a.sampler, a.eta)?,
+        sampler,
         out: a.out.clone(),
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
@@ -997,18 +999,17 @@ mod tests {
         }
     }
 
-    fn sampling(extra: &[&str]) -> Result<(Sampler, Option<usize>)> {
-        let a = sample_args(extra)?;
-        Ok((sampler(a.sampler, a.eta)?, sample_steps(&a)?))
+    fn parsed(extra: &[&str]) -> Result<(Sampler, Option<usize>)> {
+        sampling(&sample_args(extra)?)
     }
 
     #[test]
     fn sample_defaults_to_25_ddim_steps_and_ddpm_to_the_full_schedule() {
-        assert_eq!(sampling(&[]).unwrap(), (Sampler::Ddim { eta: 0.0 }, Some(25)));
-        assert_eq!(sampling(&["--eta", "0.5", "--steps", "50"]).unwrap(), (Sampler::Ddim { eta: 0.5 }, Some(50)));
-        assert_eq!(sampling(&["--sampler", "ddpm"]).unwrap(), (Sampler::Ddpm, None));
-        assert_eq!(sampling(&["--sampler", "ddpm", "--steps", "10"]).unwrap(), (Sampler::Ddpm, Some(10)));
-        let err = sampling(&["--sampler", "ddpm", "--eta", "0.5"]).unwrap_err().to_string();
+        assert_eq!(parsed(&[]).unwrap(), (Sampler::Ddim { eta: 0.0 }, Some(25)));
+        assert_eq!(parsed(&["--eta", "0.5", "--steps", "50"]).unwrap(), (Sampler::Ddim { eta: 0.5 }, Some(50)));
+        assert_eq!(parsed(&["--sampler", "ddpm"]).unwrap(), (Sampler::Ddpm, None));
+        assert_eq!(parsed(&["--sampler", "ddpm", "--steps", "10"]).unwrap(), (Sampler::Ddpm, Some(10)));
+        let err = parsed(&["--sampler", "ddpm", "--eta", "0.5"]).unwrap_err().to_string();
         assert!(err.contains("--eta") && err.contains("ddim"), "{err}");
     }
 }

@@ -231,7 +231,7 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// before positions are recovered, so the root trajectory (integrated from the root's velocity and
 /// heading) runs on continuously across the seams.
 pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let (frames, num, seed, steps, progress) = (g.frames, g.num, g.seed, g.steps, &g.progress);
+    let (frames, num, seed, progress) = (g.frames, g.num, g.seed, &g.progress);
     let spans = windows(frames);
     if spans.len() == 1 {
         return generate(ck, target, g, device);
@@ -246,7 +246,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
         let len = end - start;
         let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
         let clips = if k == 0 {
-            generate(ck, target, &Generation { frames: len, num, seed: wseed, steps, sampler: g.sampler, progress: Progress::none() }, device)?
+            generate(ck, target, &Generation { frames: len, seed: wseed, progress: Progress::none(), ..g.clone() }, device)?
         } else {
             // each sample continues its own clip: one call per sample (the known motion differs)
             let overlap = prev_end - start;
@@ -264,7 +264,7 @@ pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &
                 let mut known = Array3::<f32>::zeros((len, nj, fl));
                 known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
                 let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
-                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), steps, sampler: g.sampler, progress: Progress::none() };
+                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), progress: Progress::none(), ..g.clone() };
                 for mut clip in generate_with(ck, target, &one, Some(&ip), device)? {
                     // the overlap exactly as it was, the new frames eased onto it
                     clip.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
