@@ -3,7 +3,8 @@
 # NUM samples x 120 frames per skeleton (STEPS denoising steps of SAMPLER, default the paper's ddpm; SAMPLER=ddim
 # for the command's default sampler), skeletons the model was trained on by name,
 # the others (held out) from one BVH clip alone (a walk if there is one); then `anytop eval` (paper metrics + body-relative
-# figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt.
+# figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt. A held-out rig's samples are posed on
+# the rig they were sampled for (OUT/gen/skeletons/<name>/, the conditions `sample` writes beside the clips; docs/eval.md).
 #
 #   scripts/eval-model.sh MODEL DATASET OUT [NUM=10] [STEPS=100] [extra sample flags...]
 set -euo pipefail
@@ -30,6 +31,10 @@ while IFS=$'\t' read -r name kind rest; do
   for f in "$out"/tmp/*_sample[0-9][0-9].npy; do
     cp "$f" "$out/gen/${name}_sample$(printf %02d $k).npy"; k=$((k + 1))
   done
+  if [ -d "$out/tmp/skeletons" ]; then
+    # the rig the samples were made for (its rest pose is that file's, not the dataset's): eval poses them on it
+    mkdir -p "$out/gen/skeletons" && mv "$out"/tmp/skeletons/* "$out/gen/skeletons/$name"
+  fi
   echo "$name ($kind): $k samples"
 done < "$out/skeletons.tsv"
 rm -rf "$out/tmp"

@@ -194,12 +194,16 @@ impl Staging {
         }
     }
 
-    /// Move every staged file into the output folder; returns their final paths, in the order given.
+    /// Move every staged file into the output folder (files in staged subfolders into the same subfolders
+    /// there); returns their final paths, in the order given.
     pub fn commit(mut self, staged: &[PathBuf]) -> Result<Vec<PathBuf>> {
         self.created_out = false;
         let mut done = Vec::with_capacity(staged.len());
         for f in staged {
             let to = self.final_path(f);
+            if let Some(parent) = to.parent() {
+                std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+            }
             std::fs::rename(f, &to).map_err(|e| Error::io(&to, e))?;
             done.push(to);
         }

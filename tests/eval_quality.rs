@@ -473,3 +473,38 @@ fn jitter_tells_frame_to_frame_noise_from_motion() {
     assert!(j > 0.5 && j > 3.0 * real, "noisy clips' jitter {j} (real {real})");
     assert!(e > 1.2, "the energy counts the noise as motion: {e}");
 }
+
+#[test]
+fn generated_clips_are_posed_on_the_rig_they_were_sampled_for() {
+    // the biped's walk as `sample --skeleton walk.bvh` sees it: its own rest pose (the bind pose), so its
+    // rotations are relative to other bones than the dataset's (whose rest pose is the idle clip)
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    let walk = tmp.path().join("bvh").join("biped__Walk.bvh");
+    let mut o = anytop::dataset::PreprocessOptions::new(vec![], tmp.path().join("unused"));
+    o.bind_rest = true;
+    let own = anytop::dataset::preprocess::process_files("biped", std::slice::from_ref(&walk), &o).unwrap();
+    assert_eq!(own.clips[0].shape(), clips[2].shape(), "the dataset's walk");
+    let gen = tmp.path().join("gen");
+    write(&gen, "biped_walk.npy", &own.clips[0]);
+    let reference = tmp.path().join("reference");
+    write(&reference, "biped_walk.npy", &clips[2]);
+    let cov = |dir: &Path| evaluate(&opts(&ds, dir)).unwrap().quality["biped"].generated.coverage_rel.unwrap();
+    let exact = cov(&reference);
+    assert!(exact > 20.0, "the walk covers its own windows: {exact}");
+    // posed on the dataset's bones it is another motion; on its own (`gen/skeletons/biped/`), the same one
+    let misposed = cov(&gen);
+    assert!(misposed < exact - 10.0, "posed on the dataset's rest pose: {misposed} vs {exact}");
+    let sk = gen.join(anytop::eval::GEN_SKELETONS_DIR).join("biped");
+    std::fs::create_dir_all(&sk).unwrap();
+    own.cond.write(&sk).unwrap();
+    close(cov(&gen), exact, 1e-9, "posed on its own rig");
+    // another rig's conditions there are an error naming the folder
+    let hexapod = anytop::dataset::Dataset::load(&ds).unwrap().skeletons.into_iter().find(|c| c.name == "hexapod").unwrap();
+    hexapod.write(&sk).unwrap();
+    let e = match evaluate(&opts(&ds, &gen)) {
+        Ok(_) => panic!("another rig's conditions were accepted"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("skeletons/biped") && e.contains("not the rig"), "{e}");
+}

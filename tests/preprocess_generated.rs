@@ -174,3 +174,36 @@ fn augment_writes_consistent_variants() {
         assert_eq!(c.foot_joints.len(), orig.foot_joints.len(), "{}", c.name);
     }
 }
+
+/// The angle in degrees between two bone vectors.
+fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let n = (a.iter().map(|v| v * v).sum::<f64>() * b.iter().map(|v| v * v).sum::<f64>()).sqrt();
+    (dot / n).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn a_rig_given_as_one_clip_rests_in_its_bind_pose() {
+    // a walk starts mid-stride (legs swung by up to 30°): its frame 0 is no neutral pose, its header's is
+    let tmp = tempfile::tempdir().unwrap();
+    let (name, walk) = anytop::synth::corpus().into_iter().find(|(n, _)| n == "biped__Walk.bvh").unwrap();
+    let file = tmp.path().join(&name);
+    anytop::bvh::write_bvh(&walk, &file).unwrap();
+    let header: Vec<[f64; 3]> = walk.joints.iter().map(|j| j.offset).collect();
+    let mut o = PreprocessOptions::new(vec![], tmp.path().join("unused"));
+    let first = anytop::dataset::preprocess::process_files("biped", std::slice::from_ref(&file), &o).unwrap();
+    o.bind_rest = true;
+    let bind = anytop::dataset::preprocess::process_files("biped", std::slice::from_ref(&file), &o).unwrap();
+    assert_eq!((first.entry.rest_pose_rule.as_str(), bind.entry.rest_pose_rule.as_str()), ("first-file", "bind-pose"));
+    assert!(bind.warnings.iter().any(|w| w.contains("bind pose")), "{:?}", bind.warnings);
+    // the rest pose's bones point as the header's offsets do (the rig faces +z, so no turn), and the first
+    // frame's do not
+    let bones = |p: &anytop::dataset::preprocess::Processed| -> Vec<f64> {
+        (1..header.len()).map(|j| angle(header[j], [p.cond.offsets[[j, 0]] as f64, p.cond.offsets[[j, 1]] as f64, p.cond.offsets[[j, 2]] as f64])).collect()
+    };
+    let (b, f) = (bones(&bind), bones(&first));
+    assert!(b.iter().all(|&a| a < 0.1), "bind-pose bones off the header's by {b:?}°");
+    assert!(f.iter().cloned().fold(0.0, f64::max) > 10.0, "frame 0 should be mid-stride: {f:?}°");
+    // the clip itself is the same motion either way: it is all training frames in both (no rest frame dropped)
+    assert_eq!(first.clips.iter().map(|c| c.shape()[0]).sum::<usize>(), bind.clips.iter().map(|c| c.shape()[0]).sum::<usize>());
+}

@@ -190,6 +190,16 @@ fn cpu_small_loss_falls_and_sampling_works() {
                 .sum::<f64>();
             assert!(var > 0.1, "{skeleton}: static output");
         }
+        // a rig given as a file: the conditions its clips were generated for, beside them (what `eval` poses
+        // them on), and not among the clips of the report
+        let rig = out.join("skeletons").join("unseen");
+        assert_eq!(rig.join("skeleton.json").is_file(), skeleton != "biped", "{skeleton}");
+        assert!(rep.files.iter().all(|f| !f.starts_with(out.join("skeletons"))), "{:?}", rep.files);
+        if skeleton != "biped" {
+            let c = anytop::dataset::SkeletonCond::read(&rig).unwrap();
+            assert_eq!(c.num_joints(), 16);
+            assert!(rep.notes.iter().any(|n| n.contains("rig conditions")), "{:?}", rep.notes);
+        }
         let npy = anytop::io::read_npy_f32(&rep.files[0]).unwrap();
         assert_eq!(npy.shape()[0], 60);
         assert!(npy.iter().all(|v| v.is_finite()));

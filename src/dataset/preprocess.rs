@@ -41,6 +41,11 @@ pub struct PreprocessOptions {
     /// Joint-name encoder whose embeddings are computed once per skeleton and cached with it
     /// (`skeletons/<name>/name_embeddings.npy`); `train` uses them when its encoder is the same.
     pub text_encoder: Option<crate::text::TextEncoder>,
+    /// The rest pose is the rest-pose file's bind pose (every joint unrotated, the first frame's translations:
+    /// the pose its header describes) instead of its first frame; frame 0 when the bind pose's facing cannot
+    /// be found. Used for a rig given as one BVH file (`sample --skeleton rig.bvh`), whose first frame is
+    /// wherever the clip starts (mid-stride for a walk), where the bind pose is the rig's neutral pose.
+    pub bind_rest: bool,
     /// Accept a skeleton with no motion besides its rest pose (used by `sample` on a rest-pose-only BVH);
     /// its statistics are then those of the rest pose alone (zero variance).
     pub allow_no_motion: bool,
@@ -275,18 +280,44 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     let (names, parents) = (first.anim.names.clone(), first.anim.parents.clone());
     // rest pose
     let (ri, rule, rest_in_training) = choose_rest(&files, opts.rest_pose.as_deref(), &recipe).expect("non-empty");
-    if rule == "first-file" || rule == "idle-clip" {
-        warnings.push(format!("{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose", input.name, files[ri].display()));
-    }
     let source_fps = first.fps;
     let fps = opts.fps.unwrap_or(source_fps);
-    let rest_raw = resampled(&loaded[ri].anim, loaded[ri].fps, fps);
-    let rig =
-        RigContext { name: &input.name, names: &names, parents: &parents, rest_file: &files[ri], p0: rest_raw.slice(0, 1).global_positions(), bind: &rest_raw.positions[..nj] };
+    let first_frame = resampled(&loaded[ri].anim, loaded[ri].fps, fps);
     let given_face = opts.face_joints.as_ref().or(recipe.face_joints.as_ref());
-    let face = rig.face_joints(given_face, &mut warnings)?;
-    let foot = rig.foot_joints(&recipe, given_face.is_some(), &mut warnings)?;
-    rig.check_facing(&face)?;
+    // the face and foot joints of a rest pose, and whether its facing can be normalised
+    let joints_of = |rest_raw: &Animation, warnings: &mut Vec<String>| -> Result<(FaceJoints, Vec<usize>)> {
+        let rig =
+            RigContext { name: &input.name, names: &names, parents: &parents, rest_file: &files[ri], p0: rest_raw.slice(0, 1).global_positions(), bind: &rest_raw.positions[..nj] };
+        let face = rig.face_joints(given_face, warnings)?;
+        let foot = rig.foot_joints(&recipe, given_face.is_some(), warnings)?;
+        rig.check_facing(&face)?;
+        Ok((face, foot))
+    };
+    let (rest_raw, face, foot, rule) = match opts.bind_rest.then(|| first_frame.bind_frame()) {
+        Some(bind) => {
+            let mut w = Vec::new();
+            match joints_of(&bind, &mut w) {
+                Ok((face, foot)) => {
+                    warnings.append(&mut w);
+                    (bind, face, foot, "bind-pose")
+                }
+                Err(e) => {
+                    warnings.push(format!("{}: its bind pose cannot be the rest pose ({e}); using frame 0 of {}", input.name, files[ri].display()));
+                    let (face, foot) = joints_of(&first_frame, &mut warnings)?;
+                    (first_frame, face, foot, rule)
+                }
+            }
+        }
+        None => {
+            let (face, foot) = joints_of(&first_frame, &mut warnings)?;
+            (first_frame, face, foot, rule)
+        }
+    };
+    if rule == "bind-pose" {
+        warnings.push(format!("{}: rest pose: the bind pose of {} (its joints unrotated, as its header describes them)", input.name, files[ri].display()));
+    } else if rule == "first-file" || rule == "idle-clip" {
+        warnings.push(format!("{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose", input.name, files[ri].display()));
+    }
     let rest = process::rest_pose(&rest_raw, &face);
     let tpos = process::rest_features(&rest, &face, &foot);
     // clips

@@ -210,6 +210,7 @@ pub struct Group {
 type Loaded = (PathBuf, usize, Clip, Kinematics);
 
 /// The skeleton a group's clips are posed with (the forward kinematics of the quality figures).
+#[derive(Clone)]
 struct Posing {
     names: Vec<String>,
     parents: Vec<i64>,
@@ -221,6 +222,28 @@ impl Posing {
         let offsets = cond.rest_offsets();
         Posing { names: cond.joint_names.clone(), parents: cond.parents.clone(), offsets }
     }
+}
+
+/// Where the generated clips of a skeleton say which rig they were sampled for: `<gen>/skeletons/<name>/`.
+pub const GEN_SKELETONS_DIR: &str = "skeletons";
+
+/// The skeleton the generated clips of `name` were sampled for, when `<gen>/skeletons/<name>/` holds its
+/// condition files. A rig given to `sample` as a file has its own rest pose (e.g. the first frame of the clip
+/// it came with), so its rotations are relative to other offsets than the dataset's, and posing them with the
+/// dataset's would bend every bone by the difference between the two rest poses. It must be the same rig:
+/// the same joint names and parents as the ground truth's.
+fn gen_skeleton(gen: &Path, name: &str, gt: Option<&Posing>) -> Result<Option<Posing>> {
+    let dir = gen.join(GEN_SKELETONS_DIR).join(name);
+    if !dir.join("skeleton.json").is_file() {
+        return Ok(None);
+    }
+    let p = Posing::of(&crate::dataset::SkeletonCond::read(&dir)?);
+    if let Some(gt) = gt {
+        if p.names != gt.names || p.parents != gt.parents {
+            return Err(Error::file(&dir, format!("is not the rig of the ground truth's '{name}' (other joint names or parents): the generated clips cannot be compared with it")));
+        }
+    }
+    Ok(Some(p))
 }
 
 fn load_clip(path: &Path, mode: Mode, posing: Option<&Posing>) -> Result<Option<(usize, Clip, Kinematics)>> {
@@ -372,12 +395,15 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
             },
             None => None,
         };
-        let load = |files: &[PathBuf]| -> Result<Vec<Loaded>> {
-            let v: Vec<Option<Loaded>> =
-                files.par_iter().map(|f| Ok(load_clip(f, opts.mode, posing.as_ref())?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
+        let gen_posing = match gen_skeleton(&opts.gen, &name, posing.as_ref())? {
+            Some(p) => Some(p),
+            None => posing.clone(),
+        };
+        let load = |files: &[PathBuf], posing: Option<&Posing>| -> Result<Vec<Loaded>> {
+            let v: Vec<Option<Loaded>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode, posing)?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
             Ok(v.into_iter().flatten().collect())
         };
-        let (gtc, genc) = (load(&gts.files)?, load(g)?);
+        let (gtc, genc) = (load(&gts.files, posing.as_ref())?, load(g, gen_posing.as_ref())?);
         if gtc.is_empty() || genc.is_empty() {
             warnings.push(format!("{name}: no clip longer than {MIN_FRAMES} frames, skipped"));
             continue;

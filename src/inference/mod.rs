@@ -176,6 +176,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         po.d_max = ck.config.model.d_max;
         po.face_joints = spec.face_joints.clone();
         po.rest_pose = spec.rest_pose.clone();
+        po.bind_rest = spec.rest_pose.is_none();
         po.allow_no_motion = true;
         let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
         let name = name.split("__").next().unwrap_or(&name).to_string();
@@ -367,6 +368,9 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
             } else {
                 let mut po = PreprocessOptions::new(vec![], PathBuf::new());
                 po.face_joints = spec.face_joints.clone();
+                // the rest pose the target was built with (resolve_skeleton): a rig given as a BVH file alone
+                // rests in its bind pose
+                po.bind_rest = spec.rest_pose.is_none() && gltf_rest.is_none() && is_bvh(Path::new(&spec.skeleton));
                 po.rest_pose = spec
                     .rest_pose
                     .clone()

@@ -498,7 +498,21 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
             files.push(gif);
         }
     }
-    let files = staging.commit(&files)?;
+    // a rig given as a file: the conditions its clips were generated for (its own rest pose and statistics),
+    // so that `eval --gen` poses them as their BVH does (docs/eval.md)
+    let mut rig_files = Vec::new();
+    if target.origin.is_some() || target.gltf.is_some() {
+        let sk = dir.join(crate::eval::GEN_SKELETONS_DIR).join(&target.cond.name);
+        std::fs::create_dir_all(&sk).map_err(|e| Error::io(&sk, e))?;
+        target.cond.write(&sk)?;
+        rig_files = std::fs::read_dir(&sk).map_err(|e| Error::io(&sk, e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        rig_files.sort();
+        notes.push(format!("rig conditions: {} (`anytop eval --gen` poses the clips on them)", staging.final_path(&sk).display()));
+    }
+    let n = files.len();
+    files.extend(rig_files);
+    let mut files = staging.commit(&files)?;
+    files.truncate(n); // the report lists the clips
     Ok(SampleReport { files, stats_source: target.stats_source, warnings, notes })
 }
 

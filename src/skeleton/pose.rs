@@ -63,6 +63,14 @@ impl Animation {
     }
 
     /// Frames `[begin, end)` as a new animation.
+    /// The bind pose: one frame with every joint unrotated and the first frame's local translations (the
+    /// pose the header's offsets describe, placed where the clip starts).
+    pub fn bind_frame(&self) -> Animation {
+        let mut a = self.slice(0, 1);
+        a.rotations.fill(Quat::IDENTITY);
+        a
+    }
+
     pub fn slice(&self, begin: usize, end: usize) -> Animation {
         let nj = self.num_joints();
         Animation {
