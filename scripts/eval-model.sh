@@ -5,6 +5,7 @@
 # the others (held out) from one BVH clip alone (a walk if there is one); then `anytop eval` (paper metrics + body-relative
 # figures with floor and ceiling rows) into OUT/eval.json and OUT/eval.txt. A held-out rig's samples are posed on
 # the rig they were sampled for (OUT/gen/skeletons/<name>/, the conditions `sample` writes beside the clips; docs/eval.md).
+# HELD_FROM=clips gives each held-out rig as the folder of all its clips instead (statistics from all of them).
 #
 #   scripts/eval-model.sh MODEL DATASET OUT [NUM=10] [STEPS=100] [extra sample flags...]
 set -euo pipefail
@@ -25,6 +26,16 @@ for s in json.load(open(os.path.join(data, "dataset.json")))["skeletons"]:
 EOF
 while IFS=$'\t' read -r name kind rest; do
   if [ "$kind" = seen ]; then skel=$name; else skel=$rest; fi
+  if [ "$kind" = held-out ] && [ "${HELD_FROM:-walk}" = clips ]; then
+    # HELD_FROM=clips: the held-out rig as a folder of all its clips (statistics from all of them)
+    skel="$out/clips/$name" && mkdir -p "$skel"
+    python3 - "$data" "$name" <<'EOF' | while read -r f; do ln -sf "$(realpath "$f")" "$skel/"; done
+import json, os, sys
+for s in json.load(open(os.path.join(sys.argv[1], "dataset.json")))["skeletons"]:
+    if s["name"] == sys.argv[2]:
+        print("\n".join(sorted({c["source"].split(": ", 1)[-1] for c in s["clips"]} | {s["rest_pose"]})))
+EOF
+  fi
   rm -rf "$out/tmp" && mkdir -p "$out/tmp"
   "$bin" sample --model "$model" --skeleton "$skel" --frames 120 --num "$num" --steps "$steps" --sampler "${SAMPLER:-ddpm}" --out "$out/tmp" --quiet "$@" >/dev/null
   k=0

@@ -215,6 +215,30 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let worst = from_npy.iter().zip(&from_bvh).map(|(a, b)| anytop::math::norm(anytop::math::sub(*a, *b))).fold(0.0, f64::max);
         assert!(worst < 1e-4 * height, "{skeleton}: .npy positions {worst} from the BVH's (height {height}) over {nf} frames");
     }
+
+    // the unseen rig as a folder of its clips: the statistics of all of them, the folder's `<rig>__` name
+    let folder = tmp.path().join("my-rig");
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join("critter__Walk.bvh"), common::synthetic_bvh(40, 1.0 / 30.0)).unwrap();
+    std::fs::write(folder.join("critter__Long.bvh"), common::synthetic_bvh(90, 1.0 / 30.0)).unwrap();
+    std::fs::write(folder.join("notes.txt"), "not a clip").unwrap();
+    let out = tmp.path().join("samples-folder");
+    let mut so = anytop::sample::SampleOptions::new(run.clone(), folder.display().to_string(), out.clone());
+    so.frames = 40;
+    so.num = 1;
+    so.steps = Some(5);
+    let rep = anytop::sample::sample(&so).unwrap();
+    assert!(rep.stats_source.contains("2 clips"), "{}", rep.stats_source);
+    assert!(rep.files.iter().any(|f| f.file_name().unwrap().to_string_lossy().starts_with("critter_sample00")), "{:?}", rep.files);
+    let both = anytop::dataset::SkeletonCond::read(&out.join("skeletons").join("critter")).unwrap();
+    assert_eq!(both.num_joints(), 16);
+    let po = anytop::dataset::PreprocessOptions::new(vec![], tmp.path().join("unused"));
+    let one = anytop::dataset::preprocess::process_files("critter", &[folder.join("critter__Walk.bvh")], &po).unwrap();
+    assert!(one.cond.mean != both.mean, "the folder's statistics are those of both clips");
+    std::fs::remove_file(folder.join("critter__Walk.bvh")).unwrap();
+    std::fs::remove_file(folder.join("critter__Long.bvh")).unwrap();
+    let e = anytop::sample::sample(&so).err().expect("a folder without clips").to_string();
+    assert!(e.contains("my-rig") && e.contains("without BVH files"), "{e}");
 }
 
 #[test]

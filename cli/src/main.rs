@@ -149,8 +149,9 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct SampleArgs {
-    /// A skeleton of the checkpoint (by name), or a BVH or glTF / GLB file of any rig (a glTF rig also gets
-    /// <stem>_animated.glb: its file with the clip added as an animation).
+    /// A skeleton of the checkpoint (by name), a BVH or glTF / GLB file of any rig (a glTF rig also gets
+    /// <stem>_animated.glb: its file with the clip added as an animation), or a folder of a rig's BVH clips
+    /// (its statistics from all of them: closer to the training data's than one clip's).
     #[arg(long)]
     skeleton: String,
     /// Frames per sample.

@@ -134,7 +134,8 @@ fn prior_std(nj: usize, p: &[f32; 6]) -> Array2<f32> {
 /// How a skeleton is named on the command line of `sample`, `dift`, `segment` and `inpaint`.
 #[derive(Clone, Debug, Default)]
 pub struct SkeletonSpec {
-    /// A skeleton name (known to the checkpoint, or to `data`), or a BVH file of the rig.
+    /// A skeleton name (known to the checkpoint, or to `data`), a BVH file of the rig, or a folder of its BVH
+    /// clips (statistics from all of them).
     pub skeleton: String,
     /// A processed dataset to look skeleton names up in (e.g. a rig held out of training).
     pub data: Option<PathBuf>,
@@ -168,6 +169,32 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         clips = p.clips;
         let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
         (p.cond, names, format!("its own motion ({frames} frames of {} clips)", p.entry.clips.len()), p.warnings, p.entry.fps)
+    } else if path.is_dir() {
+        // a folder of the rig's BVH clips: the preprocess rules (a `tpos` file, an idle clip, else the first
+        // clip's first frame) and the statistics of all of them
+        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|e| Error::io(path, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")))
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(Error::file(path, "--skeleton is a folder without BVH files (give the rig's clips, or one BVH / glTF file)"));
+        }
+        let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+        po.d_max = ck.config.model.d_max;
+        po.face_joints = spec.face_joints.clone();
+        po.rest_pose = spec.rest_pose.clone();
+        po.allow_no_motion = true;
+        let name = folder_rig_name(path, &files);
+        let p = crate::dataset::preprocess::process_files(&name, &files, &po)?;
+        let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
+        let fps = p.entry.fps;
+        clips = p.clips;
+        let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
+        origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
+        let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
+        (p.cond, names, format!("its own motion ({frames} frames of {} clips in {})", p.entry.clips.len(), path.display()), p.warnings, fps)
     } else if path.exists() && !path.is_dir() {
         if !is_bvh_text(path) {
             return Err(Error::file(path, "--skeleton is neither a BVH file (no HIERARCHY) nor a .glb / .gltf file"));
@@ -220,6 +247,16 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
     Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// The name of a rig given as a folder of clips: the `<rig>__` prefix its files share, else the folder's name.
+fn folder_rig_name(dir: &Path, files: &[PathBuf]) -> String {
+    let prefix = |f: &PathBuf| f.file_stem().map(|s| s.to_string_lossy().into_owned()).and_then(|s| s.split_once("__").map(|(a, _)| a.to_string()));
+    let first = prefix(&files[0]);
+    match first {
+        Some(p) if files.iter().all(|f| prefix(f).as_deref() == Some(p.as_str())) => p,
+        _ => dir.canonicalize().ok().and_then(|d| d.file_name().map(|n| n.to_string_lossy().into_owned())).unwrap_or_else(|| "skeleton".into()),
+    }
 }
 
 /// A `.glb` / `.gltf` file (by extension, or a binary glTF header).
@@ -371,10 +408,13 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
                 // the rest pose the target was built with (resolve_skeleton): a rig given as a BVH file alone
                 // rests in its bind pose
                 po.bind_rest = spec.rest_pose.is_none() && gltf_rest.is_none() && is_bvh(Path::new(&spec.skeleton));
+                // a rig given as a folder: the rest-pose file its preprocessing chose, its first frame
+                let folder_rest = Path::new(&spec.skeleton).is_dir().then(|| target.origin.as_ref().map(|(f, _)| f.clone())).flatten();
                 po.rest_pose = spec
                     .rest_pose
                     .clone()
                     .or_else(|| gltf_rest.as_ref().map(|(_, f)| f.clone()))
+                    .or(folder_rest)
                     .or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
                 let pr = crate::dataset::preprocess::process_files(&target.cond.name, std::slice::from_ref(p), &po)?;
                 pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
