@@ -169,24 +169,16 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         clips = p.clips;
         let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
         (p.cond, names, format!("its own motion ({frames} frames of {} clips)", p.entry.clips.len()), p.warnings, p.entry.fps)
-    } else if path.is_dir() {
-        // a folder of the rig's BVH clips: the preprocess rules (a `tpos` file, an idle clip, else the first
-        // clip's first frame) and the statistics of all of them
-        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
-            .map_err(|e| Error::io(path, e))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")))
-            .collect();
-        files.sort();
-        if files.is_empty() {
-            return Err(Error::file(path, "--skeleton is a folder without BVH files (give the rig's clips, or one BVH / glTF file)"));
-        }
+    } else if path.exists() {
+        // one BVH clip of the rig (resting in its bind pose), or a folder of its BVH clips (the preprocess
+        // rules: a `tpos` file, an idle clip, else the first clip's first frame), with their statistics
+        let (name, files) = bvh_rig_files(path)?;
         let mut po = PreprocessOptions::new(vec![], PathBuf::new());
         po.d_max = ck.config.model.d_max;
         po.face_joints = spec.face_joints.clone();
         po.rest_pose = spec.rest_pose.clone();
+        po.bind_rest = spec.rest_pose.is_none() && !path.is_dir();
         po.allow_no_motion = true;
-        let name = folder_rig_name(path, &files);
         let p = crate::dataset::preprocess::process_files(&name, &files, &po)?;
         let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
         let fps = p.entry.fps;
@@ -194,26 +186,11 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
         origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
         let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
-        (p.cond, names, format!("its own motion ({frames} frames of {} clips in {})", p.entry.clips.len(), path.display()), p.warnings, fps)
-    } else if path.exists() && !path.is_dir() {
-        if !is_bvh_text(path) {
-            return Err(Error::file(path, "--skeleton is neither a BVH file (no HIERARCHY) nor a .glb / .gltf file"));
-        }
-        let mut po = PreprocessOptions::new(vec![], PathBuf::new());
-        po.d_max = ck.config.model.d_max;
-        po.face_joints = spec.face_joints.clone();
-        po.rest_pose = spec.rest_pose.clone();
-        po.bind_rest = spec.rest_pose.is_none();
-        po.allow_no_motion = true;
-        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
-        let name = name.split("__").next().unwrap_or(&name).to_string();
-        let p = crate::dataset::preprocess::process_files(&name, &[path.to_path_buf()], &po)?;
-        let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
-        let fps = p.entry.fps;
-        clips = p.clips;
-        let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
-        origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
-        (p.cond, names, format!("its own motion ({} frames)", p.entry.clips.iter().map(|c| c.frames).sum::<usize>()), p.warnings, fps)
+        let source = match path.is_dir() {
+            true => format!("its own motion ({frames} frames of {} clips in {})", p.entry.clips.len(), path.display()),
+            false => format!("its own motion ({frames} frames)"),
+        };
+        (p.cond, names, source, p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
             "--skeleton '{}' is neither a skeleton of this checkpoint ({}){} nor an existing BVH / glTF file",
@@ -247,6 +224,29 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
     }
     Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// The name and BVH files of a rig given as one BVH file (`<rig>__<clip>.bvh` names it `<rig>`) or as a folder
+/// of its clips.
+fn bvh_rig_files(path: &Path) -> Result<(String, Vec<PathBuf>)> {
+    if !path.is_dir() {
+        if !is_bvh_text(path) {
+            return Err(Error::file(path, "--skeleton is neither a BVH file (no HIERARCHY) nor a .glb / .gltf file"));
+        }
+        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or("skeleton".into());
+        let name = name.split("__").next().unwrap_or(&name).to_string();
+        return Ok((name, vec![path.to_path_buf()]));
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(|e| Error::io(path, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bvh")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::file(path, "--skeleton is a folder without BVH files (give the rig's clips, or one BVH / glTF file)"));
+    }
+    Ok((folder_rig_name(path, &files), files))
 }
 
 /// The name of a rig given as a folder of clips: the `<rig>__` prefix its files share, else the folder's name.
