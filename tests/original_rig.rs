@@ -11,13 +11,16 @@ fn positions(b: &anytop::bvh::Bvh) -> (Vec<String>, Vec<[f64; 3]>) {
     (pose.names, a.global_positions())
 }
 
-fn round_trip(path: &Path, exact_source: bool) {
+fn round_trip(path: &Path, exact_source: bool, bind_rest: bool) {
     let mut po = anytop::dataset::PreprocessOptions::new(vec![], Default::default());
     po.allow_no_motion = true;
+    po.bind_rest = bind_rest;
     let p = anytop::dataset::preprocess::process_files("rig", &[path.to_path_buf()], &po).unwrap();
     let c = &p.cond;
     let placement = anytop::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
-    let rig = OriginalRig::load(Path::new(&p.entry.rest_pose), &c.joint_names, &c.face_joints, placement).unwrap();
+    let bind = p.entry.rest_pose_rule == anytop::dataset::preprocess::BIND_POSE_RULE;
+    assert_eq!(bind, bind_rest, "{}", path.display());
+    let rig = OriginalRig::load(Path::new(&p.entry.rest_pose), &c.joint_names, &c.face_joints, placement, bind).unwrap();
     let feats: Vec<f64> = p.clips[0].iter().map(|&v| v as f64).collect();
     let offsets: Vec<[f64; 3]> = c.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect();
     let anim = anytop::motion::recover::animation_from_features(&feats, &c.joint_names, &c.parents, &offsets).unwrap();
@@ -58,7 +61,9 @@ fn a_generated_rig_round_trips_onto_itself() {
     let tmp = tempfile::tempdir().unwrap();
     let p = tmp.path().join("walker.bvh");
     std::fs::write(&p, common::synthetic_bvh(40, 1.0 / 30.0)).unwrap();
-    round_trip(&p, true);
+    round_trip(&p, true, false);
+    // as `sample --skeleton walker.bvh` processes it: resting in its bind pose, not its first frame
+    round_trip(&p, true, true);
 }
 
 #[test]
@@ -67,7 +72,8 @@ fn real_rigs_round_trip_onto_themselves() {
     for f in ["data/quaternius/horse__Walk.bvh", "data/human/01_01.bvh", "data/truebones/crab/Crab-dance-long.bvh", "data/zeroad/bear__bear_walk.bvh"] {
         let p = shared.join(f);
         if p.exists() {
-            round_trip(&p, false);
+            round_trip(&p, false, false);
+            round_trip(&p, false, true);
         } else {
             eprintln!("note: {} missing", p.display());
         }

@@ -83,14 +83,24 @@ impl SkeletonCond {
         self.offsets.rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect()
     }
 
-    pub fn write(&self, dir: &Path) -> Result<()> {
-        write_npy(&dir.join("parents.npy"), &Array1::from(self.parents.clone()))?;
-        write_npy(&dir.join("offsets.npy"), &self.offsets)?;
-        write_npy(&dir.join("tpos_first_frame.npy"), &self.tpos_first_frame)?;
-        write_npy(&dir.join("joint_relations.npy"), &self.joint_relations)?;
-        write_npy(&dir.join("joints_graph_dist.npy"), &self.graph_distances)?;
-        write_npy(&dir.join("mean.npy"), &self.mean)?;
-        write_npy(&dir.join("std.npy"), &self.std)?;
+    /// Write the condition files into `dir`; returns their paths.
+    pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>> {
+        let parents = dir.join("parents.npy");
+        write_npy(&parents, &Array1::from(self.parents.clone()))?;
+        let mut files = vec![parents];
+        let arrays = [
+            ("offsets.npy", &self.offsets),
+            ("tpos_first_frame.npy", &self.tpos_first_frame),
+            ("joint_relations.npy", &self.joint_relations),
+            ("joints_graph_dist.npy", &self.graph_distances),
+            ("mean.npy", &self.mean),
+            ("std.npy", &self.std),
+        ];
+        for (name, a) in arrays {
+            let p = dir.join(name);
+            write_npy(&p, a)?;
+            files.push(p);
+        }
         let meta = SkeletonMeta {
             name: self.name.clone(),
             joint_texts: self.joint_names.iter().map(|n| crate::skeleton::clean_joint_name(n)).collect(),
@@ -100,7 +110,10 @@ impl SkeletonCond {
             face_joints: self.face_joints,
         };
         let json = serde_json::to_string_pretty(&meta).expect("serialisable");
-        crate::io::write_atomic(&dir.join("skeleton.json"), json.as_bytes())
+        let meta_path = dir.join("skeleton.json");
+        crate::io::write_atomic(&meta_path, json.as_bytes())?;
+        files.push(meta_path);
+        Ok(files)
     }
 
     pub fn read(dir: &Path) -> Result<SkeletonCond> {

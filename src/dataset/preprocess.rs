@@ -252,6 +252,10 @@ fn choose_rest(files: &[PathBuf], explicit: Option<&Path>, recipe: &SkeletonReci
     (!files.is_empty()).then_some((0, "first-file", true))
 }
 
+/// The manifest's `rest_pose_rule` of a rig resting in its rest-pose file's bind pose
+/// ([`PreprocessOptions::bind_rest`]).
+pub const BIND_POSE_RULE: &str = "bind-pose";
+
 /// One processed skeleton, in memory.
 pub struct Processed {
     pub cond: SkeletonCond,
@@ -282,7 +286,7 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
     let (ri, rule, rest_in_training) = choose_rest(&files, opts.rest_pose.as_deref(), &recipe).expect("non-empty");
     let source_fps = first.fps;
     let fps = opts.fps.unwrap_or(source_fps);
-    let first_frame = resampled(&loaded[ri].anim, loaded[ri].fps, fps);
+    let rest_clip = resampled(&loaded[ri].anim, loaded[ri].fps, fps);
     let given_face = opts.face_joints.as_ref().or(recipe.face_joints.as_ref());
     // the face and foot joints of a rest pose, and whether its facing can be normalised
     let joints_of = |rest_raw: &Animation, warnings: &mut Vec<String>| -> Result<(FaceJoints, Vec<usize>)> {
@@ -293,27 +297,27 @@ fn process_skeleton(input: &SkeletonInput, opts: &PreprocessOptions, single: boo
         rig.check_facing(&face)?;
         Ok((face, foot))
     };
-    let (rest_raw, face, foot, rule) = match opts.bind_rest.then(|| first_frame.bind_frame()) {
+    let (rest_raw, face, foot, rule) = match opts.bind_rest.then(|| rest_clip.bind_frame()) {
         Some(bind) => {
             let mut w = Vec::new();
             match joints_of(&bind, &mut w) {
                 Ok((face, foot)) => {
                     warnings.append(&mut w);
-                    (bind, face, foot, "bind-pose")
+                    (bind, face, foot, BIND_POSE_RULE)
                 }
                 Err(e) => {
                     warnings.push(format!("{}: its bind pose cannot be the rest pose ({e}); using frame 0 of {}", input.name, files[ri].display()));
-                    let (face, foot) = joints_of(&first_frame, &mut warnings)?;
-                    (first_frame, face, foot, rule)
+                    let (face, foot) = joints_of(&rest_clip, &mut warnings)?;
+                    (rest_clip, face, foot, rule)
                 }
             }
         }
         None => {
-            let (face, foot) = joints_of(&first_frame, &mut warnings)?;
-            (first_frame, face, foot, rule)
+            let (face, foot) = joints_of(&rest_clip, &mut warnings)?;
+            (rest_clip, face, foot, rule)
         }
     };
-    if rule == "bind-pose" {
+    if rule == BIND_POSE_RULE {
         warnings.push(format!("{}: rest pose: the bind pose of {} (its joints unrotated, as its header describes them)", input.name, files[ri].display()));
     } else if rule == "first-file" || rule == "idle-clip" {
         warnings.push(format!("{}: no rest-pose file; using frame 0 of {} ({rule}); pass --rest-pose or a recipe entry for a T-pose", input.name, files[ri].display()));

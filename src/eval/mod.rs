@@ -395,10 +395,7 @@ pub fn load_groups(opts: &EvalOptions) -> Result<(Vec<Group>, Vec<String>)> {
             },
             None => None,
         };
-        let gen_posing = match gen_skeleton(&opts.gen, &name, posing.as_ref())? {
-            Some(p) => Some(p),
-            None => posing.clone(),
-        };
+        let gen_posing = gen_skeleton(&opts.gen, &name, posing.as_ref())?.or_else(|| posing.clone());
         let load = |files: &[PathBuf], posing: Option<&Posing>| -> Result<Vec<Loaded>> {
             let v: Vec<Option<Loaded>> = files.par_iter().map(|f| Ok(load_clip(f, opts.mode, posing)?.map(|(j, c, k)| (f.clone(), j, c, k)))).collect::<Result<Vec<_>>>()?;
             Ok(v.into_iter().flatten().collect())

@@ -50,7 +50,7 @@ impl GltfRig {
         if joints.iter().flatten().count() < 2 {
             return Err(Error::file(path, "the processed skeleton does not match the file's joints: cannot write clips onto it"));
         }
-        Ok(GltfRig { path: path.to_path_buf(), rig: OriginalRig::from_bvh(rest, face, placement), joints, scale: imported.scale })
+        Ok(GltfRig { path: path.to_path_buf(), rig: OriginalRig::from_bvh(rest, face, placement, false), joints, scale: imported.scale })
     }
 
     /// The node of each processed joint (`None`: an End Site, which has no node).

@@ -103,6 +103,15 @@ fn sizes_from_config(e: Error, weights: &Path, dir: &Path) -> Error {
     }
 }
 
+/// The rest pose of a rig given as BVH files: its file, whether it is that file's bind pose (else its first
+/// frame), and the placement of the processed rig (scale, ground, root).
+#[derive(Clone, Debug)]
+pub struct RigOrigin {
+    pub rest_file: PathBuf,
+    pub bind_rest: bool,
+    pub placement: crate::motion::Placement,
+}
+
 /// A skeleton ready for generation.
 pub struct Target {
     pub cond: SkeletonCond,
@@ -112,8 +121,9 @@ pub struct Target {
     /// Frame rate of the output (the skeleton's training data, or the given BVH's).
     pub fps: f64,
     pub warnings: Vec<String>,
-    /// For a rig given as a BVH: its rest-pose file and placement (to write clips on the original rig).
-    pub origin: Option<(PathBuf, crate::motion::Placement)>,
+    /// For a rig given as BVH files: where its rest pose came from (to write clips on the original rig, and to
+    /// give its other clips the same rest pose).
+    pub origin: Option<RigOrigin>,
     /// For a rig given as a glTF / GLB file: the file and its joints (to write `<stem>_animated.glb`).
     pub gltf: Option<std::sync::Arc<crate::import::export::GltfRig>>,
 }
@@ -184,7 +194,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let fps = p.entry.fps;
         clips = p.clips;
         let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
-        origin = Some((PathBuf::from(&p.entry.rest_pose), placement));
+        origin = Some(RigOrigin { rest_file: PathBuf::from(&p.entry.rest_pose), bind_rest: p.entry.rest_pose_rule == crate::dataset::preprocess::BIND_POSE_RULE, placement });
         let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
         let source = match path.is_dir() {
             true => format!("its own motion ({frames} frames of {} clips in {})", p.entry.clips.len(), path.display()),
@@ -405,17 +415,13 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
             } else {
                 let mut po = PreprocessOptions::new(vec![], PathBuf::new());
                 po.face_joints = spec.face_joints.clone();
-                // the rest pose the target was built with (resolve_skeleton): a rig given as a BVH file alone
-                // rests in its bind pose
-                po.bind_rest = spec.rest_pose.is_none() && gltf_rest.is_none() && is_bvh(Path::new(&spec.skeleton));
-                // a rig given as a folder: the rest-pose file its preprocessing chose, its first frame
-                let folder_rest = Path::new(&spec.skeleton).is_dir().then(|| target.origin.as_ref().map(|(f, _)| f.clone())).flatten();
-                po.rest_pose = spec
-                    .rest_pose
-                    .clone()
-                    .or_else(|| gltf_rest.as_ref().map(|(_, f)| f.clone()))
-                    .or(folder_rest)
-                    .or_else(|| is_bvh(Path::new(&spec.skeleton)).then(|| PathBuf::from(&spec.skeleton)));
+                // the rest pose the target was built with
+                (po.rest_pose, po.bind_rest) = match (&spec.rest_pose, &gltf_rest, &target.origin) {
+                    (Some(r), _, _) => (Some(r.clone()), false),
+                    (None, Some((_, f)), _) => (Some(f.clone()), false),
+                    (None, None, Some(o)) => (Some(o.rest_file.clone()), o.bind_rest),
+                    (None, None, None) => (None, false),
+                };
                 let pr = crate::dataset::preprocess::process_files(&target.cond.name, std::slice::from_ref(p), &po)?;
                 pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
             }

@@ -31,21 +31,24 @@ pub struct OriginalRig {
 
 impl OriginalRig {
     /// `path`'s frame 0 is the rest pose the features are relative to; `names` are the processed skeleton's.
-    pub fn load(path: &Path, names: &[String], face: &FaceJoints, placement: Placement) -> Result<OriginalRig> {
+    /// `bind_rest`: the features rest in the file's bind pose (`PreprocessOptions::bind_rest`), not its
+    /// first frame.
+    pub fn load(path: &Path, names: &[String], face: &FaceJoints, placement: Placement, bind_rest: bool) -> Result<OriginalRig> {
         let bvh = crate::bvh::read_bvh(path)?;
         let pose = bvh.to_animation();
         let anim = pose.clone().without_redundant_root();
         if anim.names != names || pose.names != names {
             return Err(Error::file(path, "preprocessing restructured this rig (a redundant root was merged), so the clip cannot be written on its original hierarchy"));
         }
-        Ok(OriginalRig::from_bvh(bvh, face, placement))
+        Ok(OriginalRig::from_bvh(bvh, face, placement, bind_rest))
     }
 
     /// As [`OriginalRig::load`] from a parsed rest-pose BVH, without the hierarchy check: [`OriginalRig::write`]
     /// needs the processed skeleton to be the file's, [`OriginalRig::user_globals`] does not.
-    pub fn from_bvh(bvh: Bvh, face: &FaceJoints, placement: Placement) -> OriginalRig {
+    pub fn from_bvh(bvh: Bvh, face: &FaceJoints, placement: Placement, bind_rest: bool) -> OriginalRig {
         let pose = bvh.to_animation();
         let anim = pose.clone().without_redundant_root();
+        let anim = if bind_rest { anim.bind_frame() } else { anim };
         // the features' rotations are relative to the processed rest pose: the IK refit of this frame on the
         // file's OFFSETs, placed (its global rotations include the facing rotation q)
         // (over all frames of the file, as preprocessing does: the IK stops on the mean error of all frames)

@@ -467,7 +467,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let clips: Vec<Array3<f32>> = clips.iter().map(|c| posed_clip(&target, c)).collect::<Result<_>>()?;
     let rig = match (&target.origin, opts.original_units) {
         (_, false) => None,
-        (Some((rest, placement)), true) => Some(crate::motion::retarget::OriginalRig::load(rest, &target.cond.joint_names, &target.cond.face_joints, *placement)?),
+        (Some(o), true) => Some(crate::motion::retarget::OriginalRig::load(&o.rest_file, &target.cond.joint_names, &target.cond.face_joints, o.placement, o.bind_rest)?),
         (None, true) if target.gltf.is_some() => {
             warnings.push("--original-units: for a glTF rig the clip on the original rig is <stem>_animated.glb".into());
             None
@@ -504,9 +504,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     if target.origin.is_some() || target.gltf.is_some() {
         let sk = dir.join(crate::eval::GEN_SKELETONS_DIR).join(&target.cond.name);
         std::fs::create_dir_all(&sk).map_err(|e| Error::io(&sk, e))?;
-        target.cond.write(&sk)?;
-        rig_files = std::fs::read_dir(&sk).map_err(|e| Error::io(&sk, e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
-        rig_files.sort();
+        rig_files = target.cond.write(&sk)?;
         notes.push(format!("rig conditions: {} (`anytop eval --gen` poses the clips on them)", staging.final_path(&sk).display()));
     }
     let n = files.len();
