@@ -28,6 +28,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         save_every: None,
         lr: None,
         frame_positions: None,
+        loop_crops: false,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,
@@ -295,6 +296,58 @@ fn preprocess_d_max_reaches_the_training_batches() {
     assert_eq!(max_distance(None), 5);
 }
 
+/// Looping clips (`--loop-crops`): the generated gaits are whole cycles, so they loop and give full crops from
+/// any start; half a cycle does not loop. A crop that wraps past the end of the turning walk carries its
+/// heading on: decoded to world positions, the step across the seam is an ordinary step, where the same
+/// frames joined without the turn jump (the walk turns 45°/s, ~220° over the clip).
+#[test]
+fn looping_clips_give_full_crops_that_carry_the_heading_on() {
+    use anytop::motion::cycle::{is_loop, wrapped_crop};
+    use ndarray::{concatenate, s, Axis};
+    use rand::SeedableRng;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
+    let biped = data.iter().find(|d| d.cond.name == "biped").unwrap();
+    let lens: Vec<usize> = biped.clips.iter().map(|c| c.shape()[0]).collect();
+    let looped = |n: usize| biped.clips.iter().zip(&biped.loops).filter(|(c, _)| c.shape()[0] == n).map(|(_, &l)| l).collect::<Vec<_>>();
+    // walk (119 frames), turning walk (149), run (89, beside the 89-frame idle): whole gait cycles
+    assert_eq!((looped(119), looped(149)), (vec![true], vec![true]), "clip lengths {lens:?}");
+    assert!(looped(89).contains(&true));
+    for clip in biped.clips.iter().filter(|c| c.shape()[0] >= 119) {
+        assert!(!is_loop(clip.slice(s![..15, .., ..])), "half a walk cycle does not loop");
+    }
+    let turning = biped.clips.iter().max_by_key(|c| c.shape()[0]).unwrap();
+    let nf = turning.shape()[0];
+    assert_eq!(nf, 149);
+    let nj = turning.shape()[1];
+    let step_lengths = |clip: &ndarray::Array3<f32>| -> Vec<f64> {
+        let feats: Vec<f64> = clip.iter().map(|&v| v as f64).collect();
+        let p = anytop::motion::recover::positions_from_features(&feats, nj).unwrap();
+        (1..clip.shape()[0]).map(|f| (0..nj).map(|j| anytop::math::norm(anytop::math::sub(p[f * nj + j], p[(f - 1) * nj + j]))).sum::<f64>() / nj as f64).collect()
+    };
+    let mut typical = step_lengths(turning);
+    typical.sort_by(f64::total_cmp);
+    let typical = typical[typical.len() / 2];
+    let start = nf - 10;
+    let crop = wrapped_crop(turning.view(), &biped.cond.parents, start, 40);
+    assert_eq!(crop.slice(s![..10, .., ..]), turning.slice(s![start.., .., ..]));
+    let seam = step_lengths(&crop)[9];
+    assert!(seam <= 2.0 * typical, "seam step {seam} vs typical {typical}");
+    let joined = concatenate(Axis(0), &[turning.slice(s![start.., .., ..]), turning.slice(s![..30, .., ..])]).unwrap();
+    let jump = step_lengths(&joined)[9];
+    assert!(jump > 5.0 * typical, "joined without the turn: {jump} vs typical {typical}");
+    // drawn crops: full length from looping clips, from any start, only with wrap_loops
+    let draws = |wrap_loops: bool| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        (0..300).map(|_| train::draw(&data, train::Crops { frames: 140, positions: train::FramePositions::Crop, wrap_loops }, false, &mut rng).unwrap()).collect::<Vec<_>>()
+    };
+    let wrapped = draws(true);
+    assert!(wrapped.iter().filter(|d| d.sample.name == "biped" && d.sample.motion.shape()[0] < 140).count() <= wrapped.iter().filter(|d| d.sample.name == "biped").count() / 3);
+    assert!(wrapped.iter().any(|d| d.len == 140 && d.start + 140 > 149));
+    assert!(draws(false).iter().all(|d| d.start + d.len <= 149 && d.len <= 140));
+}
+
 /// Where the training crops sit on the positional encoding's frame axis: `crop` (the reference, the
 /// default) gives a crop its frames in the clip, `random` spreads every crop over the window `sample`
 /// generates, so that a clip shorter than the crop is not seen at its first positions only. A run written
@@ -310,7 +363,7 @@ fn frame_positions_of_the_crops() {
     // crops of 100 frames: the 89-frame clips are shorter than the crop and always start at frame 0
     let draws = |p: FramePositions| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        (0..400).map(|_| train::draw(&data, 100, p, false, &mut rng).unwrap()).collect::<Vec<_>>()
+        (0..400).map(|_| train::draw(&data, train::Crops { frames: 100, positions: p, wrap_loops: false }, false, &mut rng).unwrap()).collect::<Vec<_>>()
     };
     let crop = draws(FramePositions::Crop);
     assert!(crop.iter().all(|d| d.position == d.start));

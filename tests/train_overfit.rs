@@ -40,6 +40,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         save_every: Some(1000),
         lr: None,
         frame_positions: None,
+        loop_crops: false,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,

@@ -130,6 +130,11 @@ struct TrainArgs {
     /// the run continues with this one.
     #[arg(long, value_enum)]
     loss_weighting: Option<LossWeightingArg>,
+    /// Cut full crops from looping clips (a walk, gallop or idle cycle: the clip ends where it starts),
+    /// wrapping past their end with the heading carried on, instead of crops as short as the clip (not in
+    /// the paper, see docs/deviations.md). With --resume, turns it on for a run that has it off.
+    #[arg(long)]
+    loop_crops: bool,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -768,6 +773,7 @@ fn train(a: TrainArgs) -> Result<()> {
             LossWeightingArg::Uniform => anytop::train::LossWeighting::Uniform,
             LossWeightingArg::V => anytop::train::LossWeighting::V,
         }),
+        loop_crops: a.loop_crops,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

@@ -1,6 +1,7 @@
 //! The motion representation: animations over a skeleton, forward and inverse kinematics, the 13-feature
 //! per-joint encoding of the reference (`(F-1, J, 13)`) and its inverse, and per-skeleton statistics.
 
+pub mod cycle;
 pub mod feet;
 pub mod ik;
 pub mod process;

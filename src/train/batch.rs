@@ -13,6 +13,8 @@ use rand::Rng;
 pub struct SkeletonData {
     pub cond: SkeletonCond,
     pub clips: Vec<Array3<f32>>,
+    /// Per clip: whether it loops ([`crate::motion::cycle::is_loop`]).
+    pub loops: Vec<bool>,
     /// `J x E` joint-name embeddings.
     pub names: Array2<f32>,
 }
@@ -41,13 +43,34 @@ pub struct Drawn {
     pub stored_topology: Option<(Array2<f32>, Array2<f32>)>,
 }
 
+/// How training crops are cut.
+#[derive(Clone, Copy, Debug)]
+pub struct Crops {
+    /// Frames of a crop (shorter clips give shorter crops unless they loop and `wrap_loops` is on).
+    pub frames: usize,
+    pub positions: FramePositions,
+    /// A looping clip gives full crops from any start, wrapping past its end
+    /// ([`crate::motion::cycle::wrapped_crop`]).
+    pub wrap_loops: bool,
+}
+
 /// Draw one training sample: skeleton, clip, crop, its frame positions, augmentation.
-pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, positions: FramePositions, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
+pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
+    let Crops { frames: crop, positions, wrap_loops } = crops;
     let sk = &data[rng.random_range(0..data.len())];
-    let clip = &sk.clips[rng.random_range(0..sk.clips.len())];
+    let ci = rng.random_range(0..sk.clips.len());
+    let clip = &sk.clips[ci];
     let nf = clip.shape()[0];
-    let start = if nf > crop { rng.random_range(0..=nf - crop) } else { 0 };
-    let len = crop.min(nf);
+    let wrap = wrap_loops && sk.loops.get(ci).copied().unwrap_or(false);
+    let start = if wrap {
+        rng.random_range(0..nf)
+    } else if nf > crop {
+        rng.random_range(0..=nf - crop)
+    } else {
+        0
+    };
+    let len = if wrap { crop } else { crop.min(nf) };
+    let motion = if wrap { crate::motion::cycle::wrapped_crop(clip.view(), &sk.cond.parents, start, len) } else { clip.slice(s![start..start + len, .., ..]).to_owned() };
     let position = match positions {
         FramePositions::Crop => start,
         FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
@@ -57,7 +80,7 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crop: usize, positions: FramePosition
         name: c.name.clone(),
         joint_names: c.joint_names.clone(),
         parents: c.parents.clone(),
-        motion: clip.slice(s![start..start + len, .., ..]).to_owned(),
+        motion,
         tpos: c.tpos_first_frame.clone(),
         offsets: c.offsets.clone(),
         mean: c.mean.clone(),

@@ -12,7 +12,7 @@ pub use checks::{MAX_BATCH, MAX_STEPS};
 pub mod fast;
 mod optim;
 
-pub use batch::{collate, draw, Batch, Drawn, SkeletonData};
+pub use batch::{collate, draw, Batch, Crops, Drawn, SkeletonData};
 pub use optim::AdamW;
 
 use crate::dataset::{Dataset, SkeletonCond};
@@ -58,6 +58,10 @@ pub struct TrainConfig {
     /// existed read as `uniform` (the reference).
     #[serde(default, skip_serializing_if = "LossWeighting::is_uniform")]
     pub loss_weighting: LossWeighting,
+    /// Looping clips give full crops that wrap past their end ([`Crops::wrap_loops`]; not in the reference,
+    /// `docs/deviations.md`). Runs written before the choice existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub loop_crops: bool,
 }
 
 /// How the x0 MSE of a training sample is weighted by its timestep (the geodesic term is never weighted).
@@ -170,6 +174,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         ema_decay: 0.999,
         frame_positions: FramePositions::Crop,
         loss_weighting: LossWeighting::Uniform,
+        loop_crops: false,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
@@ -258,6 +263,9 @@ pub struct TrainOptions {
     /// Timestep weighting of the x0 MSE (default: the preset's, uniform); with `resume`, replaces the run's
     /// from the current step on (recorded in `config.json`).
     pub loss_weighting: Option<LossWeighting>,
+    /// Wrap crops around looping clips ([`TrainConfig::loop_crops`]); with `resume`, turns it on for a run
+    /// that has it off (recorded in `config.json`).
+    pub loop_crops: bool,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -421,7 +429,8 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
         } else {
             crate::text::name_embeddings(&cond.joint_names, enc)?
         };
-        out.push(SkeletonData { names, cond: cond.clone(), clips: clips.clone() });
+        let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
+        out.push(SkeletonData { names, cond: cond.clone(), clips: clips.clone(), loops });
     }
     if out.is_empty() {
         return Err(Error::file(data, "the dataset has no motion clips"));
@@ -464,7 +473,8 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
 /// Draw the batch, timesteps and noise of `step`.
 pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
-    let samples = (0..cfg.batch_size).map(|_| draw(data, cfg.crop_frames, cfg.frame_positions, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
+    let crops = Crops { frames: cfg.crop_frames, positions: cfg.frame_positions, wrap_loops: cfg.loop_crops };
+    let samples = (0..cfg.batch_size).map(|_| draw(data, crops, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
     let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::compute("collating the batch", e))?;
     let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
     let n = batch.x0.elem_count();
@@ -534,6 +544,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(w) = opts.loss_weighting {
             t.loss_weighting = w;
         }
+        t.loop_crops |= opts.loop_crops;
         let mut m = rc.model.clone();
         m.temporal_relative_bias |= opts.temporal_relative_bias;
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
@@ -542,7 +553,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                 "the run predicts x0 without the input skip; --x0-skip changes what the network's output means, so it is chosen when a run starts",
             ));
         }
-        if opts.lr.is_some() || opts.frame_positions.is_some() || opts.loss_weighting.is_some() || m != rc.model {
+        if opts.lr.is_some() || opts.frame_positions.is_some() || opts.loss_weighting.is_some() || t.loop_crops != rc.train.loop_crops || m != rc.model {
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), model: m.clone(), ..rc.clone() };
@@ -576,6 +587,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(w) = opts.loss_weighting {
             t.loss_weighting = w;
         }
+        t.loop_crops = opts.loop_crops;
         m.x0_skip_schedule = opts.x0_skip.then_some(t.diffusion_steps);
         (t, m, opts.text_encoder.clone())
     };
