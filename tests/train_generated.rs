@@ -29,6 +29,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         lr: None,
         frame_positions: None,
         loop_crops: false,
+        dropout: None,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,
@@ -394,6 +395,36 @@ fn frame_positions_of_the_crops() {
     o.frame_positions = Some(FramePositions::Random);
     assert_eq!(train::train(&o).unwrap().step, 5);
     assert_eq!(train::RunConfig::read(&run).unwrap().train.frame_positions, FramePositions::Random);
+}
+
+/// `--dropout` reaches the network and the run's record: a new run keeps the probability it was given;
+/// resuming with the run's own probability (0.1, the preset's) repeats the step bit for bit, with 0 the
+/// step's loss differs (nothing is dropped) and the run records the change; out-of-range values are refused
+/// with an error naming the option.
+#[test]
+fn dropout_option_is_recorded_and_reaches_the_network() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let fresh = tmp.path().join("fresh");
+    train::train(&TrainOptions { dropout: Some(0.0), ..opts(&ds, &fresh, "tiny", 2) }).unwrap();
+    assert_eq!(train::RunConfig::read(&fresh).unwrap().model.dropout, 0.0);
+    let base = tmp.path().join("base");
+    train::train(&opts(&ds, &base, "tiny", 3)).unwrap();
+    assert_eq!(train::RunConfig::read(&base).unwrap().model.dropout, 0.1);
+    let (same, off, plain) = (tmp.path().join("same"), tmp.path().join("off"), tmp.path().join("plain"));
+    for d in [&same, &off, &plain] {
+        common::copy_dir(&base, d);
+    }
+    let resume = |run: &Path, dropout: Option<f32>| train::train(&TrainOptions { resume: true, dropout, ..opts(&ds, run, "tiny", 4) }).unwrap();
+    let (p, s, o) = (resume(&plain, None), resume(&same, Some(0.1)), resume(&off, Some(0.0)));
+    assert_eq!(p.last_loss, s.last_loss, "the run's own dropout changed the step");
+    assert_ne!(p.last_loss, o.last_loss, "dropout 0 did not reach the network");
+    assert_eq!(train::RunConfig::read(&off).unwrap().model.dropout, 0.0);
+    assert_eq!(train::RunConfig::read(&plain).unwrap().model.dropout, 0.1);
+    for bad in [1.0, -0.1, f32::NAN] {
+        let e = train::train(&TrainOptions { dropout: Some(bad), ..opts(&ds, &tmp.path().join("bad"), "tiny", 1) }).unwrap_err().to_string();
+        assert!(e.contains("--dropout"), "{bad}: {e}");
+    }
 }
 
 /// `--resume --temporal-relative-bias` turns the temporal relative biases on for a run that has none: they

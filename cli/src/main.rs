@@ -135,6 +135,11 @@ struct TrainArgs {
     /// the paper, see docs/deviations.md). With --resume, turns it on for a run that has it off.
     #[arg(long)]
     loop_crops: bool,
+    /// Dropout probability in the network while training (default: the preset's, 0.1 as the reference;
+    /// 0 measured better on a single rig, see docs/deviations.md); with --resume, the run continues with
+    /// this one.
+    #[arg(long)]
+    dropout: Option<f32>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -774,6 +779,7 @@ fn train(a: TrainArgs) -> Result<()> {
             LossWeightingArg::V => anytop::train::LossWeighting::V,
         }),
         loop_crops: a.loop_crops,
+        dropout: a.dropout,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

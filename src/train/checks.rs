@@ -26,6 +26,9 @@ impl TrainOptions {
         if let Some(lr) = self.lr {
             check_real("--lr", lr, 0.0, true, 10.0)?;
         }
+        if let Some(p) = self.dropout {
+            check_real("--dropout", p as f64, 0.0, false, 0.999)?;
+        }
         Ok(())
     }
 }

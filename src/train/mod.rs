@@ -266,6 +266,10 @@ pub struct TrainOptions {
     /// Wrap crops around looping clips ([`TrainConfig::loop_crops`]); with `resume`, turns it on for a run
     /// that has it off (recorded in `config.json`).
     pub loop_crops: bool,
+    /// Dropout probability of the network's dropout sites (default: the preset's, 0.1 as the reference);
+    /// with `resume`, replaces the run's from the current step on (recorded in `config.json`). Training
+    /// only: sampling never drops.
+    pub dropout: Option<f32>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -547,6 +551,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         t.loop_crops |= opts.loop_crops;
         let mut m = rc.model.clone();
         m.temporal_relative_bias |= opts.temporal_relative_bias;
+        if let Some(p) = opts.dropout {
+            m.dropout = p;
+        }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
                 run.join("config.json"),
@@ -566,6 +573,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         let (mut m, mut t) = preset(&opts.preset, opts.text_encoder.dim())?;
         m.temporal_relative_bias = opts.temporal_relative_bias;
+        if let Some(p) = opts.dropout {
+            m.dropout = p;
+        }
         if let Some(s) = opts.steps {
             t.steps = s;
         }
