@@ -136,7 +136,7 @@ struct TrainArgs {
     #[arg(long)]
     loop_crops: bool,
     /// Dropout probability in the network while training (default: the preset's, 0.1 as the reference;
-    /// 0 measured better on a single rig, see docs/deviations.md); with --resume, the run continues with
+    /// 0 measured better at up to 4,500 steps, see docs/deviations.md); with --resume, the run continues with
     /// this one.
     #[arg(long)]
     dropout: Option<f32>,
