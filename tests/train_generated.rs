@@ -30,6 +30,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         frame_positions: None,
         loop_crops: false,
         dropout: None,
+        clip_sampling: None,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,
@@ -341,7 +342,11 @@ fn looping_clips_give_full_crops_that_carry_the_heading_on() {
     // drawn crops: full length from looping clips, from any start, only with wrap_loops
     let draws = |wrap_loops: bool| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        (0..300).map(|_| train::draw(&data, train::Crops { frames: 140, positions: train::FramePositions::Crop, wrap_loops }, false, &mut rng).unwrap()).collect::<Vec<_>>()
+        (0..300)
+            .map(|_| {
+                train::draw(&data, train::Crops { frames: 140, positions: train::FramePositions::Crop, wrap_loops, clips: train::ClipSampling::Uniform }, false, &mut rng).unwrap()
+            })
+            .collect::<Vec<_>>()
     };
     let wrapped = draws(true);
     assert!(wrapped.iter().filter(|d| d.sample.name == "biped" && d.sample.motion.shape()[0] < 140).count() <= wrapped.iter().filter(|d| d.sample.name == "biped").count() / 3);
@@ -364,7 +369,9 @@ fn frame_positions_of_the_crops() {
     // crops of 100 frames: the 89-frame clips are shorter than the crop and always start at frame 0
     let draws = |p: FramePositions| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        (0..400).map(|_| train::draw(&data, train::Crops { frames: 100, positions: p, wrap_loops: false }, false, &mut rng).unwrap()).collect::<Vec<_>>()
+        (0..400)
+            .map(|_| train::draw(&data, train::Crops { frames: 100, positions: p, wrap_loops: false, clips: train::ClipSampling::Uniform }, false, &mut rng).unwrap())
+            .collect::<Vec<_>>()
     };
     let crop = draws(FramePositions::Crop);
     assert!(crop.iter().all(|d| d.position == d.start));
@@ -397,6 +404,61 @@ fn frame_positions_of_the_crops() {
     assert_eq!(train::RunConfig::read(&run).unwrap().train.frame_positions, FramePositions::Random);
 }
 
+/// `--clip-sampling`: the balanced sampler keeps every skeleton equally likely and picks its clip uniformly
+/// (the reference) or in proportion to the clip's frames; the choice is recorded in the run (absent, as in
+/// older runs, it reads as uniform) and `--resume --clip-sampling` switches a run.
+#[test]
+fn clip_sampling_weights_clips_by_their_frames() {
+    use anytop::train::ClipSampling;
+    use rand::SeedableRng;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
+    let n = 6000;
+    // crops longer than every clip: each draw is a whole clip, found again by its frames
+    let shares = |clips: ClipSampling| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut count: Vec<Vec<usize>> = data.iter().map(|s| vec![0; s.clips.len()]).collect();
+        for _ in 0..n {
+            let d = train::draw(&data, train::Crops { frames: 100_000, positions: train::FramePositions::Crop, wrap_loops: false, clips }, false, &mut rng).unwrap();
+            let si = data.iter().position(|s| s.cond.name == d.sample.name).unwrap();
+            let ci = data[si].clips.iter().position(|c| *c == d.sample.motion).unwrap();
+            count[si][ci] += 1;
+        }
+        count
+    };
+    let lengths: Vec<Vec<usize>> = data.iter().map(|s| s.clips.iter().map(|c| c.shape()[0]).collect()).collect();
+    assert!(lengths.iter().any(|l| l.iter().min() != l.iter().max()), "the generated corpus has clips of different lengths: {lengths:?}");
+    for (mode, expected) in [
+        (ClipSampling::Uniform, lengths.iter().map(|l| vec![1.0 / l.len() as f64; l.len()]).collect::<Vec<_>>()),
+        (ClipSampling::Frames, lengths.iter().map(|l| l.iter().map(|&f| f as f64 / l.iter().sum::<usize>() as f64).collect()).collect()),
+    ] {
+        let count = shares(mode);
+        for (si, (c, e)) in count.iter().zip(&expected).enumerate() {
+            let drawn: usize = c.iter().sum();
+            let sk_share = drawn as f64 / n as f64;
+            assert!((sk_share - 1.0 / data.len() as f64).abs() < 0.03, "{mode:?}: skeleton {si} drawn {sk_share}");
+            for (ci, (&k, &p)) in c.iter().zip(e).enumerate() {
+                let share = k as f64 / drawn as f64;
+                assert!((share - p).abs() < 0.06, "{mode:?}: skeleton {si} clip {ci} ({} frames): share {share:.3}, expected {p:.3}", lengths[si][ci]);
+            }
+        }
+    }
+
+    assert_eq!(train::preset("cpu-small", 16).unwrap().1.clip_sampling, ClipSampling::Uniform);
+    let run = tmp.path().join("run");
+    train::train(&opts(&ds, &run, "tiny", 2)).unwrap();
+    let text = std::fs::read_to_string(run.join("config.json")).unwrap();
+    assert!(!text.contains("clip_sampling"), "a uniform run's record is as before the option");
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.clip_sampling, ClipSampling::Uniform);
+    // a new --steps target alone leaves the record as it was
+    train::train(&TrainOptions { resume: true, ..opts(&ds, &run, "tiny", 3) }).unwrap();
+    assert_eq!(std::fs::read_to_string(run.join("config.json")).unwrap(), text);
+    let resumed = train::train(&TrainOptions { resume: true, clip_sampling: Some(ClipSampling::Frames), ..opts(&ds, &run, "tiny", 4) }).unwrap();
+    assert_eq!(resumed.step, 4);
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.clip_sampling, ClipSampling::Frames);
+}
+
 /// `--dropout` reaches the network and the run's record: a new run keeps the probability it was given;
 /// resuming with the run's own probability (0.1, the preset's) repeats the step bit for bit, with 0 the
 /// step's loss differs (nothing is dropped) and the run records the change; out-of-range values are refused
@@ -411,6 +473,10 @@ fn dropout_option_is_recorded_and_reaches_the_network() {
     let base = tmp.path().join("base");
     train::train(&opts(&ds, &base, "tiny", 3)).unwrap();
     assert_eq!(train::RunConfig::read(&base).unwrap().model.dropout, 0.1);
+    // the CPU presets train without dropout (measured better, docs/deviations.md); the paper's keeps 0.1
+    for (preset, p) in [("cpu-small", 0.0), ("cpu-medium", 0.0), ("paper", 0.1), ("tiny", 0.1)] {
+        assert_eq!(train::preset(preset, 16).unwrap().0.dropout, p, "{preset}");
+    }
     let (same, off, plain) = (tmp.path().join("same"), tmp.path().join("off"), tmp.path().join("plain"));
     for d in [&same, &off, &plain] {
         common::copy_dir(&base, d);

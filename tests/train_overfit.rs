@@ -42,6 +42,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         frame_positions: None,
         loop_crops: false,
         dropout: None,
+        clip_sampling: None,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,

@@ -135,11 +135,17 @@ struct TrainArgs {
     /// the paper, see docs/deviations.md). With --resume, turns it on for a run that has it off.
     #[arg(long)]
     loop_crops: bool,
-    /// Dropout probability in the network while training (default: the preset's, 0.1 as the reference;
-    /// 0 measured better at up to 4,500 steps, see docs/deviations.md); with --resume, the run continues with
-    /// this one.
+    /// Dropout probability in the network while training (default: the preset's: 0 for cpu-small and
+    /// cpu-medium, measured better, see docs/deviations.md; 0.1 for paper, as the reference); with --resume,
+    /// the run continues with this one.
     #[arg(long)]
     dropout: Option<f32>,
+    /// How a skeleton's clip is picked for each training crop (every skeleton stays equally likely): `uniform`
+    /// (every clip alike, as the reference; the default) or `frames` (in proportion to the clip's length, so
+    /// a skeleton's long clips are trained on as much as their share of its motion); with --resume, the run
+    /// continues with this one.
+    #[arg(long, value_enum)]
+    clip_sampling: Option<ClipSamplingArg>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -733,6 +739,12 @@ enum LossWeightingArg {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ClipSamplingArg {
+    Uniform,
+    Frames,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum EngineArg {
     Fast,
     Candle,
@@ -780,6 +792,10 @@ fn train(a: TrainArgs) -> Result<()> {
         }),
         loop_crops: a.loop_crops,
         dropout: a.dropout,
+        clip_sampling: a.clip_sampling.map(|c| match c {
+            ClipSamplingArg::Uniform => anytop::train::ClipSampling::Uniform,
+            ClipSamplingArg::Frames => anytop::train::ClipSampling::Frames,
+        }),
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

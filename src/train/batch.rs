@@ -1,7 +1,7 @@
 //! Training batches: the balanced sampler (every skeleton equally likely, clips uniform within it), random
 //! crops, online topology augmentation, normalisation, and padding to the batch's joint maximum.
 
-use super::FramePositions;
+use super::{ClipSampling, FramePositions};
 use crate::augment::{self, Kind, Sample};
 use crate::dataset::SkeletonCond;
 use crate::model::Conditions;
@@ -52,13 +52,18 @@ pub struct Crops {
     /// A looping clip gives full crops from any start, wrapping past its end
     /// ([`crate::motion::cycle::wrapped_crop`]).
     pub wrap_loops: bool,
+    /// How the skeleton's clip is chosen.
+    pub clips: ClipSampling,
 }
 
 /// Draw one training sample: skeleton, clip, crop, its frame positions, augmentation.
 pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
-    let Crops { frames: crop, positions, wrap_loops } = crops;
+    let Crops { frames: crop, positions, wrap_loops, clips } = crops;
     let sk = &data[rng.random_range(0..data.len())];
-    let ci = rng.random_range(0..sk.clips.len());
+    let ci = match clips {
+        ClipSampling::Uniform => rng.random_range(0..sk.clips.len()),
+        ClipSampling::Frames => clip_by_frames(&sk.clips, rng),
+    };
     let clip = &sk.clips[ci];
     let nf = clip.shape()[0];
     let wrap = wrap_loops && sk.loops.get(ci).copied().unwrap_or(false);
@@ -97,6 +102,19 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
     };
     let stored_topology = (!augmented).then(|| (c.graph_distances.clone(), c.joint_relations.clone()));
     Ok(Drawn { sample, len, start, position, stored_topology })
+}
+
+/// A clip index drawn in proportion to the clips' frame counts.
+fn clip_by_frames<R: Rng>(clips: &[Array3<f32>], rng: &mut R) -> usize {
+    let total: usize = clips.iter().map(|c| c.shape()[0]).sum();
+    let mut r = rng.random_range(0..total.max(1));
+    for (i, c) in clips.iter().enumerate() {
+        if r < c.shape()[0] {
+            return i;
+        }
+        r -= c.shape()[0];
+    }
+    clips.len() - 1
 }
 
 /// Normalise and pad samples into a batch of `crop` frames and the batch's maximum joint count.

@@ -62,6 +62,29 @@ pub struct TrainConfig {
     /// `docs/deviations.md`). Runs written before the choice existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub loop_crops: bool,
+    /// How a skeleton's clip is chosen for a crop ([`ClipSampling`]). Runs written before the choice existed
+    /// read as `uniform` (the reference).
+    #[serde(default, skip_serializing_if = "ClipSampling::is_uniform")]
+    pub clip_sampling: ClipSampling,
+}
+
+/// How the balanced sampler picks a clip once it has picked a skeleton (every skeleton stays equally likely).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClipSampling {
+    /// Every clip of the skeleton alike (the reference's `TruebonesSampler`), so an 18-frame gallop is cropped
+    /// as often as a 180-frame eating clip.
+    #[default]
+    Uniform,
+    /// A clip in proportion to its frames, so every frame of a skeleton's motion is trained on alike — what
+    /// coverage counts (the real clips' 15-frame windows, `docs/eval.md`).
+    Frames,
+}
+
+impl ClipSampling {
+    pub fn is_uniform(&self) -> bool {
+        *self == ClipSampling::Uniform
+    }
 }
 
 /// How the x0 MSE of a training sample is weighted by its timestep (the geodesic term is never weighted).
@@ -150,11 +173,17 @@ impl Ema {
     }
 }
 
-/// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4). `cpu-small`: latent 64,
-/// 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps — about 0.5–1.3 steps/s on two cores (a usable model of a few
-/// rigs in 15–30 minutes). `cpu-medium`: cpu-small twice as deep with twice the FFN (latent 64, 4 layers, FFN
-/// 512, batch 8), ~0.4x its speed — more capacity for the many-rig default, where cpu-small stops improving. `tiny`: for
-/// demos and tests (seconds).
+/// Dropout of the CPU presets: 0, not the reference's 0.1. Measured with `cpu-small` at every point tried,
+/// 0 gives more coverage @ 4 % at equal or more energy: the 38 training rigs from scratch, 4,000 steps,
+/// 54.1 vs 51.8 % (horse + alpaca + deer, three sample seeds; the horse 51.7 vs 46.8 %), and the horse
+/// alone 49.3 vs 43.4 % (13 clips, 3,000 steps), 79.0 vs 71.1 % (6 clips, 4,500 steps) — `docs/deviations.md`.
+/// These budgets are far below the point where a small network overfits 40 rigs.
+pub const CPU_DROPOUT: f32 = 0.0;
+
+/// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4, dropout 0.1). `cpu-small`:
+/// latent 64, 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps, dropout 0 — about 7–8 steps/s on two cores with
+/// the fast path. `cpu-medium`: cpu-small twice as deep with twice the FFN (latent 64, 4 layers, FFN 512,
+/// batch 8), ~0.4x its speed. `tiny`: for demos and tests (seconds; dropout 0.1).
 pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)> {
     let base = TrainConfig {
         preset: name.to_string(),
@@ -175,15 +204,16 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         frame_positions: FramePositions::Crop,
         loss_weighting: LossWeighting::Uniform,
         loop_crops: false,
+        clip_sampling: ClipSampling::Uniform,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
         "cpu-small" => Ok((
-            ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, text_dim, ..ModelConfig::default() },
+            ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, dropout: CPU_DROPOUT, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
         "cpu-medium" => Ok((
-            ModelConfig { latent_dim: 64, ff_size: 512, num_layers: 4, num_heads: 4, text_dim, ..ModelConfig::default() },
+            ModelConfig { latent_dim: 64, ff_size: 512, num_layers: 4, num_heads: 4, dropout: CPU_DROPOUT, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
         "tiny" => Ok((
@@ -270,6 +300,9 @@ pub struct TrainOptions {
     /// with `resume`, replaces the run's from the current step on (recorded in `config.json`). Training
     /// only: sampling never drops.
     pub dropout: Option<f32>,
+    /// How a skeleton's clip is chosen for a crop (default: the preset's, uniform as the reference); with
+    /// `resume`, replaces the run's from the current step on (recorded in `config.json`).
+    pub clip_sampling: Option<ClipSampling>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -477,7 +510,7 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
 /// Draw the batch, timesteps and noise of `step`.
 pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
-    let crops = Crops { frames: cfg.crop_frames, positions: cfg.frame_positions, wrap_loops: cfg.loop_crops };
+    let crops = Crops { frames: cfg.crop_frames, positions: cfg.frame_positions, wrap_loops: cfg.loop_crops, clips: cfg.clip_sampling };
     let samples = (0..cfg.batch_size).map(|_| draw(data, crops, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
     let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::compute("collating the batch", e))?;
     let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
@@ -528,6 +561,29 @@ pub fn seeded_init(vm: &VarMap, seed: u64) -> Result<()> {
     Ok(())
 }
 
+/// The options that replace a run's recipe from the current step on, alike for a new run (over the preset)
+/// and on `--resume` (over the run's record). The switches only turn a feature on: a resumed run keeps what
+/// it has.
+fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions) {
+    if let Some(lr) = opts.lr {
+        t.lr = lr;
+    }
+    if let Some(p) = opts.frame_positions {
+        t.frame_positions = p;
+    }
+    if let Some(w) = opts.loss_weighting {
+        t.loss_weighting = w;
+    }
+    if let Some(c) = opts.clip_sampling {
+        t.clip_sampling = c;
+    }
+    t.loop_crops |= opts.loop_crops;
+    m.temporal_relative_bias |= opts.temporal_relative_bias;
+    if let Some(p) = opts.dropout {
+        m.dropout = p;
+    }
+}
+
 /// Run (or resume) training.
 pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     opts.validate()?;
@@ -535,24 +591,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     let resuming = opts.resume && run.join("state.json").exists();
     let (cfg, model_cfg, enc) = if resuming {
         let rc = RunConfig::read(run)?;
-        let mut t = rc.train.clone();
+        let (mut t, mut m) = (rc.train.clone(), rc.model.clone());
+        apply_overrides(&mut t, &mut m, opts);
         if let Some(s) = opts.steps {
             t.steps = s;
-        }
-        if let Some(lr) = opts.lr {
-            t.lr = lr;
-        }
-        if let Some(p) = opts.frame_positions {
-            t.frame_positions = p;
-        }
-        if let Some(w) = opts.loss_weighting {
-            t.loss_weighting = w;
-        }
-        t.loop_crops |= opts.loop_crops;
-        let mut m = rc.model.clone();
-        m.temporal_relative_bias |= opts.temporal_relative_bias;
-        if let Some(p) = opts.dropout {
-            m.dropout = p;
         }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
@@ -560,7 +602,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                 "the run predicts x0 without the input skip; --x0-skip changes what the network's output means, so it is chosen when a run starts",
             ));
         }
-        if opts.lr.is_some() || opts.frame_positions.is_some() || opts.loss_weighting.is_some() || t.loop_crops != rc.train.loop_crops || m != rc.model {
+        // a new --steps target alone leaves the record as it is
+        if (TrainConfig { steps: rc.train.steps, ..t.clone() }) != rc.train || m != rc.model {
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), model: m.clone(), ..rc.clone() };
@@ -572,10 +615,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             return Err(Error::file(run, "holds a training run already: pass --resume to continue it, or choose another --out"));
         }
         let (mut m, mut t) = preset(&opts.preset, opts.text_encoder.dim())?;
-        m.temporal_relative_bias = opts.temporal_relative_bias;
-        if let Some(p) = opts.dropout {
-            m.dropout = p;
-        }
+        apply_overrides(&mut t, &mut m, opts);
         if let Some(s) = opts.steps {
             t.steps = s;
         }
@@ -588,16 +628,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.save_every {
             t.save_every = s;
         }
-        if let Some(lr) = opts.lr {
-            t.lr = lr;
-        }
-        if let Some(p) = opts.frame_positions {
-            t.frame_positions = p;
-        }
-        if let Some(w) = opts.loss_weighting {
-            t.loss_weighting = w;
-        }
-        t.loop_crops = opts.loop_crops;
         m.x0_skip_schedule = opts.x0_skip.then_some(t.diffusion_steps);
         (t, m, opts.text_encoder.clone())
     };
