@@ -178,8 +178,6 @@ fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
 
 /// Forward and every gradient of the fast path equal the candle model's, with and without dropout.
 fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usize) {
-    // the dropout sites are checked at the reference's 0.1 whatever the preset trains with (the CPU presets: 0)
-    let cfg = &ModelConfig { dropout: 0.1, ..cfg.clone() };
     let (model, vm) = candle_model(cfg, 3);
     let fm = FastModel::from_varmap(cfg, &vm).unwrap();
     let case = random_case(cfg, joints, lengths, crop, 5);
@@ -381,7 +379,7 @@ fn fast_path_is_deterministic() {
 }
 
 fn deterministic(cfg: &ModelConfig) {
-    let cfg = ModelConfig { dropout: 0.1, ..cfg.clone() };
+    let cfg = cfg.clone();
     let (_, vm) = candle_model(&cfg, 3);
     let fm = FastModel::from_varmap(&cfg, &vm).unwrap();
     let case = random_case(&cfg, &[9, 14, 6], &[40, 25, 33], 40, 5);

@@ -473,9 +473,9 @@ fn dropout_option_is_recorded_and_reaches_the_network() {
     let base = tmp.path().join("base");
     train::train(&opts(&ds, &base, "tiny", 3)).unwrap();
     assert_eq!(train::RunConfig::read(&base).unwrap().model.dropout, 0.1);
-    // the CPU presets train without dropout (measured better, docs/deviations.md); the paper's keeps 0.1
-    for (preset, p) in [("cpu-small", 0.0), ("cpu-medium", 0.0), ("paper", 0.1), ("tiny", 0.1)] {
-        assert_eq!(train::preset(preset, 16).unwrap().0.dropout, p, "{preset}");
+    // every preset keeps the reference's 0.1 (0 loses the unseen rigs, docs/deviations.md)
+    for preset in ["cpu-small", "cpu-medium", "paper", "tiny"] {
+        assert_eq!(train::preset(preset, 16).unwrap().0.dropout, 0.1, "{preset}");
     }
     let (same, off, plain) = (tmp.path().join("same"), tmp.path().join("off"), tmp.path().join("plain"));
     for d in [&same, &off, &plain] {

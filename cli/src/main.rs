@@ -135,9 +135,9 @@ struct TrainArgs {
     /// the paper, see docs/deviations.md). With --resume, turns it on for a run that has it off.
     #[arg(long)]
     loop_crops: bool,
-    /// Dropout probability in the network while training (default: the preset's: 0 for cpu-small and
-    /// cpu-medium, measured better, see docs/deviations.md; 0.1 for paper, as the reference); with --resume,
-    /// the run continues with this one.
+    /// Dropout probability in the network while training (default: the preset's, 0.1 as the reference;
+    /// 0 gives the training rigs a little more coverage but loses unseen rigs, see docs/deviations.md); with
+    /// --resume, the run continues with this one.
     #[arg(long)]
     dropout: Option<f32>,
     /// How a skeleton's clip is picked for each training crop (every skeleton stays equally likely): `uniform`

@@ -173,17 +173,11 @@ impl Ema {
     }
 }
 
-/// Dropout of the CPU presets: 0, not the reference's 0.1. Measured with `cpu-small` at every point tried,
-/// 0 gives more coverage @ 4 % at equal or more energy: the 38 training rigs from scratch, 4,000 steps,
-/// 54.1 vs 51.8 % (horse + alpaca + deer, three sample seeds; the horse 51.7 vs 46.8 %), and the horse
-/// alone 49.3 vs 43.4 % (13 clips, 3,000 steps), 79.0 vs 71.1 % (6 clips, 4,500 steps) — `docs/deviations.md`.
-/// These budgets are far below the point where a small network overfits 40 rigs.
-pub const CPU_DROPOUT: f32 = 0.0;
-
-/// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4, dropout 0.1). `cpu-small`:
-/// latent 64, 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps, dropout 0 — about 7–8 steps/s on two cores with
-/// the fast path. `cpu-medium`: cpu-small twice as deep with twice the FFN (latent 64, 4 layers, FFN 512,
-/// batch 8), ~0.4x its speed. `tiny`: for demos and tests (seconds; dropout 0.1).
+/// `paper`: the official sizes (latent 128, 4 layers, FFN 1024, batch 16, lr 1e-4). `cpu-small`: latent 64,
+/// 2 layers, FFN 256, batch 8, lr 5e-4, 1000 steps — about 7–9 steps/s on two cores with the fast path.
+/// `cpu-medium`: cpu-small twice as deep with twice the FFN (latent 64, 4 layers, FFN 512, batch 8), ~0.4x its
+/// speed. `tiny`: for demos and tests (seconds). Every preset keeps the reference's dropout 0.1: 0 gives the
+/// seen rigs a little more coverage but loses the unseen ones (`docs/deviations.md`, dropout probability).
 pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)> {
     let base = TrainConfig {
         preset: name.to_string(),
@@ -209,11 +203,11 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
         "cpu-small" => Ok((
-            ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, dropout: CPU_DROPOUT, text_dim, ..ModelConfig::default() },
+            ModelConfig { latent_dim: 64, ff_size: 256, num_layers: 2, num_heads: 4, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
         "cpu-medium" => Ok((
-            ModelConfig { latent_dim: 64, ff_size: 512, num_layers: 4, num_heads: 4, dropout: CPU_DROPOUT, text_dim, ..ModelConfig::default() },
+            ModelConfig { latent_dim: 64, ff_size: 512, num_layers: 4, num_heads: 4, text_dim, ..ModelConfig::default() },
             TrainConfig { batch_size: 8, steps: 1000, lr: 5e-4, save_every: 250, log_every: 10, ..base },
         )),
         "tiny" => Ok((
