@@ -1,5 +1,6 @@
-//! Training batches: the balanced sampler (every skeleton equally likely, clips uniform within it), random
-//! crops, online topology augmentation, normalisation, and padding to the batch's joint maximum.
+//! Training batches: the balanced sampler (every skeleton equally likely, its clips uniform or in proportion
+//! to their frames), random crops, online topology augmentation, normalisation, and padding to the batch's
+//! joint maximum.
 
 use super::{ClipSampling, FramePositions};
 use crate::augment::{self, Kind, Sample};
