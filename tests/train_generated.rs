@@ -428,11 +428,13 @@ fn clip_sampling_weights_clips_by_their_frames() {
         count
     };
     let lengths: Vec<Vec<usize>> = data.iter().map(|s| s.clips.iter().map(|c| c.shape()[0]).collect()).collect();
-    assert!(lengths.iter().any(|l| l.iter().min() != l.iter().max()), "the generated corpus has clips of different lengths: {lengths:?}");
-    for (mode, expected) in [
-        (ClipSampling::Uniform, lengths.iter().map(|l| vec![1.0 / l.len() as f64; l.len()]).collect::<Vec<_>>()),
-        (ClipSampling::Frames, lengths.iter().map(|l| l.iter().map(|&f| f as f64 / l.iter().sum::<usize>() as f64).collect()).collect()),
-    ] {
+    let uniform: Vec<Vec<f64>> = lengths.iter().map(|l| vec![1.0 / l.len() as f64; l.len()]).collect();
+    let by_frames: Vec<Vec<f64>> = lengths.iter().map(|l| l.iter().map(|&f| f as f64 / l.iter().sum::<usize>() as f64).collect()).collect();
+    // the two modes' expected shares must differ by more than twice the tolerance below somewhere, or the
+    // check could not tell them apart
+    let gap = uniform.iter().flatten().zip(by_frames.iter().flatten()).map(|(u, f)| (u - f).abs()).fold(0.0, f64::max);
+    assert!(gap > 0.06, "the generated corpus's clip lengths {lengths:?} give shares too alike to tell the modes apart ({gap:.3})");
+    for (mode, expected) in [(ClipSampling::Uniform, uniform), (ClipSampling::Frames, by_frames)] {
         let count = shares(mode);
         for (si, (c, e)) in count.iter().zip(&expected).enumerate() {
             let drawn: usize = c.iter().sum();
@@ -440,7 +442,7 @@ fn clip_sampling_weights_clips_by_their_frames() {
             assert!((sk_share - 1.0 / data.len() as f64).abs() < 0.03, "{mode:?}: skeleton {si} drawn {sk_share}");
             for (ci, (&k, &p)) in c.iter().zip(e).enumerate() {
                 let share = k as f64 / drawn as f64;
-                assert!((share - p).abs() < 0.06, "{mode:?}: skeleton {si} clip {ci} ({} frames): share {share:.3}, expected {p:.3}", lengths[si][ci]);
+                assert!((share - p).abs() < 0.03, "{mode:?}: skeleton {si} clip {ci} ({} frames): share {share:.3}, expected {p:.3}", lengths[si][ci]);
             }
         }
     }

@@ -8,6 +8,7 @@ use crate::dataset::SkeletonCond;
 use crate::model::Conditions;
 use candle_core::{Device, Result, Tensor};
 use ndarray::{s, Array2, Array3};
+use rand::distr::weighted::WeightedIndex;
 use rand::Rng;
 
 /// One skeleton's training material.
@@ -107,15 +108,11 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
 
 /// A clip index drawn in proportion to the clips' frame counts.
 fn clip_by_frames<R: Rng>(clips: &[Array3<f32>], rng: &mut R) -> usize {
-    let total: usize = clips.iter().map(|c| c.shape()[0]).sum();
-    let mut r = rng.random_range(0..total.max(1));
-    for (i, c) in clips.iter().enumerate() {
-        if r < c.shape()[0] {
-            return i;
-        }
-        r -= c.shape()[0];
+    match WeightedIndex::new(clips.iter().map(|c| c.shape()[0])) {
+        Ok(w) => rng.sample(&w),
+        // no frames at all (the dataset loader rejects empty clips): any clip
+        Err(_) => rng.random_range(0..clips.len()),
     }
-    clips.len() - 1
 }
 
 /// Normalise and pad samples into a batch of `crop` frames and the batch's maximum joint count.

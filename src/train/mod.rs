@@ -587,6 +587,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let rc = RunConfig::read(run)?;
         let (mut t, mut m) = (rc.train.clone(), rc.model.clone());
         apply_overrides(&mut t, &mut m, opts);
+        // a new --steps target alone leaves the record as it is
+        let recipe_changed = t != rc.train || m != rc.model;
         if let Some(s) = opts.steps {
             t.steps = s;
         }
@@ -596,8 +598,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                 "the run predicts x0 without the input skip; --x0-skip changes what the network's output means, so it is chosen when a run starts",
             ));
         }
-        // a new --steps target alone leaves the record as it is
-        if (TrainConfig { steps: rc.train.steps, ..t.clone() }) != rc.train || m != rc.model {
+        if recipe_changed {
             t.validate()?;
             // the run's record says what it trains with from now on
             let rc = RunConfig { train: t.clone(), model: m.clone(), ..rc.clone() };
