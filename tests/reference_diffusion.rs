@@ -144,6 +144,23 @@ fn ddim_with_eta_zero_follows_the_noise_of_a_correct_x0() {
 }
 
 #[test]
+fn steps_said_to_draw_no_noise_ignore_it() {
+    // `sample` skips drawing z where `draws_noise` says so: there the step must not depend on z, and every
+    // other step must (else the noise would be skipped where it counts)
+    for d in [Diffusion::cosine(100), Diffusion::respaced(100, 25)] {
+        for sampler in [Sampler::Ddpm, Sampler::Ddim { eta: 0.0 }, Sampler::Ddim { eta: 0.3 }, Sampler::Ddim { eta: 1.0 }] {
+            let (x0, xt, z) = (pseudo(64, 7), pseudo(64, 8), pseudo(64, 9));
+            for t in 0..d.num_steps() {
+                let (mut with, mut without) = (xt.clone(), xt.clone());
+                d.step_slice(sampler, &x0, &mut with, t, &z);
+                d.step_slice(sampler, &x0, &mut without, t, &[0.0; 64]);
+                assert_eq!(with != without, d.draws_noise(sampler, t), "{sampler:?} step {t} of {}", d.num_steps());
+            }
+        }
+    }
+}
+
+#[test]
 fn ddim_with_eta_one_samples_what_ddpm_samples() {
     // the shipped model, the same seed and noise stream: eta = 1 is the ancestral sampler, eta = 0 differs
     use anytop::inference::{resolve_skeleton, Checkpoint, SkeletonSpec};

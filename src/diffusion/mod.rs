@@ -176,6 +176,16 @@ impl Diffusion {
         }
     }
 
+    /// Whether step `t` of `sampler` adds fresh noise (DDPM above t = 0, DDIM with `eta > 0` above t = 0): where it
+    /// does not, the step's `z` is multiplied by 0 and need not be drawn.
+    pub fn draws_noise(&self, sampler: Sampler, t: usize) -> bool {
+        t > 0
+            && match sampler {
+                Sampler::Ddpm => true,
+                Sampler::Ddim { eta } => eta > 0.0,
+            }
+    }
+
     /// One step of `sampler` on plain arrays ([`Diffusion::p_sample_slice`] or [`Diffusion::ddim_step_slice`]).
     pub fn step_slice(&self, sampler: Sampler, x0: &[f32], x: &mut [f32], t: usize, z: &[f32]) {
         match sampler {

@@ -369,6 +369,8 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
         }
     };
     let mut x = randn(n);
+    // the noise of the steps that add none (DDIM eta 0: every step) is not drawn
+    let silence = vec![0f32; n];
     let bar = progress.begin("sample", diff.num_steps() as u64);
     for i in (0..diff.num_steps()).rev() {
         let mut x0 = predict(&x, diff.timestep_map[i])?;
@@ -381,8 +383,14 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
                 }
             }
         }
-        let z = randn(n);
-        diff.step_slice(g.sampler, &x0, &mut x, i, &z);
+        let fresh;
+        let z: &[f32] = if diff.draws_noise(g.sampler, i) {
+            fresh = randn(n);
+            &fresh
+        } else {
+            &silence
+        };
+        diff.step_slice(g.sampler, &x0, &mut x, i, z);
         bar.inc(1);
     }
     bar.finish();
