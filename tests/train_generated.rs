@@ -405,16 +405,19 @@ fn frame_positions_of_the_crops() {
 }
 
 /// `--clip-sampling`: the balanced sampler keeps every skeleton equally likely and picks its clip uniformly
-/// (the reference) or in proportion to the clip's frames; the choice is recorded in the run (absent, as in
-/// older runs, it reads as uniform) and `--resume --clip-sampling` switches a run.
+/// (the reference), in proportion to the clip's frames or to their square root; the choice is recorded in the
+/// run (absent, as in older runs, it reads as uniform) and `--resume --clip-sampling` switches a run.
 #[test]
 fn clip_sampling_weights_clips_by_their_frames() {
     use anytop::train::ClipSampling;
     use rand::SeedableRng;
+    /// Largest allowed difference between a drawn share and its expectation (24,000 draws over 3
+    /// skeletons: a clip share's s.d. is ~0.004).
+    const TOL: f64 = 0.015;
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
     let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
-    let n = 6000;
+    let n = 24_000;
     // crops longer than every clip: each draw is a whole clip, found again by its frames
     let shares = |clips: ClipSampling| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
@@ -428,21 +431,25 @@ fn clip_sampling_weights_clips_by_their_frames() {
         count
     };
     let lengths: Vec<Vec<usize>> = data.iter().map(|s| s.clips.iter().map(|c| c.shape()[0]).collect()).collect();
-    let uniform: Vec<Vec<f64>> = lengths.iter().map(|l| vec![1.0 / l.len() as f64; l.len()]).collect();
-    let by_frames: Vec<Vec<f64>> = lengths.iter().map(|l| l.iter().map(|&f| f as f64 / l.iter().sum::<usize>() as f64).collect()).collect();
-    // the two modes' expected shares must differ by more than twice the tolerance below somewhere, or the
-    // check could not tell them apart
-    let gap = uniform.iter().flatten().zip(by_frames.iter().flatten()).map(|(u, f)| (u - f).abs()).fold(0.0, f64::max);
-    assert!(gap > 0.06, "the generated corpus's clip lengths {lengths:?} give shares too alike to tell the modes apart ({gap:.3})");
-    for (mode, expected) in [(ClipSampling::Uniform, uniform), (ClipSampling::Frames, by_frames)] {
-        let count = shares(mode);
-        for (si, (c, e)) in count.iter().zip(&expected).enumerate() {
+    let weighted = |w: fn(usize) -> f64| -> Vec<Vec<f64>> { lengths.iter().map(|l| l.iter().map(|&f| w(f) / l.iter().map(|&g| w(g)).sum::<f64>()).collect()).collect() };
+    let modes = [(ClipSampling::Uniform, weighted(|_| 1.0)), (ClipSampling::Frames, weighted(|f| f as f64)), (ClipSampling::SqrtFrames, weighted(|f| (f as f64).sqrt()))];
+    // every two modes' expected shares must differ by more than twice the tolerance somewhere, or the check
+    // could not tell them apart
+    for (i, (a, ea)) in modes.iter().enumerate() {
+        for (b, eb) in &modes[i + 1..] {
+            let gap = ea.iter().flatten().zip(eb.iter().flatten()).map(|(u, f)| (u - f).abs()).fold(0.0, f64::max);
+            assert!(gap > 2.0 * TOL, "the generated corpus's clip lengths {lengths:?} give {a:?} and {b:?} shares too alike to tell apart ({gap:.3})");
+        }
+    }
+    for (mode, expected) in &modes {
+        let count = shares(*mode);
+        for (si, (c, e)) in count.iter().zip(expected).enumerate() {
             let drawn: usize = c.iter().sum();
             let sk_share = drawn as f64 / n as f64;
-            assert!((sk_share - 1.0 / data.len() as f64).abs() < 0.03, "{mode:?}: skeleton {si} drawn {sk_share}");
+            assert!((sk_share - 1.0 / data.len() as f64).abs() < TOL, "{mode:?}: skeleton {si} drawn {sk_share}");
             for (ci, (&k, &p)) in c.iter().zip(e).enumerate() {
                 let share = k as f64 / drawn as f64;
-                assert!((share - p).abs() < 0.03, "{mode:?}: skeleton {si} clip {ci} ({} frames): share {share:.3}, expected {p:.3}", lengths[si][ci]);
+                assert!((share - p).abs() < TOL, "{mode:?}: skeleton {si} clip {ci} ({} frames): share {share:.3}, expected {p:.3}", lengths[si][ci]);
             }
         }
     }
@@ -459,6 +466,9 @@ fn clip_sampling_weights_clips_by_their_frames() {
     let resumed = train::train(&TrainOptions { resume: true, clip_sampling: Some(ClipSampling::Frames), ..opts(&ds, &run, "tiny", 4) }).unwrap();
     assert_eq!(resumed.step, 4);
     assert_eq!(train::RunConfig::read(&run).unwrap().train.clip_sampling, ClipSampling::Frames);
+    train::train(&TrainOptions { resume: true, clip_sampling: Some(ClipSampling::SqrtFrames), ..opts(&ds, &run, "tiny", 5) }).unwrap();
+    assert!(std::fs::read_to_string(run.join("config.json")).unwrap().contains("\"sqrt-frames\""), "the record names the mode as the flag does");
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.clip_sampling, ClipSampling::SqrtFrames);
 }
 
 /// `--dropout` reaches the network and the run's record: a new run keeps the probability it was given;

@@ -141,9 +141,10 @@ struct TrainArgs {
     #[arg(long)]
     dropout: Option<f32>,
     /// How a skeleton's clip is picked for each training crop (every skeleton stays equally likely): `uniform`
-    /// (every clip alike, as the reference; the default) or `frames` (in proportion to the clip's length, so
-    /// a skeleton's long clips are trained on as much as their share of its motion); with --resume, the run
-    /// continues with this one.
+    /// (every clip alike, as the reference; the default), `frames` (in proportion to the clip's length, so
+    /// a skeleton's long clips are trained on as much as their share of its motion) or `sqrt-frames` (in
+    /// proportion to the square root of its length: between the two); with --resume, the run continues with
+    /// this one.
     #[arg(long, value_enum)]
     clip_sampling: Option<ClipSamplingArg>,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
@@ -742,6 +743,7 @@ enum LossWeightingArg {
 enum ClipSamplingArg {
     Uniform,
     Frames,
+    SqrtFrames,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -795,6 +797,7 @@ fn train(a: TrainArgs) -> Result<()> {
         clip_sampling: a.clip_sampling.map(|c| match c {
             ClipSamplingArg::Uniform => anytop::train::ClipSampling::Uniform,
             ClipSamplingArg::Frames => anytop::train::ClipSampling::Frames,
+            ClipSamplingArg::SqrtFrames => anytop::train::ClipSampling::SqrtFrames,
         }),
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,

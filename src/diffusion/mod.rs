@@ -155,7 +155,7 @@ impl Diffusion {
     /// (the same arithmetic as [`Diffusion::p_sample`], in f32).
     pub fn p_sample_slice(&self, x0: &[f32], x: &mut [f32], t: usize, z: &[f32]) {
         let (c1, c2) = (self.posterior_mean_coef1[t] as f32, self.posterior_mean_coef2[t] as f32);
-        let sd = if t > 0 { (0.5 * self.posterior_log_variance_clipped[t]).exp() as f32 } else { 0.0 };
+        let sd = self.step_noise_scale(Sampler::Ddpm, t) as f32;
         for ((xv, &x0v), &zv) in x.iter_mut().zip(x0).zip(z) {
             *xv = (x0v * c1 + *xv * c2) + zv * sd;
         }
@@ -167,7 +167,7 @@ impl Diffusion {
     /// `x_{t-1} = sqrt(abar_{t-1}) x0 + sqrt(1 - abar_{t-1} - sigma^2) eps + sigma z` (`x0` itself at t = 0).
     pub fn ddim_step_slice(&self, x0: &[f32], x: &mut [f32], t: usize, eta: f64, z: &[f32]) {
         let (ac, acp) = (self.alphas_cumprod[t], self.alphas_cumprod_prev[t]);
-        let sigma = eta * ((1.0 - acp) / (1.0 - ac)).sqrt() * (1.0 - ac / acp).max(0.0).sqrt();
+        let sigma = self.step_noise_scale(Sampler::Ddim { eta }, t);
         let dir = (1.0 - acp - sigma * sigma).max(0.0).sqrt() / (1.0 - ac).sqrt();
         let (a, e_x, e_x0, sd) = (acp.sqrt() as f32, dir as f32, (dir * ac.sqrt()) as f32, sigma as f32);
         for ((xv, &x0v), &zv) in x.iter_mut().zip(x0).zip(z) {
@@ -176,14 +176,24 @@ impl Diffusion {
         }
     }
 
+    /// The standard deviation of the fresh noise `z` that step `t` of `sampler` adds: DDPM
+    /// `1[t>0] exp(logvar_t / 2)`, DDIM `sigma` of [`Diffusion::ddim_step_slice`] (0 at t = 0, and everywhere
+    /// for eta = 0).
+    pub fn step_noise_scale(&self, sampler: Sampler, t: usize) -> f64 {
+        match sampler {
+            Sampler::Ddpm if t > 0 => (0.5 * self.posterior_log_variance_clipped[t]).exp(),
+            Sampler::Ddpm => 0.0,
+            Sampler::Ddim { eta } => {
+                let (ac, acp) = (self.alphas_cumprod[t], self.alphas_cumprod_prev[t]);
+                eta * ((1.0 - acp) / (1.0 - ac)).sqrt() * (1.0 - ac / acp).max(0.0).sqrt()
+            }
+        }
+    }
+
     /// Whether step `t` of `sampler` adds fresh noise (DDPM above t = 0, DDIM with `eta > 0` above t = 0): where it
     /// does not, the step's `z` is multiplied by 0 and need not be drawn.
     pub fn draws_noise(&self, sampler: Sampler, t: usize) -> bool {
-        t > 0
-            && match sampler {
-                Sampler::Ddpm => true,
-                Sampler::Ddim { eta } => eta > 0.0,
-            }
+        self.step_noise_scale(sampler, t) > 0.0
     }
 
     /// One step of `sampler` on plain arrays ([`Diffusion::p_sample_slice`] or [`Diffusion::ddim_step_slice`]).
@@ -196,8 +206,8 @@ impl Diffusion {
 
     /// One ancestral step: `x_{t-1} = mean + 1[t>0] exp(logvar/2) z`.
     pub fn p_sample(&self, x0: &Tensor, x_t: &Tensor, t: &[usize], noise: &Tensor) -> Result<Tensor> {
-        let (mean, logvar) = self.posterior(x0, x_t, t)?;
-        let sd: Vec<f64> = t.iter().zip(&logvar).map(|(&i, lv)| if i > 0 { (0.5 * lv).exp() } else { 0.0 }).collect();
+        let (mean, _) = self.posterior(x0, x_t, t)?;
+        let sd: Vec<f64> = t.iter().map(|&i| self.step_noise_scale(Sampler::Ddpm, i)).collect();
         let s = Self::per_sample(&sd, &(0..t.len()).collect::<Vec<_>>(), x0)?;
         mean + noise.broadcast_mul(&s)?
     }

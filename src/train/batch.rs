@@ -1,5 +1,5 @@
 //! Training batches: the balanced sampler (every skeleton equally likely, its clips uniform or in proportion
-//! to their frames), random crops, online topology augmentation, normalisation, and padding to the batch's
+//! to their frames or to the square root of their frames), random crops, online topology augmentation, normalisation, and padding to the batch's
 //! joint maximum.
 
 use super::{ClipSampling, FramePositions};
@@ -19,6 +19,30 @@ pub struct SkeletonData {
     pub loops: Vec<bool>,
     /// `J x E` joint-name embeddings.
     pub names: Array2<f32>,
+    /// Clip indices weighted by frames and by their square root ([`ClipSampling`]); a skeleton's clips never
+    /// change, so they are built once.
+    by_frames: WeightedIndex<usize>,
+    by_sqrt_frames: WeightedIndex<f64>,
+}
+
+impl SkeletonData {
+    /// Fails when the clips have no frames at all (the dataset loader rejects empty clips).
+    pub fn new(cond: SkeletonCond, clips: Vec<Array3<f32>>, names: Array2<f32>) -> std::result::Result<Self, rand::distr::weighted::Error> {
+        let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
+        let frames = || clips.iter().map(|c| c.shape()[0]);
+        let by_frames = WeightedIndex::new(frames())?;
+        let by_sqrt_frames = WeightedIndex::new(frames().map(|f| (f as f64).sqrt()))?;
+        Ok(SkeletonData { cond, clips, loops, names, by_frames, by_sqrt_frames })
+    }
+
+    /// The index of the clip a crop is cut from.
+    fn draw_clip<R: Rng>(&self, clips: ClipSampling, rng: &mut R) -> usize {
+        match clips {
+            ClipSampling::Uniform => rng.random_range(0..self.clips.len()),
+            ClipSampling::Frames => rng.sample(&self.by_frames),
+            ClipSampling::SqrtFrames => rng.sample(&self.by_sqrt_frames),
+        }
+    }
 }
 
 /// A collated batch.
@@ -62,10 +86,7 @@ pub struct Crops {
 pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
     let Crops { frames: crop, positions, wrap_loops, clips } = crops;
     let sk = &data[rng.random_range(0..data.len())];
-    let ci = match clips {
-        ClipSampling::Uniform => rng.random_range(0..sk.clips.len()),
-        ClipSampling::Frames => clip_by_frames(&sk.clips, rng),
-    };
+    let ci = sk.draw_clip(clips, rng);
     let clip = &sk.clips[ci];
     let nf = clip.shape()[0];
     let wrap = wrap_loops && sk.loops.get(ci).copied().unwrap_or(false);
@@ -104,15 +125,6 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
     };
     let stored_topology = (!augmented).then(|| (c.graph_distances.clone(), c.joint_relations.clone()));
     Ok(Drawn { sample, len, start, position, stored_topology })
-}
-
-/// A clip index drawn in proportion to the clips' frame counts.
-fn clip_by_frames<R: Rng>(clips: &[Array3<f32>], rng: &mut R) -> usize {
-    match WeightedIndex::new(clips.iter().map(|c| c.shape()[0])) {
-        Ok(w) => rng.sample(&w),
-        // no frames at all (the dataset loader rejects empty clips): any clip
-        Err(_) => rng.random_range(0..clips.len()),
-    }
 }
 
 /// Normalise and pad samples into a batch of `crop` frames and the batch's maximum joint count.

@@ -79,6 +79,11 @@ pub enum ClipSampling {
     /// A clip in proportion to its frames, so every frame of a skeleton's motion is trained on alike — what
     /// coverage counts (the real clips' 15-frame windows, `docs/eval.md`).
     Frames,
+    /// A clip in proportion to the square root of its frames: between the two (a 180-frame clip is drawn
+    /// ~3.2x as often as an 18-frame one, against 10x by frames and 1x uniformly), since long clips are mostly
+    /// idles and eating, and frames sampling trains the model to stand.
+    #[serde(rename = "sqrt-frames")]
+    SqrtFrames,
 }
 
 impl ClipSampling {
@@ -460,8 +465,9 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
         } else {
             crate::text::name_embeddings(&cond.joint_names, enc)?
         };
-        let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
-        out.push(SkeletonData { names, cond: cond.clone(), clips: clips.clone(), loops });
+        let sk =
+            SkeletonData::new(cond.clone(), clips.clone(), names).map_err(|e| Error::file(data, format!("skeleton {}: its clips cannot be drawn by frames ({e})", cond.name)))?;
+        out.push(sk);
     }
     if out.is_empty() {
         return Err(Error::file(data, "the dataset has no motion clips"));
