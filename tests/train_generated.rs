@@ -31,6 +31,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         loop_crops: false,
         dropout: None,
         clip_sampling: None,
+        augment: None,
         temporal_relative_bias: false,
         x0_skip: false,
         loss_weighting: None,
@@ -503,6 +504,44 @@ fn dropout_option_is_recorded_and_reaches_the_network() {
         let e = train::train(&TrainOptions { dropout: Some(bad), ..opts(&ds, &tmp.path().join("bad"), "tiny", 1) }).unwrap_err().to_string();
         assert!(e.contains("--dropout"), "{bad}: {e}");
     }
+}
+
+/// `--no-augment` reaches the batches and the run's record: without it about two draws in three are
+/// augmented (none / remove / add, uniformly, as the reference), with it none is; a resumed run trains on
+/// from it (its next step's loss differs from the run resumed as it was) and keeps it until `--augment`.
+#[test]
+fn augment_option_is_recorded_and_reaches_the_batches() {
+    use rand::SeedableRng;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
+    let crops = train::Crops { frames: 40, positions: train::FramePositions::Crop, wrap_loops: false, clips: train::ClipSampling::Uniform };
+    let augmented = |on: bool| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        (0..300).filter(|_| train::draw(&data, crops, on, &mut rng).unwrap().stored_topology.is_none()).count()
+    };
+    assert_eq!(augmented(false), 0);
+    let on = augmented(true);
+    assert!((150..250).contains(&on), "{on} of 300 draws augmented");
+
+    let base = tmp.path().join("base");
+    train::train(&opts(&ds, &base, "tiny", 3)).unwrap();
+    assert!(train::RunConfig::read(&base).unwrap().train.augment);
+    let (plain, off) = (tmp.path().join("plain"), tmp.path().join("off"));
+    common::copy_dir(&base, &plain);
+    common::copy_dir(&base, &off);
+    let resume = |run: &Path, augment: Option<bool>, steps: u64| train::train(&TrainOptions { resume: true, augment, ..opts(&ds, run, "tiny", steps) }).unwrap();
+    let (p, o) = (resume(&plain, None, 4), resume(&off, Some(false), 4));
+    assert_ne!(p.last_loss, o.last_loss, "--no-augment did not change the batch");
+    assert!(train::RunConfig::read(&plain).unwrap().train.augment);
+    assert!(!train::RunConfig::read(&off).unwrap().train.augment);
+    resume(&off, None, 5);
+    assert!(!train::RunConfig::read(&off).unwrap().train.augment, "a plain resume turned augmentation back on");
+    resume(&off, Some(true), 6);
+    assert!(train::RunConfig::read(&off).unwrap().train.augment);
+    let fresh = tmp.path().join("fresh");
+    train::train(&TrainOptions { augment: Some(false), ..opts(&ds, &fresh, "tiny", 1) }).unwrap();
+    assert!(!train::RunConfig::read(&fresh).unwrap().train.augment);
 }
 
 /// `--resume --temporal-relative-bias` turns the temporal relative biases on for a run that has none: they

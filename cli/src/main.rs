@@ -147,6 +147,13 @@ struct TrainArgs {
     /// this one.
     #[arg(long, value_enum)]
     clip_sampling: Option<ClipSamplingArg>,
+    /// Train without the online topology augmentation (joint removal and insertion, on by default as the
+    /// reference): for a model of known rigs only, or an ablation. With --resume, the run continues so.
+    #[arg(long, overrides_with = "augment")]
+    no_augment: bool,
+    /// With --resume: turn the online augmentation back on for a run trained with --no-augment.
+    #[arg(long, overrides_with = "no_augment")]
+    augment: bool,
     /// Joint-name encoder: minilm[:DIR] (weights from `make data-minilm`, default models/minilm) or the
     /// weight-free hash-ngram[:DIM].
     #[arg(long, default_value = "minilm")]
@@ -799,6 +806,7 @@ fn train(a: TrainArgs) -> Result<()> {
             ClipSamplingArg::Frames => anytop::train::ClipSampling::Frames,
             ClipSamplingArg::SqrtFrames => anytop::train::ClipSampling::SqrtFrames,
         }),
+        augment: if a.no_augment { Some(false) } else { a.augment.then_some(true) },
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

@@ -302,6 +302,10 @@ pub struct TrainOptions {
     /// How a skeleton's clip is chosen for a crop (default: the preset's, uniform as the reference); with
     /// `resume`, replaces the run's from the current step on (recorded in `config.json`).
     pub clip_sampling: Option<ClipSampling>,
+    /// Online topology augmentation of the training crops (joint removal / insertion, default: the preset's,
+    /// on as the reference); with `resume`, replaces the run's from the current step on (recorded in
+    /// `config.json`).
+    pub augment: Option<bool>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -576,6 +580,9 @@ fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions
     }
     if let Some(c) = opts.clip_sampling {
         t.clip_sampling = c;
+    }
+    if let Some(a) = opts.augment {
+        t.augment = a;
     }
     t.loop_crops |= opts.loop_crops;
     m.temporal_relative_bias |= opts.temporal_relative_bias;
