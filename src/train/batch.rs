@@ -1,6 +1,6 @@
 //! Training batches: the balanced sampler (every skeleton equally likely, its clips uniform or in proportion
-//! to their frames or to the square root of their frames), random crops, online topology augmentation, normalisation, and padding to the batch's
-//! joint maximum.
+//! to their frames or to the square root of their frames), random crops, online topology augmentation,
+//! normalisation, and padding to the batch's joint maximum.
 
 use super::{ClipSampling, FramePositions};
 use crate::augment::{self, Kind, Sample};
@@ -89,7 +89,7 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
     let ci = sk.draw_clip(clips, rng);
     let clip = &sk.clips[ci];
     let nf = clip.shape()[0];
-    let wrap = wrap_loops && sk.loops.get(ci).copied().unwrap_or(false);
+    let wrap = wrap_loops && sk.loops[ci];
     let start = if wrap {
         rng.random_range(0..nf)
     } else if nf > crop {
