@@ -312,15 +312,15 @@ fn looping_clips_give_full_crops_that_carry_the_heading_on() {
     let ds = dataset(tmp.path());
     let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
     let biped = data.iter().find(|d| d.cond.name == "biped").unwrap();
-    let lens: Vec<usize> = biped.clips.iter().map(|c| c.shape()[0]).collect();
-    let looped = |n: usize| biped.clips.iter().zip(&biped.loops).filter(|(c, _)| c.shape()[0] == n).map(|(_, &l)| l).collect::<Vec<_>>();
+    let lens: Vec<usize> = biped.clips().iter().map(|c| c.shape()[0]).collect();
+    let looped = |n: usize| biped.clips().iter().zip(biped.loops()).filter(|(c, _)| c.shape()[0] == n).map(|(_, &l)| l).collect::<Vec<_>>();
     // walk (119 frames), turning walk (149), run (89, beside the 89-frame idle): whole gait cycles
     assert_eq!((looped(119), looped(149)), (vec![true], vec![true]), "clip lengths {lens:?}");
     assert!(looped(89).contains(&true));
-    for clip in biped.clips.iter().filter(|c| c.shape()[0] >= 119) {
+    for clip in biped.clips().iter().filter(|c| c.shape()[0] >= 119) {
         assert!(!is_loop(clip.slice(s![..15, .., ..])), "half a walk cycle does not loop");
     }
-    let turning = biped.clips.iter().max_by_key(|c| c.shape()[0]).unwrap();
+    let turning = biped.clips().iter().max_by_key(|c| c.shape()[0]).unwrap();
     let nf = turning.shape()[0];
     assert_eq!(nf, 149);
     let nj = turning.shape()[1];
@@ -422,16 +422,16 @@ fn clip_sampling_weights_clips_by_their_frames() {
     // crops longer than every clip: each draw is a whole clip, found again by its frames
     let shares = |clips: ClipSampling| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let mut count: Vec<Vec<usize>> = data.iter().map(|s| vec![0; s.clips.len()]).collect();
+        let mut count: Vec<Vec<usize>> = data.iter().map(|s| vec![0; s.clips().len()]).collect();
         for _ in 0..n {
             let d = train::draw(&data, train::Crops { frames: 100_000, positions: train::FramePositions::Crop, wrap_loops: false, clips }, false, &mut rng).unwrap();
             let si = data.iter().position(|s| s.cond.name == d.sample.name).unwrap();
-            let ci = data[si].clips.iter().position(|c| *c == d.sample.motion).unwrap();
+            let ci = data[si].clips().iter().position(|c| *c == d.sample.motion).unwrap();
             count[si][ci] += 1;
         }
         count
     };
-    let lengths: Vec<Vec<usize>> = data.iter().map(|s| s.clips.iter().map(|c| c.shape()[0]).collect()).collect();
+    let lengths: Vec<Vec<usize>> = data.iter().map(|s| s.clips().iter().map(|c| c.shape()[0]).collect()).collect();
     let weighted = |w: fn(usize) -> f64| -> Vec<Vec<f64>> { lengths.iter().map(|l| l.iter().map(|&f| w(f) / l.iter().map(|&g| w(g)).sum::<f64>()).collect()).collect() };
     let modes = [(ClipSampling::Uniform, weighted(|_| 1.0)), (ClipSampling::Frames, weighted(|f| f as f64)), (ClipSampling::SqrtFrames, weighted(|f| (f as f64).sqrt()))];
     // every two modes' expected shares must differ by more than twice the tolerance somewhere, or the check

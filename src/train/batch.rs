@@ -11,16 +11,16 @@ use ndarray::{s, Array2, Array3};
 use rand::distr::weighted::WeightedIndex;
 use rand::Rng;
 
-/// One skeleton's training material.
+/// One skeleton's training material. The clips are fixed at [`SkeletonData::new`] (read them with
+/// [`SkeletonData::clips`]): their loop flags and draw weights are derived from them there.
 pub struct SkeletonData {
     pub cond: SkeletonCond,
-    pub clips: Vec<Array3<f32>>,
+    clips: Vec<Array3<f32>>,
     /// Per clip: whether it loops ([`crate::motion::cycle::is_loop`]).
-    pub loops: Vec<bool>,
+    loops: Vec<bool>,
     /// `J x E` joint-name embeddings.
     pub names: Array2<f32>,
-    /// Clip indices weighted by frames and by their square root ([`ClipSampling`]); a skeleton's clips never
-    /// change, so they are built once.
+    /// Clip indices weighted by frames and by their square root ([`ClipSampling`]), built once.
     by_frames: WeightedIndex<usize>,
     by_sqrt_frames: WeightedIndex<f64>,
 }
@@ -33,6 +33,16 @@ impl SkeletonData {
         let by_frames = WeightedIndex::new(frames())?;
         let by_sqrt_frames = WeightedIndex::new(frames().map(|f| (f as f64).sqrt()))?;
         Ok(SkeletonData { cond, clips, loops, names, by_frames, by_sqrt_frames })
+    }
+
+    /// The skeleton's clips, `(frames, J, 13)` each.
+    pub fn clips(&self) -> &[Array3<f32>] {
+        &self.clips
+    }
+
+    /// Per clip: whether it loops ([`crate::motion::cycle::is_loop`]).
+    pub fn loops(&self) -> &[bool] {
+        &self.loops
     }
 
     /// The index of the clip a crop is cut from.
