@@ -137,12 +137,32 @@ fn cpu_small_loss_falls_and_sampling_works() {
     let tcfg = train::TrainConfig { seed: 3, ..tcfg };
     let (m0, vm0) = train::build_model(&mcfg, &Device::Cpu).unwrap();
     let _ = vm0;
-    let before = train::validation_loss(&anytop::model::Denoiser::Candle(m0), &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
+    let m0 = anytop::model::Denoiser::Candle(m0);
+    let before = train::validation_loss(&m0, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
     let r = train::train(&o).unwrap();
     assert_eq!(r.step, 300);
-    let ck = anytop::inference::Checkpoint::load(&run, &Device::Cpu).unwrap();
+    let mut ck = anytop::inference::Checkpoint::load(&run, &Device::Cpu).unwrap();
     let after = train::validation_loss(&ck.model, &data, &tcfg, &mcfg, 1, 4, &Device::Cpu).unwrap();
     assert!(after < 0.6 * before, "validation loss {before} -> {after}");
+
+    // the loss per skeleton (`anytop loss`): every skeleton of the dataset in its order, each the validation
+    // loss of that skeleton alone, below the untrained model's; a rig the run did not train on is marked so
+    let names: Vec<String> = data.iter().map(|s| s.cond.name.clone()).collect();
+    ck.config.skeletons.retain(|n| n != &names[1]);
+    let rows = train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
+    assert_eq!(rows.iter().map(|r| r.name.clone()).collect::<Vec<_>>(), names);
+    assert_eq!(rows.iter().map(|r| r.seen).collect::<Vec<_>>(), (0..names.len()).map(|i| i != 1).collect::<Vec<_>>());
+    let ccfg = &ck.config.train;
+    for (i, r) in rows.iter().enumerate() {
+        let alone = train::validation_loss(&ck.model, &data[i..i + 1], ccfg, &ck.config.model, 1, 3, &Device::Cpu).unwrap();
+        assert!((r.loss - alone).abs() <= 1e-5 * alone, "{}: {} vs validation loss {alone}", r.name, r.loss);
+        assert!((r.loss - (r.mse + ccfg.lambda_geo * r.geodesic)).abs() < 1e-9 && r.mse > 0.0 && r.geodesic > 0.0);
+        let untrained = train::validation_loss(&m0, &data[i..i + 1], ccfg, &mcfg, 1, 3, &Device::Cpu).unwrap();
+        assert!(r.loss < 0.8 * untrained, "{}: {} vs untrained {untrained}", r.name, r.loss);
+    }
+    let table = train::format_skeleton_losses(&rows);
+    assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss"), "{table}");
+    assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
 
     // sample a seen skeleton and an unseen rig given as a BVH

@@ -40,6 +40,8 @@ enum Command {
     Render(RenderArgs),
     /// The paper's benchmark metrics (coverage, diversity) of generated clips against ground truth.
     Eval(EvalArgs),
+    /// Denoising loss of a trained model on each skeleton of a processed dataset (seen and held out).
+    Loss(LossArgs),
     /// Write a small generated BVH corpus (two rigs, four clips each) for demos and tests.
     Synth {
         /// Output folder.
@@ -459,6 +461,24 @@ struct EvalArgs {
 }
 
 #[derive(clap::Args)]
+struct LossArgs {
+    /// Processed dataset: its skeletons' conditions and clips (the run's own, or one with held-out rigs).
+    #[arg(long)]
+    data: PathBuf,
+    /// Batches per skeleton, of the run's batch size (timesteps spread evenly over the schedule).
+    #[arg(long, default_value_t = 8, value_parser = count::<1, 10_000>)]
+    batches: usize,
+    /// Also write the figures as JSON (docs/formats.md).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[command(flatten)]
+    run: InferenceArgs,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
 struct MergeArgs {
     /// Processed datasets, in order: a later skeleton whose name is taken becomes `<folder>-<name>`.
     #[arg(required = true)]
@@ -630,6 +650,7 @@ fn main() {
         Command::Train(a) => train(a),
         Command::Sample(a) => sample(a),
         Command::Eval(a) => eval(a),
+        Command::Loss(a) => loss(a),
         Command::Dift(a) => dift(a),
         Command::Render(a) => render(a),
         Command::Import(a) => import(a),
@@ -915,6 +936,22 @@ fn eval(a: EvalArgs) -> Result<()> {
         let text = serde_json::to_string_pretty(&anytop::eval::to_json(&r))?;
         anytop::io::write_atomic(&j, text.as_bytes())?;
         println!("metrics written to {}", j.display());
+    }
+    Ok(())
+}
+
+fn loss(a: LossArgs) -> Result<()> {
+    let model = anytop::inference::model_dir(a.run.model)?;
+    let device = a.run.compute.device()?;
+    let ck = anytop::inference::Checkpoint::load_with(&model, &device, a.run.compute.inference()).context("loss failed")?;
+    let rows = anytop::train::skeleton_losses(&ck, &a.data, a.batches, a.run.seed, &device, &bars::progress(a.quiet)).context("loss failed")?;
+    print!("{}", anytop::train::format_skeleton_losses(&rows));
+    if let Some(j) = a.json {
+        let doc = serde_json::json!({
+            "model": model, "weights": ck.weights, "data": a.data, "batches": a.batches, "seed": a.run.seed, "skeletons": rows,
+        });
+        anytop::io::write_atomic(&j, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        println!("figures written to {}", j.display());
     }
     Ok(())
 }

@@ -50,6 +50,7 @@ fn numeric_flags_are_validated_at_the_edge() {
         (&["eval", "--gt", &d, "--gen", &d, "--repetitions", "0"], "--repetitions"),
         (&["eval", "--gt", &d, "--gen", &d, "--threshold-rel", "NaN"], "--threshold-rel"),
         (&["augment", "--data", &d, "--out", &d, "--variants", "0"], "--variants"),
+        (&["loss", "--data", &d, "--batches", "0"], "--batches"),
         (&["inpaint", "--input", "x.npy", "--mode", "inbetween", "--out", &d, "--keep-prefix", "1.5"], "--keep-prefix"),
         (&["inpaint", "--input", "x.npy", "--mode", "inbetween", "--out", &d, "--steps", "0"], "--steps"),
         (&["segment", "--input", "x.npy", "--out", &d, "--k", "0"], "--k"),
@@ -60,6 +61,10 @@ fn numeric_flags_are_validated_at_the_edge() {
         let o = anytop().args(*args).output().unwrap();
         refused(&o, 2, flag, &args.join(" "));
     }
+    // a dataset that is not there, named
+    let none = tmp.path().join("no-dataset");
+    let o = anytop().args(["loss", "--quiet", "--model", &model(), "--data"]).arg(&none).output().unwrap();
+    refused(&o, 1, "no-dataset", "loss on a missing dataset");
     // the text encoder's dimension is a number too
     let o = anytop().args(["train", "--data", &d, "--out", &d, "--text-encoder", "hash-ngram:0"]).output().unwrap();
     refused(&o, 1, "--text-encoder", "train --text-encoder hash-ngram:0");

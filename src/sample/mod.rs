@@ -369,8 +369,9 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
         }
     };
     let mut x = randn(n);
-    // the noise of the steps that add none (DDIM eta 0: every step) is not drawn
-    let silence = vec![0f32; n];
+    // the noise of the steps that add none (DDIM eta 0: every step; DDPM: the last) is not drawn, and the
+    // zeros that stand in for it are allocated only when such a step comes
+    let mut silence: Vec<f32> = Vec::new();
     let bar = progress.begin("sample", diff.num_steps() as u64);
     for i in (0..diff.num_steps()).rev() {
         let mut x0 = predict(&x, diff.timestep_map[i])?;
@@ -388,6 +389,9 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
             fresh = randn(n);
             &fresh
         } else {
+            if silence.is_empty() {
+                silence = vec![0f32; n];
+            }
             &silence
         };
         diff.step_slice(g.sampler, &x0, &mut x, i, z);

@@ -765,9 +765,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
 /// spread evenly over the schedule. Used to check that training makes progress. It is the unweighted x0
 /// loss whatever the run's [`LossWeighting`], so that runs compare.
 pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<f64> {
+    let (mse, geo) = validation_terms(model, data, cfg, model_cfg, seed, n, device)?;
+    Ok(mse + cfg.lambda_geo * geo)
+}
+
+/// The two terms of [`validation_loss`], each averaged over the `n` batches: the masked x0 MSE (normalised
+/// features) and the geodesic rotation loss.
+pub fn validation_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<(f64, f64)> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let ce = |e: candle_core::Error| Error::compute("validation loss", e);
-    let mut total = 0.0;
+    let mean = |t: Tensor| -> Result<f64> { Ok(t.mean_all().map_err(ce)?.to_scalar::<f32>().map_err(ce)? as f64) };
+    let (mut mse_sum, mut geo_sum) = (0.0, 0.0);
     for k in 0..n {
         let vcfg = TrainConfig { augment: false, seed: seed ^ 0x5eed, ..cfg.clone() };
         let (batch, _, noise, _) = step_inputs(data, &vcfg, model_cfg, &diff, k as u64, device)?;
@@ -779,10 +787,67 @@ pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfi
         let (bb, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
         let c = &batch.cond;
         let mask = valid_mask(bb, nf, nj, &c.lengths, &c.n_joints, device).map_err(ce)?;
-        let mse = masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-        let geo = geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?;
-        let l = (mse + (geo * cfg.lambda_geo).map_err(ce)?).map_err(ce)?.mean_all().map_err(ce)?.to_scalar::<f32>().map_err(ce)?;
-        total += l as f64;
+        mse_sum += mean(masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+        geo_sum += mean(geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
     }
-    Ok(total / n as f64)
+    Ok((mse_sum / n as f64, geo_sum / n as f64))
+}
+
+/// A trained model's denoising loss on one skeleton ([`skeleton_losses`]).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SkeletonLoss {
+    pub name: String,
+    /// Whether the model was trained on it (else it was held out, or not in the run's data).
+    pub seen: bool,
+    /// `mse + lambda_geo * geodesic`: the training objective, unweighted over the timesteps.
+    pub loss: f64,
+    pub mse: f64,
+    pub geodesic: f64,
+}
+
+/// For every skeleton of the processed dataset at `data`, the denoising loss of the checkpoint over
+/// `batches` deterministic batches of that skeleton alone ([`validation_loss`]: its clips cropped as in
+/// training, no augmentation, no dropout, timesteps spread over the schedule). Which rigs a model has
+/// learned, and how the held-out ones compare with the seen, in a minute instead of a sampling evaluation.
+/// Same `seed`, same figures. The clips' names are embedded with the checkpoint's text encoder.
+pub fn skeleton_losses(
+    ck: &crate::inference::Checkpoint,
+    data: &Path,
+    batches: usize,
+    seed: u64,
+    device: &Device,
+    progress: &crate::progress::Progress,
+) -> Result<Vec<SkeletonLoss>> {
+    if batches == 0 {
+        return Err(Error::invalid("the loss needs at least one batch per skeleton"));
+    }
+    let (_, skeletons) = load_training_data(data, &ck.config.text_encoder)?;
+    let (cfg, model_cfg) = (&ck.config.train, &ck.config.model);
+    let bar = progress.begin("skeletons", skeletons.len() as u64);
+    let mut out = Vec::with_capacity(skeletons.len());
+    for (i, sk) in skeletons.iter().enumerate() {
+        let (mse, geodesic) = validation_terms(&ck.model, &skeletons[i..i + 1], cfg, model_cfg, seed, batches, device)?;
+        let name = sk.cond.name.clone();
+        let seen = ck.config.skeletons.contains(&name);
+        out.push(SkeletonLoss { name, seen, loss: mse + cfg.lambda_geo * geodesic, mse, geodesic });
+        bar.inc(1);
+    }
+    bar.finish();
+    Ok(out)
+}
+
+/// The table `anytop loss` prints: one row per skeleton in the dataset's order, then the mean of the seen
+/// and of the other skeletons.
+pub fn format_skeleton_losses(rows: &[SkeletonLoss]) -> String {
+    let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9}\n", "skeleton", "", "loss", "mse", "geodesic");
+    for r in rows {
+        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4}\n", r.name, if r.seen { "seen" } else { "held out" }, r.loss, r.mse, r.geodesic);
+    }
+    for (label, seen) in [("seen", true), ("held out", false)] {
+        let l: Vec<f64> = rows.iter().filter(|r| r.seen == seen).map(|r| r.loss).collect();
+        if !l.is_empty() {
+            s += &format!("{label}: mean loss {:.4} over {} skeletons\n", l.iter().sum::<f64>() / l.len() as f64, l.len());
+        }
+    }
+    s
 }
