@@ -160,6 +160,10 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let untrained = train::validation_loss(&m0, &data[i..i + 1], ccfg, &mcfg, 1, 3, &Device::Cpu).unwrap();
         assert!(r.loss < 0.8 * untrained, "{}: {} vs untrained {untrained}", r.name, r.loss);
     }
+    // scored on the same draws whatever the run's crop sampling: another run's figures pair with these
+    ck.config.train.clip_sampling = train::ClipSampling::Frames;
+    ck.config.train.frame_positions = train::FramePositions::Random;
+    assert_eq!(train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap(), rows);
     let table = train::format_skeleton_losses(&rows);
     assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss"), "{table}");
     assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());

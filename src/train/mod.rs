@@ -805,11 +805,17 @@ pub struct SkeletonLoss {
     pub geodesic: f64,
 }
 
+/// Crops per batch of [`skeleton_losses`], whatever the run's batch size.
+pub const LOSS_BATCH: usize = 8;
+
 /// For every skeleton of the processed dataset at `data`, the denoising loss of the checkpoint over
-/// `batches` deterministic batches of that skeleton alone ([`validation_loss`]: its clips cropped as in
-/// training, no augmentation, no dropout, timesteps spread over the schedule). Which rigs a model has
-/// learned, and how the held-out ones compare with the seen, in a minute instead of a sampling evaluation.
-/// Same `seed`, same figures. The clips' names are embedded with the checkpoint's text encoder.
+/// `batches` deterministic batches of [`LOSS_BATCH`] crops of that skeleton alone ([`validation_loss`]: no
+/// augmentation, no dropout, timesteps spread over the schedule). Which rigs a model has learned, and how
+/// the held-out ones compare with the seen, in a minute instead of a sampling evaluation. The draws do not
+/// depend on how the run sampled its crops (clips uniform, crops at their clip positions, no wrapping):
+/// with the same `seed`, any two checkpoints of the same crop length are scored on the same crops,
+/// timesteps and noise, so their difference is not sampling noise. The joint names are embedded with the
+/// checkpoint's text encoder.
 pub fn skeleton_losses(
     ck: &crate::inference::Checkpoint,
     data: &Path,
@@ -822,7 +828,8 @@ pub fn skeleton_losses(
         return Err(Error::invalid("the loss needs at least one batch per skeleton"));
     }
     let (_, skeletons) = load_training_data(data, &ck.config.text_encoder)?;
-    let (cfg, model_cfg) = (&ck.config.train, &ck.config.model);
+    let cfg = &TrainConfig { batch_size: LOSS_BATCH, clip_sampling: ClipSampling::Uniform, frame_positions: FramePositions::Crop, loop_crops: false, ..ck.config.train.clone() };
+    let model_cfg = &ck.config.model;
     let bar = progress.begin("skeletons", skeletons.len() as u64);
     let mut out = Vec::with_capacity(skeletons.len());
     for (i, sk) in skeletons.iter().enumerate() {
