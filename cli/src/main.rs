@@ -465,7 +465,8 @@ struct LossArgs {
     /// Processed dataset: its skeletons' conditions and clips (the run's own, or one with held-out rigs).
     #[arg(long)]
     data: PathBuf,
-    /// Batches per skeleton, of the run's batch size (timesteps spread evenly over the schedule).
+    /// Batches of 8 crops per skeleton (timesteps spread evenly over the schedule; the same draws for every
+    /// checkpoint at the same --seed).
     #[arg(long, default_value_t = 8, value_parser = count::<1, 10_000>)]
     batches: usize,
     /// Also write the figures as JSON (docs/formats.md).
