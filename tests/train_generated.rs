@@ -152,7 +152,7 @@ fn cpu_small_loss_falls_and_sampling_works() {
     let rows = train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
     assert_eq!(rows.iter().map(|r| r.name.clone()).collect::<Vec<_>>(), names);
     assert_eq!(rows.iter().map(|r| r.seen).collect::<Vec<_>>(), (0..names.len()).map(|i| i != 1).collect::<Vec<_>>());
-    let ccfg = &ck.config.train;
+    let ccfg = &train::loss_protocol(&ck.config.train);
     for (i, r) in rows.iter().enumerate() {
         let alone = train::validation_loss(&ck.model, &data[i..i + 1], ccfg, &ck.config.model, 1, 3, &Device::Cpu).unwrap();
         assert!((r.loss - alone).abs() <= 1e-5 * alone, "{}: {} vs validation loss {alone}", r.name, r.loss);

@@ -828,7 +828,7 @@ pub fn skeleton_losses(
         return Err(Error::invalid("the loss needs at least one batch per skeleton"));
     }
     let (_, skeletons) = load_training_data(data, &ck.config.text_encoder)?;
-    let cfg = &TrainConfig { batch_size: LOSS_BATCH, clip_sampling: ClipSampling::Uniform, frame_positions: FramePositions::Crop, loop_crops: false, ..ck.config.train.clone() };
+    let cfg = &loss_protocol(&ck.config.train);
     let model_cfg = &ck.config.model;
     let bar = progress.begin("skeletons", skeletons.len() as u64);
     let mut out = Vec::with_capacity(skeletons.len());
@@ -841,6 +841,13 @@ pub fn skeleton_losses(
     }
     bar.finish();
     Ok(out)
+}
+
+/// The draws [`skeleton_losses`] scores a run on: its crop length, diffusion schedule and loss weights, but
+/// [`LOSS_BATCH`] crops per batch, clips uniform, crops at their clip positions and no wrapping, whatever the
+/// run trained with.
+pub fn loss_protocol(run: &TrainConfig) -> TrainConfig {
+    TrainConfig { batch_size: LOSS_BATCH, clip_sampling: ClipSampling::Uniform, frame_positions: FramePositions::Crop, loop_crops: false, ..run.clone() }
 }
 
 /// The table `anytop loss` prints: one row per skeleton in the dataset's order, then the mean of the seen
