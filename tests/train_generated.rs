@@ -159,13 +159,22 @@ fn cpu_small_loss_falls_and_sampling_works() {
         assert!((r.loss - (r.mse + ccfg.lambda_geo * r.geodesic)).abs() < 1e-9 && r.mse > 0.0 && r.geodesic > 0.0);
         let untrained = train::validation_loss(&m0, &data[i..i + 1], ccfg, &mcfg, 1, 3, &Device::Cpu).unwrap();
         assert!(r.loss < 0.8 * untrained, "{}: {} vs untrained {untrained}", r.name, r.loss);
+        // a trained model beats predicting the rig's mean pose on the same crops
+        assert!(r.mean_baseline > r.loss && r.vs_mean() > 0.0 && r.vs_mean() < 1.0, "{}: {} vs mean pose {}", r.name, r.loss, r.mean_baseline);
     }
+    // the mean-pose baseline does not depend on the model: an untrained one gets the same, and a larger ratio
+    let trained = std::mem::replace(&mut ck.model, anytop::model::Denoiser::Candle(train::build_model(&mcfg, &Device::Cpu).unwrap().0));
+    let fresh = train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
+    for (a, b) in rows.iter().zip(&fresh) {
+        assert!((a.mean_baseline - b.mean_baseline).abs() <= 1e-9 * a.mean_baseline && b.vs_mean() > a.vs_mean(), "{}: {a:?} vs {b:?}", a.name);
+    }
+    ck.model = trained;
     // scored on the same draws whatever the run's crop sampling: another run's figures pair with these
     ck.config.train.clip_sampling = train::ClipSampling::Frames;
     ck.config.train.frame_positions = train::FramePositions::Random;
     assert_eq!(train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap(), rows);
     let table = train::format_skeleton_losses(&rows);
-    assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss"), "{table}");
+    assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss") && table.contains("vs mean"), "{table}");
     assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
 

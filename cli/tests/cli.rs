@@ -55,6 +55,9 @@ fn shipped_model_commands_on_an_unseen_rig() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // a rig given as one clip: the statistics come from it alone, and the user is told what gives better ones
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("normalisation statistics from this one clip") && err.contains("folder of the rig's BVH clips"), "{err}");
     for f in ["quadruped_sample00.npy", "quadruped_sample00.bvh", "quadruped_sample00_on_rig.bvh", "quadruped_sample00.gif"] {
         assert!(out_dir.join(f).exists(), "{f} missing");
     }

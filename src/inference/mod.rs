@@ -160,9 +160,11 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let path = Path::new(&spec.skeleton);
     let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
     let mut clips = Vec::new();
+    // frames of the one BVH clip a rig was given as (its statistics come from that clip alone)
+    let mut one_clip = None;
     let mut origin = None;
     let mut gltf = None;
-    let (mut cond, names, mut source, warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
+    let (mut cond, names, mut source, mut warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
         let (c, n) = ck.skeleton(&spec.skeleton)?;
         let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
         (c, n, "training data".to_string(), vec![], fps)
@@ -200,6 +202,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
             true => format!("its own motion ({frames} frames of {} clips in {})", p.entry.clips.len(), path.display()),
             false => format!("its own motion ({frames} frames)"),
         };
+        one_clip = (!path.is_dir()).then_some(frames);
         (p.cond, names, source, p.warnings, fps)
     } else {
         return Err(Error::invalid(format!(
@@ -232,8 +235,21 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
             }
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
+    } else if let Some(frames) = one_clip {
+        warnings.push(one_clip_statistics_hint(&cond.name, frames));
     }
     Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// Why a rig given as one clip samples worse than the same rig given as the folder of its clips: the model
+/// reads its output in the units of a rig's statistics over all of its training clips, and one clip (a walk)
+/// has about half their spread and a shifted mean (`models/default/MODEL_CARD.md`, *Known limits*).
+fn one_clip_statistics_hint(name: &str, frames: usize) -> String {
+    format!(
+        "{name}: normalisation statistics from this one clip ({frames} frames); models are trained with each rig's statistics over all of its \
+         clips, so give the folder of the rig's BVH clips (or a glTF / GLB with its animations) when there are several (e.g. the held-out fox: \
+         coverage @ 4 % 45.7 % from its walk, 62.2 % from its clips)"
+    )
 }
 
 /// The name and BVH files of a rig given as one BVH file (`<rig>__<clip>.bvh` names it `<rig>`) or as a folder

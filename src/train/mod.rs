@@ -772,10 +772,16 @@ pub fn validation_loss(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfi
 /// The two terms of [`validation_loss`], each averaged over the `n` batches: the masked x0 MSE (normalised
 /// features) and the geodesic rotation loss.
 pub fn validation_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<(f64, f64)> {
+    Ok(denoising_terms(model, data, cfg, model_cfg, seed, n, device)?[0])
+}
+
+/// [`validation_terms`] of the model and, on the same crops, of the *mean predictor* (x0 = the skeleton's
+/// mean, 0 in normalised units, whatever the input): `[model, mean]`.
+fn denoising_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<[(f64, f64); 2]> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let ce = |e: candle_core::Error| Error::compute("validation loss", e);
     let mean = |t: Tensor| -> Result<f64> { Ok(t.mean_all().map_err(ce)?.to_scalar::<f32>().map_err(ce)? as f64) };
-    let (mut mse_sum, mut geo_sum) = (0.0, 0.0);
+    let mut sums = [(0.0, 0.0); 2];
     for k in 0..n {
         let vcfg = TrainConfig { augment: false, seed: seed ^ 0x5eed, ..cfg.clone() };
         let (batch, _, noise, _) = step_inputs(data, &vcfg, model_cfg, &diff, k as u64, device)?;
@@ -787,10 +793,13 @@ pub fn validation_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConf
         let (bb, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
         let c = &batch.cond;
         let mask = valid_mask(bb, nf, nj, &c.lengths, &c.n_joints, device).map_err(ce)?;
-        mse_sum += mean(masked_mse(&batch.x0, &out.x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
-        geo_sum += mean(geodesic_loss(&batch.x0, &out.x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+        let at_mean = batch.x0.zeros_like().map_err(ce)?;
+        for (sum, x0) in sums.iter_mut().zip([&out.x0, &at_mean]) {
+            sum.0 += mean(masked_mse(&batch.x0, x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+            sum.1 += mean(geodesic_loss(&batch.x0, x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+        }
     }
-    Ok((mse_sum / n as f64, geo_sum / n as f64))
+    Ok(sums.map(|(m, g)| (m / n as f64, g / n as f64)))
 }
 
 /// A trained model's denoising loss on one skeleton ([`skeleton_losses`]).
@@ -803,6 +812,17 @@ pub struct SkeletonLoss {
     pub loss: f64,
     pub mse: f64,
     pub geodesic: f64,
+    /// The same loss, on the same crops, of predicting the skeleton's mean pose for every frame (x0 = 0 in
+    /// normalised units): what the loss would be had the model learned nothing about this rig's motion.
+    pub mean_baseline: f64,
+}
+
+impl SkeletonLoss {
+    /// `loss / mean_baseline`: the share of the mean predictor's loss that remains (1 = no better than the
+    /// mean pose), comparable between rigs whose data vary by different amounts.
+    pub fn vs_mean(&self) -> f64 {
+        self.loss / self.mean_baseline
+    }
 }
 
 /// Crops per batch of [`skeleton_losses`], whatever the run's batch size.
@@ -833,10 +853,11 @@ pub fn skeleton_losses(
     let bar = progress.begin("skeletons", skeletons.len() as u64);
     let mut out = Vec::with_capacity(skeletons.len());
     for (i, sk) in skeletons.iter().enumerate() {
-        let (mse, geodesic) = validation_terms(&ck.model, &skeletons[i..i + 1], cfg, model_cfg, seed, batches, device)?;
+        let [(mse, geodesic), (base_mse, base_geodesic)] = denoising_terms(&ck.model, &skeletons[i..i + 1], cfg, model_cfg, seed, batches, device)?;
         let name = sk.cond.name.clone();
         let seen = ck.config.skeletons.contains(&name);
-        out.push(SkeletonLoss { name, seen, loss: mse + cfg.lambda_geo * geodesic, mse, geodesic });
+        let mean_baseline = base_mse + cfg.lambda_geo * base_geodesic;
+        out.push(SkeletonLoss { name, seen, loss: mse + cfg.lambda_geo * geodesic, mse, geodesic, mean_baseline });
         bar.inc(1);
     }
     bar.finish();
@@ -853,14 +874,16 @@ pub fn loss_protocol(run: &TrainConfig) -> TrainConfig {
 /// The table `anytop loss` prints: one row per skeleton in the dataset's order, then the mean of the seen
 /// and of the other skeletons.
 pub fn format_skeleton_losses(rows: &[SkeletonLoss]) -> String {
-    let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9}\n", "skeleton", "", "loss", "mse", "geodesic");
+    let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9} {:>10} {:>8}\n", "skeleton", "", "loss", "mse", "geodesic", "mean pose", "vs mean");
     for r in rows {
-        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4}\n", r.name, if r.seen { "seen" } else { "held out" }, r.loss, r.mse, r.geodesic);
+        let kind = if r.seen { "seen" } else { "held out" };
+        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4} {:>10.4} {:>8.3}\n", r.name, kind, r.loss, r.mse, r.geodesic, r.mean_baseline, r.vs_mean());
     }
     for (label, seen) in [("seen", true), ("held out", false)] {
-        let l: Vec<f64> = rows.iter().filter(|r| r.seen == seen).map(|r| r.loss).collect();
+        let l: Vec<&SkeletonLoss> = rows.iter().filter(|r| r.seen == seen).collect();
         if !l.is_empty() {
-            s += &format!("{label}: mean loss {:.4} over {} skeletons\n", l.iter().sum::<f64>() / l.len() as f64, l.len());
+            let avg = |f: &dyn Fn(&SkeletonLoss) -> f64| l.iter().map(|r| f(r)).sum::<f64>() / l.len() as f64;
+            s += &format!("{label}: mean loss {:.4}, mean vs mean pose {:.3}, over {} skeletons\n", avg(&|r| r.loss), avg(&|r| r.vs_mean()), l.len());
         }
     }
     s
