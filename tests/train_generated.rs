@@ -31,6 +31,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         loop_crops: false,
         dropout: None,
         clip_sampling: None,
+        root_std: None,
         augment: None,
         temporal_relative_bias: false,
         x0_skip: false,
@@ -687,4 +688,85 @@ fn the_input_skip_is_fixed_for_a_run() {
     }
     let e = train::train(&TrainOptions { resume: true, x0_skip: true, ..opts(&ds, &plain, "tiny", 3) }).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("--x0-skip"), "{e}");
+}
+
+/// `--root-std own` divides the root's height and heading by their own spread: a run records it, writes its
+/// skeletons' std in those units (3x the stored root groups, every other channel as stored), normalises the
+/// root height of its data to unit spread (the reference's pooled std leaves it at 3), gives a rig from a BVH
+/// the same units, and refuses another choice on `--resume`.
+#[test]
+fn the_root_std_is_fixed_for_a_run_and_reaches_every_use() {
+    use anytop::train::RootStd;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (plain, own) = (tmp.path().join("plain"), tmp.path().join("own"));
+    train::train(&opts(&ds, &plain, "tiny", 2)).unwrap();
+    train::train(&TrainOptions { root_std: Some(RootStd::Own), ..opts(&ds, &own, "tiny", 2) }).unwrap();
+    assert_eq!(train::RunConfig::read(&plain).unwrap().train.root_std, RootStd::Pooled);
+    assert_eq!(train::RunConfig::read(&own).unwrap().train.root_std, RootStd::Own);
+    assert!(!std::fs::read_to_string(plain.join("config.json")).unwrap().contains("root_std"));
+    let data = anytop::dataset::Dataset::load(&ds).unwrap();
+    let mut checked = 0;
+    for (cond, clips) in data.skeletons.iter().zip(&data.motions) {
+        let run_std = |run: &Path| anytop::io::read_npy_f32(&run.join("skeletons").join(&cond.name).join("std.npy")).unwrap();
+        let (p, o) = (run_std(&plain), run_std(&own));
+        for ((idx, &stored), (&pv, &ov)) in cond.std.indexed_iter().zip(p.iter().zip(o.iter())) {
+            let factor = if idx.0 == 0 && idx.1 < 9 { 3.0 } else { 1.0 };
+            assert_eq!(pv, stored, "{} {idx:?}", cond.name);
+            assert!((ov - factor * stored).abs() <= 1e-6 * ov.abs(), "{} {idx:?}: {ov} vs {factor} x {stored}", cond.name);
+        }
+        // the spread of the normalised root height: 3 pooled, 1 with its own std
+        let h: Vec<f64> = clips.iter().flat_map(|c| c.slice(ndarray::s![.., 0, 1]).to_vec()).map(|v| v as f64).collect();
+        let mean = h.iter().sum::<f64>() / h.len() as f64;
+        let sd = (h.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / h.len() as f64).sqrt();
+        if sd > 1e-4 {
+            let spread = |s: f32| sd / (s as f64 + 1e-6);
+            assert!((spread(cond.std[[0, 1]]) - 3.0).abs() < 1e-2 && (spread(o[[0, 1]]) - 1.0).abs() < 1e-2, "{}: {sd}", cond.name);
+            checked += 1;
+        }
+    }
+    assert!(checked > 0, "no skeleton whose root height moves");
+    // a rig given as a BVH gets the run's units too
+    let bvh = std::fs::read_dir(tmp.path().join("bvh")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "bvh")).unwrap();
+    let spec = anytop::inference::SkeletonSpec { skeleton: bvh.display().to_string(), ..Default::default() };
+    let resolve = |run: &Path| anytop::inference::resolve_skeleton(&anytop::inference::Checkpoint::load(run, &Device::Cpu).unwrap(), &spec).unwrap().0.cond.std;
+    let (p, o) = (resolve(&plain), resolve(&own));
+    for ((idx, &pv), &ov) in p.indexed_iter().zip(o.iter()) {
+        let factor = if idx.0 == 0 && idx.1 < 9 { 3.0 } else { 1.0 };
+        assert!((ov - factor * pv).abs() <= 1e-6 * ov.abs().max(1e-6), "{} {idx:?}: {ov} vs {factor} x {pv}", bvh.display());
+    }
+    // and `sample` writes that rig's conditions beside its clips in the stored units, whatever the model's
+    let written = |run: &Path| {
+        let out = tmp.path().join(format!("s-{}", run.file_name().unwrap().to_string_lossy()));
+        let so = anytop::sample::SampleOptions {
+            model: run.to_path_buf(),
+            skeleton: bvh.display().to_string(),
+            frames: 20,
+            num: 1,
+            seed: 1,
+            steps: Some(2),
+            sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+            out: out.clone(),
+            stats_from: None,
+            face_joints: None,
+            preview: false,
+            original_units: false,
+            progress: anytop::progress::Progress::none(),
+            device: Device::Cpu,
+            inference: anytop::model::Inference::default(),
+            clean_feet: false,
+            keep_root_path: false,
+        };
+        anytop::sample::sample(&so).unwrap();
+        let dir = std::fs::read_dir(out.join("skeletons")).unwrap().next().unwrap().unwrap().path();
+        anytop::io::read_npy_f32(&dir.join("std.npy")).unwrap()
+    };
+    let (wp, wo) = (written(&plain), written(&own));
+    assert_eq!(wp.iter().copied().collect::<Vec<f32>>(), p.iter().copied().collect::<Vec<f32>>());
+    assert!(wp.iter().zip(wo.iter()).all(|(a, b)| (a - b).abs() <= 1e-6 * a.abs().max(1e-6)));
+    // fixed for the run: the same choice (or none) resumes, another is refused naming the run's config
+    train::train(&TrainOptions { resume: true, ..opts(&ds, &own, "tiny", 3) }).unwrap();
+    train::train(&TrainOptions { resume: true, root_std: Some(RootStd::Own), ..opts(&ds, &own, "tiny", 4) }).unwrap();
+    let e = train::train(&TrainOptions { resume: true, root_std: Some(RootStd::Pooled), ..opts(&ds, &own, "tiny", 5) }).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("--root-std own"), "{e}");
 }

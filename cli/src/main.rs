@@ -149,6 +149,12 @@ struct TrainArgs {
     /// this one.
     #[arg(long, value_enum)]
     clip_sampling: Option<ClipSamplingArg>,
+    /// How a new run normalises the root's height and heading: `pooled` (their groups' std pooled with the
+    /// channels that never vary, as the reference; the default) or `own` (by their own spread, 3x the stored
+    /// std, so they stay within the range of the other channels; docs/deviations.md). Fixed for the life of
+    /// a run.
+    #[arg(long, value_enum)]
+    root_std: Option<RootStdArg>,
     /// Train without the online topology augmentation (joint removal and insertion, on by default as the
     /// reference): for a model of known rigs only, or an ablation. With --resume, the run continues so.
     #[arg(long, overrides_with = "augment")]
@@ -776,6 +782,12 @@ enum ClipSamplingArg {
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum RootStdArg {
+    Pooled,
+    Own,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum EngineArg {
     Fast,
     Candle,
@@ -829,6 +841,10 @@ fn train(a: TrainArgs) -> Result<()> {
             ClipSamplingArg::SqrtFrames => anytop::train::ClipSampling::SqrtFrames,
         }),
         augment: if a.no_augment { Some(false) } else { a.augment.then_some(true) },
+        root_std: a.root_std.map(|r| match r {
+            RootStdArg::Pooled => anytop::train::RootStd::Pooled,
+            RootStdArg::Own => anytop::train::RootStd::Own,
+        }),
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),

@@ -164,7 +164,8 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let mut one_clip = None;
     let mut origin = None;
     let mut gltf = None;
-    let (mut cond, names, mut source, mut warnings, fps) = if ck.config.skeletons.iter().any(|s| s == &spec.skeleton) {
+    let from_run = ck.config.skeletons.iter().any(|s| s == &spec.skeleton);
+    let (mut cond, names, mut source, mut warnings, fps) = if from_run {
         let (c, n) = ck.skeleton(&spec.skeleton)?;
         let fps = ck.config.skeleton_fps.get(&spec.skeleton).copied().unwrap_or(ck.config.fps);
         (c, n, "training data".to_string(), vec![], fps)
@@ -212,6 +213,10 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
             spec.data.as_ref().map(|d| format!(", nor of the dataset {}", d.display())).unwrap_or_default()
         )));
     };
+    if !from_run {
+        // the rig's own statistics, in the units the model was trained with (a run's skeletons are stored so)
+        ck.config.train.root_std.apply(&mut cond.std);
+    }
     let nj = cond.num_joints();
     let static_stats = cond.std.iter().take(nj * crate::motion::FEATURE_LEN).enumerate().filter(|(i, _)| i % crate::motion::FEATURE_LEN != 12).all(|(_, &s)| s < 1e-6);
     if let Some(other) = &spec.stats_from {

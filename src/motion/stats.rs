@@ -81,3 +81,57 @@ pub fn normalise_value(x: f32, mean: f32, std: f32) -> f32 {
 pub fn denormalise_value(v: f32, mean: f32, std: f32) -> f32 {
     v * (std + STD_EPS) + mean
 }
+
+/// How the root's position and heading channels are scaled in the normalisation a model trains and samples
+/// with. The pooled std of a group is the mean of its channels' stds, and two of the root's groups hold
+/// channels that never vary: its position is `(0, height, 0)` (x and z are 0 by construction) and its
+/// heading is the 6D `[cos, 0, −sin, 0, 1, 0]` of a turn about the vertical. Pooled over them, the height and
+/// the two heading channels are divided by a third of their own spread, so they reach ±15 in normalised
+/// units where every other channel stays within a few (the horse's jumps), and they outweigh the rest of
+/// the pose in the x0 MSE and in the noise schedule.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RootStd {
+    /// The reference's: the root groups pooled over all their channels, `std.npy` as stored.
+    #[default]
+    Pooled,
+    /// Each of the two root groups pooled over its channels that vary (the height; cos and sin of the
+    /// heading): [`ROOT_CONSTANT_SHARE`] times the stored value.
+    Own,
+}
+
+impl RootStd {
+    pub fn is_pooled(&self) -> bool {
+        *self == RootStd::Pooled
+    }
+
+    /// The name in `config.json` and on the command line.
+    pub fn name(&self) -> &'static str {
+        match self {
+            RootStd::Pooled => "pooled",
+            RootStd::Own => "own",
+        }
+    }
+
+    /// `std` (`J x 13`, a skeleton's stored statistics) as this normalisation uses it.
+    pub fn apply(&self, std: &mut ndarray::Array2<f32>) {
+        if *self == RootStd::Own {
+            for c in 0..9 {
+                std[[0, c]] *= ROOT_CONSTANT_SHARE;
+            }
+        }
+    }
+
+    /// The inverse of [`RootStd::apply`]: back to the stored statistics.
+    pub fn unapply(&self, std: &mut ndarray::Array2<f32>) {
+        if *self == RootStd::Own {
+            for c in 0..9 {
+                std[[0, c]] /= ROOT_CONSTANT_SHARE;
+            }
+        }
+    }
+}
+
+/// Channels per varying channel in the root's position group (3 : the height) and heading group (6 : cos
+/// and sin), the factor between their pooled std and the mean std of their varying channels.
+pub const ROOT_CONSTANT_SHARE: f32 = 3.0;

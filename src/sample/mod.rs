@@ -516,7 +516,10 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     if target.origin.is_some() || target.gltf.is_some() {
         let sk = dir.join(crate::eval::GEN_SKELETONS_DIR).join(&target.cond.name);
         std::fs::create_dir_all(&sk).map_err(|e| Error::io(&sk, e))?;
-        rig_files = target.cond.write(&sk)?;
+        // in the stored units of a dataset's statistics, whatever the model normalises with
+        let mut cond = target.cond.clone();
+        ck.config.train.root_std.unapply(&mut cond.std);
+        rig_files = cond.write(&sk)?;
         notes.push(format!("rig conditions: {} (`anytop eval --gen` poses the clips on them)", staging.final_path(&sk).display()));
     }
     let n = files.len();

@@ -19,6 +19,7 @@ use crate::dataset::{Dataset, SkeletonCond};
 use crate::diffusion::{geodesic_loss, masked_mse, valid_mask, weighted_mse, Diffusion};
 use crate::error::{Error, Result};
 use crate::model::{AnyTop, Denoiser, Dropper, Engine, ModelConfig};
+pub use crate::motion::stats::RootStd;
 use crate::text::TextEncoder;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -66,6 +67,12 @@ pub struct TrainConfig {
     /// read as `uniform` (the reference).
     #[serde(default, skip_serializing_if = "ClipSampling::is_uniform")]
     pub clip_sampling: ClipSampling,
+    /// How the root's height and heading are normalised ([`RootStd`]; not in the reference: `own` divides
+    /// them by their own spread, `docs/deviations.md`). It fixes what the model's units mean, so a run keeps
+    /// it for life; its `skeletons/*/std.npy` are written in these units. Runs written before the choice
+    /// existed read as `pooled` (the reference).
+    #[serde(default, skip_serializing_if = "RootStd::is_pooled")]
+    pub root_std: RootStd,
 }
 
 /// How the balanced sampler picks a clip once it has picked a skeleton (every skeleton stays equally likely).
@@ -204,6 +211,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         loss_weighting: LossWeighting::Uniform,
         loop_crops: false,
         clip_sampling: ClipSampling::Uniform,
+        root_std: RootStd::Pooled,
     };
     match name {
         "paper" => Ok((ModelConfig { text_dim, ..ModelConfig::default() }, base)),
@@ -306,6 +314,9 @@ pub struct TrainOptions {
     /// on as the reference); with `resume`, replaces the run's from the current step on (recorded in
     /// `config.json`).
     pub augment: Option<bool>,
+    /// How a new run normalises the root's height and heading ([`TrainConfig::root_std`], default: the
+    /// preset's, pooled as the reference). Fixed for the life of a run: with `resume` it must match the run.
+    pub root_std: Option<RootStd>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -605,6 +616,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.steps {
             t.steps = s;
         }
+        if let Some(r) = opts.root_std.filter(|&r| r != t.root_std) {
+            return Err(Error::file(
+                run.join("config.json"),
+                format!(
+                    "the run normalises the root with --root-std {}, not {}; it fixes what the network's units mean, so it is chosen when a run starts",
+                    t.root_std.name(),
+                    r.name()
+                ),
+            ));
+        }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
                 run.join("config.json"),
@@ -636,6 +657,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         if let Some(s) = opts.save_every {
             t.save_every = s;
         }
+        if let Some(r) = opts.root_std {
+            t.root_std = r;
+        }
         m.x0_skip_schedule = opts.x0_skip.then_some(t.diffusion_steps);
         (t, m, opts.text_encoder.clone())
     };
@@ -643,7 +667,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     if let Some(n) = model_cfg.x0_skip_schedule.filter(|&n| n != cfg.diffusion_steps) {
         return Err(Error::file(run.join("config.json"), format!("model.x0_skip_schedule is {n} steps but train.diffusion_steps {}: they must agree", cfg.diffusion_steps)));
     }
-    let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
+    let (ds, mut data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
+    data.iter_mut().for_each(|d| cfg.root_std.apply(&mut d.cond.std));
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let engine = Engine::for_device(opts.engine, &opts.device);
@@ -847,7 +872,8 @@ pub fn skeleton_losses(
     if batches == 0 {
         return Err(Error::invalid("the loss needs at least one batch per skeleton"));
     }
-    let (_, skeletons) = load_training_data(data, &ck.config.text_encoder)?;
+    let (_, mut skeletons) = load_training_data(data, &ck.config.text_encoder)?;
+    skeletons.iter_mut().for_each(|d| ck.config.train.root_std.apply(&mut d.cond.std));
     let cfg = &loss_protocol(&ck.config.train);
     let model_cfg = &ck.config.model;
     let bar = progress.begin("skeletons", skeletons.len() as u64);
