@@ -252,8 +252,8 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
 fn one_clip_statistics_hint(name: &str, frames: usize) -> String {
     format!(
         "{name}: normalisation statistics from this one clip ({frames} frames); models are trained with each rig's statistics over all of its \
-         clips, so give the folder of the rig's BVH clips (or a glTF / GLB with its animations) when there are several (e.g. the held-out fox: \
-         coverage @ 4 % 45.7 % from its walk, 62.2 % from its clips)"
+         clips, so give the folder of the rig's BVH clips (or a glTF / GLB with its animations) when there are several (how much it matters: \
+         models/default/MODEL_CARD.md, Known limits)"
     )
 }
 

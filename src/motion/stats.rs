@@ -115,19 +115,18 @@ impl RootStd {
 
     /// `std` (`J x 13`, a skeleton's stored statistics) as this normalisation uses it.
     pub fn apply(&self, std: &mut ndarray::Array2<f32>) {
-        if *self == RootStd::Own {
-            for c in 0..9 {
-                std[[0, c]] *= ROOT_CONSTANT_SHARE;
-            }
-        }
+        self.scale_root(std, ROOT_CONSTANT_SHARE);
     }
 
     /// The inverse of [`RootStd::apply`]: back to the stored statistics.
     pub fn unapply(&self, std: &mut ndarray::Array2<f32>) {
+        self.scale_root(std, 1.0 / ROOT_CONSTANT_SHARE);
+    }
+
+    /// Multiply the root's position and rotation std (channels 0..9 of joint 0) by `factor` when `Own`.
+    fn scale_root(&self, std: &mut ndarray::Array2<f32>, factor: f32) {
         if *self == RootStd::Own {
-            for c in 0..9 {
-                std[[0, c]] /= ROOT_CONSTANT_SHARE;
-            }
+            std.slice_mut(ndarray::s![0, 0..9]).mapv_inplace(|v| v * factor);
         }
     }
 }

@@ -453,11 +453,12 @@ fn append_log(run: &Path, line: &serde_json::Value) {
 
 /// Load the training material of a dataset with the given encoder.
 pub fn load_training_data(data: &Path, enc: &TextEncoder) -> Result<(Dataset, Vec<SkeletonData>)> {
-    load_training_data_except(data, enc, &[])
+    load_training_data_except(data, enc, &[], RootStd::Pooled)
 }
 
-/// As [`load_training_data`], leaving out the named skeletons.
-pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[String]) -> Result<(Dataset, Vec<SkeletonData>)> {
+/// As [`load_training_data`], leaving out the named skeletons, with each skeleton's std in the units of a run
+/// that normalises its root by `root_std` ([`RootStd::apply`]).
+pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[String], root_std: RootStd) -> Result<(Dataset, Vec<SkeletonData>)> {
     let ds = Dataset::load(data)?;
     for h in hold_out {
         if !ds.skeletons.iter().any(|c| &c.name == h) {
@@ -480,8 +481,9 @@ pub fn load_training_data_except(data: &Path, enc: &TextEncoder, hold_out: &[Str
         } else {
             crate::text::name_embeddings(&cond.joint_names, enc)?
         };
-        let sk =
-            SkeletonData::new(cond.clone(), clips.clone(), names).map_err(|e| Error::file(data, format!("skeleton {}: its clips cannot be drawn by frames ({e})", cond.name)))?;
+        let mut run_cond = cond.clone();
+        root_std.apply(&mut run_cond.std);
+        let sk = SkeletonData::new(run_cond, clips.clone(), names).map_err(|e| Error::file(data, format!("skeleton {}: its clips cannot be drawn by frames ({e})", cond.name)))?;
         out.push(sk);
     }
     if out.is_empty() {
@@ -667,8 +669,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     if let Some(n) = model_cfg.x0_skip_schedule.filter(|&n| n != cfg.diffusion_steps) {
         return Err(Error::file(run.join("config.json"), format!("model.x0_skip_schedule is {n} steps but train.diffusion_steps {}: they must agree", cfg.diffusion_steps)));
     }
-    let (ds, mut data) = load_training_data_except(&opts.data, &enc, &opts.hold_out)?;
-    data.iter_mut().for_each(|d| cfg.root_std.apply(&mut d.cond.std));
+    let (ds, data) = load_training_data_except(&opts.data, &enc, &opts.hold_out, cfg.root_std)?;
     std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let engine = Engine::for_device(opts.engine, &opts.device);
@@ -872,8 +873,7 @@ pub fn skeleton_losses(
     if batches == 0 {
         return Err(Error::invalid("the loss needs at least one batch per skeleton"));
     }
-    let (_, mut skeletons) = load_training_data(data, &ck.config.text_encoder)?;
-    skeletons.iter_mut().for_each(|d| ck.config.train.root_std.apply(&mut d.cond.std));
+    let (_, skeletons) = load_training_data_except(data, &ck.config.text_encoder, &[], ck.config.train.root_std)?;
     let cfg = &loss_protocol(&ck.config.train);
     let model_cfg = &ck.config.model;
     let bar = progress.begin("skeletons", skeletons.len() as u64);
