@@ -169,7 +169,7 @@ fn ddim_with_eta_one_samples_what_ddpm_samples() {
     let ck = Checkpoint::load(&model, &Device::Cpu).unwrap();
     let (target, _) = resolve_skeleton(&ck, &SkeletonSpec { skeleton: "horse".into(), ..Default::default() }).unwrap();
     let run = |sampler: Sampler| {
-        let g = Generation { frames: 30, num: 2, seed: 5, steps: Some(6), sampler, progress: anytop::progress::Progress::none() };
+        let g = Generation { frames: 30, num: 2, seed: 5, steps: Some(6), sampler, progress: anytop::progress::Progress::none(), guide: None };
         generate(&ck, &target, &g, &Device::Cpu).unwrap()
     };
     let diff = |a: &[ndarray::Array3<f32>], b: &[ndarray::Array3<f32>]| -> f32 {

@@ -185,24 +185,15 @@ fn cpu_small_loss_falls_and_sampling_works() {
     for skeleton in ["biped".to_string(), unseen.display().to_string()] {
         let out = tmp.path().join(format!("samples-{}", skeleton.len()));
         let so = anytop::sample::SampleOptions {
-            model: run.clone(),
-            skeleton: skeleton.clone(),
             frames: 60,
             num: 2,
             seed: 1,
             steps: Some(20),
             // the unseen rig sampled with DDIM
             sampler: if skeleton == "biped" { anytop::diffusion::Sampler::Ddpm } else { anytop::diffusion::Sampler::Ddim { eta: 0.0 } },
-            out: out.clone(),
-            stats_from: None,
-            face_joints: None,
             preview: skeleton == "biped",
             original_units: skeleton != "biped",
-            progress: anytop::progress::Progress::none(),
-            device: Device::Cpu,
-            inference: anytop::model::Inference::default(),
-            clean_feet: true,
-            keep_root_path: false,
+            ..anytop::sample::SampleOptions::new(&run, skeleton.as_str(), &out)
         };
         let rep = anytop::sample::sample(&so).unwrap();
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();
@@ -739,23 +730,13 @@ fn the_root_std_is_fixed_for_a_run_and_reaches_every_use() {
     let written = |run: &Path| {
         let out = tmp.path().join(format!("s-{}", run.file_name().unwrap().to_string_lossy()));
         let so = anytop::sample::SampleOptions {
-            model: run.to_path_buf(),
-            skeleton: bvh.display().to_string(),
             frames: 20,
             num: 1,
             seed: 1,
             steps: Some(2),
             sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
-            out: out.clone(),
-            stats_from: None,
-            face_joints: None,
-            preview: false,
-            original_units: false,
-            progress: anytop::progress::Progress::none(),
-            device: Device::Cpu,
-            inference: anytop::model::Inference::default(),
             clean_feet: false,
-            keep_root_path: false,
+            ..anytop::sample::SampleOptions::new(run, bvh.display().to_string(), &out)
         };
         anytop::sample::sample(&so).unwrap();
         let dir = std::fs::read_dir(out.join("skeletons")).unwrap().next().unwrap().unwrap().path();
@@ -769,4 +750,117 @@ fn the_root_std_is_fixed_for_a_run_and_reaches_every_use() {
     train::train(&TrainOptions { resume: true, root_std: Some(RootStd::Own), ..opts(&ds, &own, "tiny", 4) }).unwrap();
     let e = train::train(&TrainOptions { resume: true, root_std: Some(RootStd::Pooled), ..opts(&ds, &own, "tiny", 5) }).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("--root-std own"), "{e}");
+}
+
+#[test]
+fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
+    use anytop::sample::{generate, resolve_target, Generation, Guidance, SampleOptions};
+    use std::sync::Arc;
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (strong, weak, other) = (tmp.path().join("strong"), tmp.path().join("weak"), tmp.path().join("other"));
+    train::train(&opts(&ds, &strong, "tiny", 6)).unwrap();
+    train::train(&TrainOptions { seed: Some(4), ..opts(&ds, &weak, "tiny", 2) }).unwrap();
+    train::train(&TrainOptions { root_std: Some(train::RootStd::Own), ..opts(&ds, &other, "tiny", 2) }).unwrap();
+    let load = |run: &Path| Arc::new(anytop::inference::Checkpoint::load(run, &Device::Cpu).unwrap());
+    let (s, w) = (load(&strong), load(&weak));
+    let name = s.config.skeletons[0].clone();
+    let target = resolve_target(&s, &SampleOptions::new(&strong, name.as_str(), tmp.path().join("unused"))).unwrap();
+    let g = Generation {
+        frames: 24,
+        num: 2,
+        seed: 7,
+        steps: Some(5),
+        sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+        progress: anytop::progress::Progress::none(),
+        guide: None,
+    };
+    let run = |ck: &anytop::inference::Checkpoint, guide: Option<(Arc<anytop::inference::Checkpoint>, f32)>| -> Vec<f32> {
+        let g = Generation { guide: guide.map(|(model, weight)| Guidance { model, weight }), ..g.clone() };
+        generate(ck, &target, &g, &Device::Cpu).unwrap().iter().flat_map(|c| c.iter().copied()).collect()
+    };
+    let (alone, weak_alone) = (run(&s, None), run(&w, None));
+    let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    assert!(max_diff(&alone, &weak_alone) > 1e-3, "the two models should differ");
+    // weight 1 is the strong model alone, weight 0 the weak one, anything else neither
+    assert!(max_diff(&run(&s, Some((w.clone(), 1.0))), &alone) < 1e-4);
+    assert_eq!(run(&s, Some((w.clone(), 0.0))), weak_alone);
+    let guided = run(&s, Some((w.clone(), 2.5)));
+    assert!(guided.iter().all(|v| v.is_finite()));
+    assert!(max_diff(&guided, &alone) > 1e-3 && max_diff(&guided, &weak_alone) > 1e-3);
+    // a guide in other units is refused, naming its config
+    let g2 = Generation { guide: Some(Guidance { model: load(&other), weight: 2.0 }), ..g.clone() };
+    let e = generate(&s, &target, &g2, &Device::Cpu).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("--root-std"), "{e}");
+}
+
+/// `--batch-size` with `--resume` continues the run with that batch (it was once ignored there) and the
+/// run's record says so; without it the run keeps its own.
+#[test]
+fn resume_takes_a_new_batch_size() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let base = tmp.path().join("base");
+    train::train(&opts(&ds, &base, "tiny", 2)).unwrap();
+    let preset_batch = train::RunConfig::read(&base).unwrap().train.batch_size;
+    let (plain, wider) = (tmp.path().join("plain"), tmp.path().join("wider"));
+    common::copy_dir(&base, &plain);
+    common::copy_dir(&base, &wider);
+    let p = train::train(&TrainOptions { resume: true, ..opts(&ds, &plain, "tiny", 3) }).unwrap();
+    let w = train::train(&TrainOptions { resume: true, batch_size: Some(preset_batch * 2), ..opts(&ds, &wider, "tiny", 3) }).unwrap();
+    assert_eq!(train::RunConfig::read(&plain).unwrap().train.batch_size, preset_batch);
+    assert_eq!(train::RunConfig::read(&wider).unwrap().train.batch_size, preset_batch * 2);
+    assert_ne!(p.last_loss, w.last_loss, "the new batch size did not reach the step");
+}
+
+/// A rig given as one clip borrows the statistics of a training rig with its joint names and nearly its rest
+/// pose (its own clip has a fraction of their spread); a joint without a namesake keeps its own mean, and a
+/// rig of other proportions keeps its own statistics with the hint that a folder of its clips gives better ones.
+#[test]
+fn one_clip_rigs_borrow_the_statistics_of_a_training_rig_like_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let run = tmp.path().join("run");
+    train::train(&opts(&ds, &run, "tiny", 2)).unwrap();
+    let ck = anytop::inference::Checkpoint::load(&run, &Device::Cpu).unwrap();
+    let (biped, _) = ck.skeleton("biped").unwrap();
+    let walk = std::fs::read_to_string(tmp.path().join("bvh").join("biped__Walk.bvh")).unwrap();
+    let resolve = |name: &str, text: &str| {
+        let p = tmp.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let spec = anytop::inference::SkeletonSpec { skeleton: p.display().to_string(), ..Default::default() };
+        anytop::inference::resolve_skeleton(&ck, &spec).unwrap().0
+    };
+    // the same rig: every joint matches, the training statistics come back whole
+    let same = resolve("mine__Walk.bvh", &walk);
+    assert!(same.stats_source.contains("borrowed from biped"), "{}", same.stats_source);
+    assert_eq!((&same.cond.mean, &same.cond.std), (&biped.mean, &biped.std));
+    assert!(same.warnings.iter().all(|w| !w.contains("one clip")), "{:?}", same.warnings);
+    // one joint renamed: it keeps its own mean (the clip's), the others are borrowed
+    let renamed = resolve("paw__Walk.bvh", &walk.replace("JOINT LeftHand", "JOINT LeftPaw"));
+    let mut po = anytop::dataset::PreprocessOptions::new(vec![], tmp.path().join("unused"));
+    (po.d_max, po.bind_rest, po.allow_no_motion) = (ck.config.model.d_max, true, true);
+    let own = anytop::dataset::preprocess::process_files("paw", &[tmp.path().join("paw__Walk.bvh")], &po).unwrap().cond;
+    let paw = renamed.cond.joint_names.iter().position(|n| n == "LeftPaw").unwrap();
+    let hand = biped.joint_names.iter().position(|n| n == "LeftHand").unwrap();
+    assert!(renamed.stats_source.contains("borrowed from biped"), "{}", renamed.stats_source);
+    assert_eq!(renamed.cond.mean.row(paw), own.mean.row(paw));
+    assert_ne!(renamed.cond.mean.row(paw), biped.mean.row(hand));
+    assert_eq!(renamed.cond.mean.row(0), biped.mean.row(0));
+    // four times as wide and as deep for its height: not this rig's proportions (a rig's size alone is
+    // normalised away), its own statistics and the hint
+    let scaled: String = walk
+        .lines()
+        .map(|l| match l.trim_start().strip_prefix("OFFSET ") {
+            Some(v) => format!(
+                "OFFSET {}",
+                v.split_whitespace().enumerate().map(|(i, x)| format!("{}", if i == 1 { 1.0 } else { 4.0 } * x.parse::<f64>().unwrap())).collect::<Vec<_>>().join(" ")
+            ),
+            None => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let large = resolve("wide__Walk.bvh", &scaled);
+    assert!(large.stats_source.contains("its own motion"), "{}", large.stats_source);
+    assert!(large.warnings.iter().any(|w| w.contains("one clip")), "{:?}", large.warnings);
 }

@@ -102,7 +102,7 @@ struct TrainArgs {
     /// Total optimisation steps (default: the preset's).
     #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     steps: Option<u64>,
-    /// Batch size (default: the preset's).
+    /// Batch size (default: the preset's); with --resume, the run continues with this one.
     #[arg(long, value_parser = count::<1, { anytop::train::MAX_BATCH }>)]
     batch_size: Option<usize>,
     /// Random seed (default 10, as the reference).
@@ -233,6 +233,13 @@ struct SampleArgs {
     /// are held by IK on the legs alone.
     #[arg(long)]
     keep_root_path: bool,
+    /// Autoguidance (not in the paper): guide each denoising step away from this weaker model of the same
+    /// data and units (a run folder: e.g. the same run early in its training), by --guide-weight.
+    #[arg(long)]
+    guide_model: Option<PathBuf>,
+    /// With --guide-model: x0 = x0_weak + W (x0 - x0_weak); 1 is the model alone.
+    #[arg(long, default_value_t = 2.0, requires = "guide_model")]
+    guide_weight: f32,
     #[arg(long)]
     quiet: bool,
 }
@@ -910,6 +917,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         inference: a.run.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
         keep_root_path: a.keep_root_path,
+        guide: a.guide_model.map(|m| (m, a.guide_weight)),
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {

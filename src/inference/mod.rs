@@ -240,10 +240,121 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
             }
         }
         source = "prior (rest-pose mean, training per-group std): the BVH has no motion".into();
-    } else if let Some(frames) = one_clip {
-        warnings.push(one_clip_statistics_hint(&cond.name, frames));
+        if let Some(b) = borrowed_statistics(ck, &cond, false)? {
+            (cond.mean, cond.std, source) = (b.mean, b.std, format!("{} (the BVH has no motion; its other joints: the prior)", b.source));
+        }
+    } else if one_clip.is_some() {
+        match borrowed_statistics(ck, &cond, true)? {
+            Some(b) => (cond.mean, cond.std, source) = (b.mean, b.std, b.source),
+            None => warnings.push(one_clip_statistics_hint(&cond.name, one_clip.unwrap_or(0))),
+        }
     }
     Ok((Target { cond, names, stats_source: source, warnings, fps, origin, gltf }, clips))
+}
+
+/// Statistics borrowed from a training rig of the same kind, for a rig given without its clips' (one clip,
+/// or a rest pose alone): see [`borrowed_statistics`].
+struct Borrowed {
+    mean: Array2<f32>,
+    std: Array2<f32>,
+    source: String,
+}
+
+/// Fewest of a rig's joints that must share their names with a training rig for its statistics to be borrowed.
+pub const BORROW_MIN_MATCHED: f64 = 0.75;
+/// Largest mean distance between the matched joints' rest positions, in heights of the rig, for the borrowing.
+pub const BORROW_MAX_SHAPE: f64 = 0.15;
+
+/// Names compared without case and separators (`Ear1.L` = `ear1_l`).
+fn name_key(n: &str) -> String {
+    n.chars().filter(|c| c.is_alphanumeric()).flat_map(char::to_lowercase).collect()
+}
+
+/// A training rig like a given one: its conditions, the `(joint, its namesake)` pairs, and the mean distance of
+/// their rest positions in heights of the given rig.
+struct Namesake {
+    shape: f64,
+    cond: SkeletonCond,
+    matched: Vec<(usize, usize)>,
+}
+
+/// The training rig that shares at least [`BORROW_MIN_MATCHED`] of `cond`'s joint names, its root's among
+/// them, with the nearest rest pose on those joints, if that is within [`BORROW_MAX_SHAPE`].
+fn nearest_namesake(ck: &Checkpoint, cond: &SkeletonCond) -> Result<Option<Namesake>> {
+    let nj = cond.num_joints();
+    let keys: Vec<String> = cond.joint_names.iter().map(|n| name_key(n)).collect();
+    let y = cond.tpos_first_frame.column(1);
+    let height = y.iter().fold(f32::MIN, |a, &b| a.max(b)) - y.iter().fold(f32::MAX, |a, &b| a.min(b));
+    if height.is_nan() || height <= 0.0 {
+        return Ok(None);
+    }
+    let mut best: Option<Namesake> = None;
+    for name in &ck.config.skeletons {
+        let (other, _) = ck.skeleton(name)?;
+        let index: std::collections::HashMap<String, usize> = other.joint_names.iter().enumerate().map(|(i, n)| (name_key(n), i)).collect();
+        let matched: Vec<(usize, usize)> = keys.iter().enumerate().filter_map(|(j, k)| index.get(k).map(|&o| (j, o))).collect();
+        if (matched.len() as f64) < BORROW_MIN_MATCHED * nj as f64 || !matched.contains(&(0, 0)) {
+            continue;
+        }
+        let apart = |&(j, o): &(usize, usize)| (0..3).map(|c| (cond.tpos_first_frame[[j, c]] - other.tpos_first_frame[[o, c]]).powi(2)).sum::<f32>().sqrt() as f64;
+        let shape = matched.iter().map(apart).sum::<f64>() / (matched.len() as f64 * height as f64);
+        if shape <= BORROW_MAX_SHAPE && best.as_ref().is_none_or(|b| shape < b.shape) {
+            best = Some(Namesake { shape, cond: other, matched });
+        }
+    }
+    Ok(best)
+}
+
+/// The model reads its output in the units of a rig's statistics over all of its clips; one clip (a walk)
+/// has about half their spread and a shifted mean, and a rest pose none. Where a training rig shares most of
+/// the joint names ([`BORROW_MIN_MATCHED`]) and its rest pose is close on those joints
+/// ([`BORROW_MAX_SHAPE`]: the mean distance of the matched joints' root-relative rest positions over the
+/// rig's height), its statistics stand in: the nearest such rig's, joint by joint (in the run's units, as
+/// both are here); joints without a namesake keep their own mean and std, the std scaled (`scale_rest`) by
+/// the median ratio of borrowed to own std of the matched joints, per channel group. None where no rig
+/// qualifies. Measured on the held-out Quaternius fox and wolf (`models/default/MODEL_CARD.md`).
+fn borrowed_statistics(ck: &Checkpoint, cond: &SkeletonCond, scale_rest: bool) -> Result<Option<Borrowed>> {
+    let nj = cond.num_joints();
+    let Some(Namesake { shape, cond: other, matched }) = nearest_namesake(ck, cond)? else { return Ok(None) };
+    let (mut mean, mut std) = (cond.mean.clone(), cond.std.clone());
+    let fl = crate::motion::FEATURE_LEN;
+    // per channel group (positions, rotations, velocities, contact): the borrowed spread over the own one
+    let groups: [std::ops::Range<usize>; 4] = [0..3, 3..9, 9..12, 12..13];
+    let ratios: Vec<f32> = groups
+        .iter()
+        .map(|g| {
+            let mut r: Vec<f32> = matched
+                .iter()
+                .flat_map(|&(j, o)| g.clone().map(move |c| (j, o, c)))
+                .filter(|&(j, _, c)| j > 0 && cond.std[[j, c]] > 1e-6)
+                .map(|(j, o, c)| other.std[[o, c]] / cond.std[[j, c]])
+                .collect();
+            r.sort_by(f32::total_cmp);
+            r.get(r.len() / 2).copied().unwrap_or(1.0)
+        })
+        .collect();
+    let mut is_matched = vec![false; nj];
+    for &(j, o) in &matched {
+        is_matched[j] = true;
+        for c in 0..fl {
+            mean[[j, c]] = other.mean[[o, c]];
+            std[[j, c]] = other.std[[o, c]];
+        }
+    }
+    for j in (0..nj).filter(|&j| scale_rest && !is_matched[j]) {
+        for (g, r) in groups.iter().zip(&ratios) {
+            for c in g.clone() {
+                std[[j, c]] *= r;
+            }
+        }
+    }
+    let source = format!(
+        "borrowed from {} (its statistics over all of its clips: {} of the rig's {nj} joint names match, their rest positions within {:.0} % of its height on average)",
+        other.name,
+        matched.len(),
+        100.0 * shape
+    );
+    Ok(Some(Borrowed { mean, std, source }))
 }
 
 /// Why a rig given as one clip samples worse than the same rig given as the folder of its clips: the model

@@ -87,7 +87,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
-    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, sampler: draws.sampler, progress: draws.progress.clone() };
+    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, sampler: draws.sampler, progress: draws.progress.clone(), guide: None };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
     for out in outs.iter_mut() {

@@ -50,6 +50,9 @@ pub struct SampleOptions {
     /// With `clean_feet`, keep the body's path as generated: the feet are held by IK on the legs alone
     /// ([`crate::motion::feet::FootCleanup::slide_root`] off), for users who author the root motion.
     pub keep_root_path: bool,
+    /// Autoguidance: a weaker model of the same data (`--guide-model`) and the weight of the step away from
+    /// it (`--guide-weight`; [`Guidance`]).
+    pub guide: Option<(PathBuf, f32)>,
 }
 
 /// Longest clip `sample` generates, most samples per call, and most frames in one batch (`frames × num`).
@@ -81,6 +84,7 @@ impl SampleOptions {
             inference: Default::default(),
             clean_feet: true,
             keep_root_path: false,
+            guide: None,
         }
     }
 
@@ -295,6 +299,8 @@ pub struct Generation {
     /// How each step goes from `x_t` to `x_{t-1}` (ancestral DDPM, the paper's, by default).
     pub sampler: Sampler,
     pub progress: Progress,
+    /// Autoguidance by a weaker model ([`Guidance`]); none by default.
+    pub guide: Option<Guidance>,
 }
 
 /// Generate `(num, frames, J, 13)` de-normalised features for a target, in one denoising pass.
@@ -306,7 +312,6 @@ pub fn generate(ck: &Checkpoint, target: &Target, g: &Generation, device: &Devic
 /// equal to the known motion (weighted by `blend` where given).
 pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: Option<&Inpainting>, device: &Device) -> Result<Vec<Array3<f32>>> {
     let (frames, num, seed, steps, progress) = (g.frames, g.num, g.seed, g.steps, &g.progress);
-    let ce = |e: candle_core::Error| Error::compute("sampling failed", e);
     let c = &target.cond;
     let nj = c.num_joints();
     let diff = match steps {
@@ -339,34 +344,13 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut randn = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
-    // the model's x0 for the current x_t, on either engine
-    type Predict<'a> = Box<dyn FnMut(&[f32], u32) -> Result<Vec<f32>> + 'a>;
-    let mut predict: Predict = match &ck.model {
-        Denoiser::Fast(fm) => {
-            let si = skeleton_inputs(ck, target);
-            let zeros = vec![0f32; per];
-            let inputs: Vec<fast::SampleInput> = (0..num)
-                .map(|_| fast::SampleInput { joints: nj, frames, crop_start: 0, timestep: 0, x: &zeros, tpos: &si.tpos, names: &si.names, dist: &si.dist, rel: &si.rel })
-                .collect();
-            let cfg = &fm.config;
-            let mut batch = fast::Batch::new(&inputs, fl, cfg.text_dim, cfg.d_max, cfg.num_relations)?;
-            let mut ws = fast::Workspace::new();
-            let mut first = true;
-            Box::new(move |x: &[f32], t: u32| {
-                batch.set_motion(x, &vec![t; num]);
-                fm.forward(&mut ws, &batch, fast::Pass { reuse_constants: !first, ..Default::default() })?;
-                first = false;
-                Ok(ws.x0().to_vec())
-            })
+    let mut predict = denoiser(ck, target, num, frames, device)?;
+    let mut guide = match &g.guide {
+        Some(gd) => {
+            gd.check_against(ck)?;
+            Some((denoiser(&gd.model, target, num, frames, device)?, gd.weight))
         }
-        Denoiser::Candle(m) => {
-            let cond = conditions(ck, target, num, frames, device)?;
-            Box::new(move |x: &[f32], t: u32| {
-                let xt = Tensor::from_slice(x, (num, frames, nj, fl), device).map_err(ce)?;
-                let out = m.forward(&xt, &vec![t; num], &cond, None, false).map_err(ce)?;
-                out.x0.flatten_all().and_then(|v| v.to_vec1::<f32>()).map_err(ce)
-            })
-        }
+        None => None,
     };
     let mut x = randn(n);
     // the noise of the steps that add none (DDIM eta 0: every step; DDPM: the last) is not drawn, and the
@@ -374,7 +358,15 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
     let mut silence: Vec<f32> = Vec::new();
     let bar = progress.begin("sample", diff.num_steps() as u64);
     for i in (0..diff.num_steps()).rev() {
-        let mut x0 = predict(&x, diff.timestep_map[i])?;
+        let t = diff.timestep_map[i];
+        let mut x0 = predict(&x, t)?;
+        if let Some((weak, w)) = &mut guide {
+            // autoguidance: D = D_weak + w (D - D_weak), away from the errors the weaker model makes
+            let x0_weak = weak(&x, t)?;
+            for (v, &b) in x0.iter_mut().zip(&x0_weak) {
+                *v = b + *w * (*v - b);
+            }
+        }
         if let Some((k, m)) = &known {
             for ((v, &kv), &w) in x0.iter_mut().zip(k).zip(m) {
                 if w == 1.0 {
@@ -404,6 +396,90 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
         outs.push(denormalise(c, &a));
     }
     Ok(outs)
+}
+
+/// The model's x0 for the current normalised `x_t` of `num` samples of `target`, on either engine.
+type Predict<'a> = Box<dyn FnMut(&[f32], u32) -> Result<Vec<f32>> + 'a>;
+
+fn denoiser<'a>(ck: &'a Checkpoint, target: &Target, num: usize, frames: usize, device: &'a Device) -> Result<Predict<'a>> {
+    let ce = |e: candle_core::Error| Error::compute("sampling failed", e);
+    let nj = target.cond.num_joints();
+    let fl = crate::motion::FEATURE_LEN;
+    Ok(match &ck.model {
+        Denoiser::Fast(fm) => {
+            let si = skeleton_inputs(ck, target);
+            let zeros = vec![0f32; frames * nj * fl];
+            let inputs: Vec<fast::SampleInput> = (0..num)
+                .map(|_| fast::SampleInput { joints: nj, frames, crop_start: 0, timestep: 0, x: &zeros, tpos: &si.tpos, names: &si.names, dist: &si.dist, rel: &si.rel })
+                .collect();
+            let cfg = &fm.config;
+            let mut batch = fast::Batch::new(&inputs, fl, cfg.text_dim, cfg.d_max, cfg.num_relations)?;
+            let mut ws = fast::Workspace::new();
+            let mut first = true;
+            Box::new(move |x: &[f32], t: u32| {
+                batch.set_motion(x, &vec![t; num]);
+                fm.forward(&mut ws, &batch, fast::Pass { reuse_constants: !first, ..Default::default() })?;
+                first = false;
+                Ok(ws.x0().to_vec())
+            })
+        }
+        Denoiser::Candle(m) => {
+            let cond = conditions(ck, target, num, frames, device)?;
+            Box::new(move |x: &[f32], t: u32| {
+                let xt = Tensor::from_slice(x, (num, frames, nj, fl), device).map_err(ce)?;
+                let out = m.forward(&xt, &vec![t; num], &cond, None, false).map_err(ce)?;
+                out.x0.flatten_all().and_then(|v| v.to_vec1::<f32>()).map_err(ce)
+            })
+        }
+    })
+}
+
+/// Autoguidance (Karras et al. 2024, "Guiding a diffusion model with a bad version of itself"; not in the
+/// AnyTop paper): each denoising step takes `x0_weak + weight · (x0 − x0_weak)`, where `x0_weak` is the
+/// prediction of a weaker model of the same data and units (the same run earlier in its training, or a
+/// smaller preset). Where the weaker model's errors are the stronger one's in larger measure (damped,
+/// averaged motion), the step moves away from them; `weight` 1 is the model alone.
+#[derive(Clone)]
+pub struct Guidance {
+    pub model: std::sync::Arc<Checkpoint>,
+    pub weight: f32,
+}
+
+impl std::fmt::Debug for Guidance {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Guidance").field("model", &self.model.dir).field("weight", &self.weight).finish()
+    }
+}
+
+impl Guidance {
+    /// The guide must read and write the same numbers as the model: the same features, joint-name
+    /// embeddings, root units and noise schedule.
+    pub fn check_against(&self, ck: &Checkpoint) -> Result<()> {
+        let (a, b) = (&ck.config, &self.model.config);
+        let file = self.model.dir.join("config.json");
+        let differs = |what: &str, x: String, y: String| {
+            Error::file(&file, format!("the guide model's {what} is {y} but the model's {x}: a guide must be trained on the same data and units"))
+        };
+        if a.feature_layout_version != b.feature_layout_version || a.model.feature_len != b.model.feature_len {
+            return Err(differs("feature layout", format!("{}", a.feature_layout_version), format!("{}", b.feature_layout_version)));
+        }
+        let encoder = |e: &crate::text::TextEncoder, dim: usize| {
+            format!("{} ({dim} dims)", serde_json::to_value(e).ok().and_then(|v| v.get("kind").and_then(|k| k.as_str().map(String::from))).unwrap_or_default())
+        };
+        if std::mem::discriminant(&a.text_encoder) != std::mem::discriminant(&b.text_encoder) || a.model.text_dim != b.model.text_dim {
+            return Err(differs("joint-name encoder", encoder(&a.text_encoder, a.model.text_dim), encoder(&b.text_encoder, b.model.text_dim)));
+        }
+        if a.train.root_std != b.train.root_std {
+            return Err(differs("--root-std", a.train.root_std.name().into(), b.train.root_std.name().into()));
+        }
+        if a.train.diffusion_steps != b.train.diffusion_steps || a.model.x0_skip_schedule != b.model.x0_skip_schedule {
+            return Err(differs("noise schedule", format!("{} steps", a.train.diffusion_steps), format!("{} steps", b.train.diffusion_steps)));
+        }
+        if !(self.weight.is_finite() && (0.0..=20.0).contains(&self.weight)) {
+            return Err(Error::invalid(format!("--guide-weight must be between 0 and 20, not {}", self.weight)));
+        }
+        Ok(())
+    }
 }
 
 /// The clip with its position and velocity channels made those of the pose its rotations show
@@ -457,7 +533,11 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     opts.validate()?;
     let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, progress: opts.progress.clone() };
+    let guide = match &opts.guide {
+        Some((dir, weight)) => Some(Guidance { model: std::sync::Arc::new(Checkpoint::load_with(dir, &opts.device, opts.inference)?), weight: *weight }),
+        None => None,
+    };
+    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, progress: opts.progress.clone(), guide };
     let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights

@@ -585,6 +585,9 @@ fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions
     if let Some(lr) = opts.lr {
         t.lr = lr;
     }
+    if let Some(b) = opts.batch_size {
+        t.batch_size = b;
+    }
     if let Some(p) = opts.frame_positions {
         t.frame_positions = p;
     }
@@ -649,9 +652,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         apply_overrides(&mut t, &mut m, opts);
         if let Some(s) = opts.steps {
             t.steps = s;
-        }
-        if let Some(b) = opts.batch_size {
-            t.batch_size = b;
         }
         if let Some(s) = opts.seed {
             t.seed = s;
