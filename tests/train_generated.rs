@@ -863,4 +863,12 @@ fn one_clip_rigs_borrow_the_statistics_of_a_training_rig_like_them() {
     let large = resolve("wide__Walk.bvh", &scaled);
     assert!(large.stats_source.contains("its own motion"), "{}", large.stats_source);
     assert!(large.warnings.iter().any(|w| w.contains("one clip")), "{:?}", large.warnings);
+    // the rest pose alone (one frame, no motion): the joints without a namesake keep the training prior
+    let (head, motion) = walk.split_once("MOTION").unwrap();
+    let first = motion.lines().find(|l| l.trim_start().starts_with(|c: char| c == '-' || c.is_ascii_digit())).unwrap();
+    let still = resolve("still__Rest.bvh", &format!("{}MOTION\nFrames: 1\nFrame Time: 0.0333333\n{first}\n", head.replace("JOINT LeftHand", "JOINT LeftPaw")));
+    assert!(still.stats_source.contains("borrowed from biped") && still.stats_source.contains("no motion"), "{}", still.stats_source);
+    let paw = still.cond.joint_names.iter().position(|n| n == "LeftPaw").unwrap();
+    assert!(still.cond.std.row(paw).iter().take(12).all(|&s| s > 1e-4), "{:?}", still.cond.std.row(paw));
+    assert_eq!(still.cond.std.row(0), biped.std.row(0));
 }
