@@ -788,6 +788,11 @@ fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
     let guided = run(&s, Some((w.clone(), 2.5)));
     assert!(guided.iter().all(|v| v.is_finite()));
     assert!(max_diff(&guided, &alone) > 1e-3 && max_diff(&guided, &weak_alone) > 1e-3);
+    // an absurd weight is refused before anything is loaded, naming the option
+    for bad in [f32::NAN, -1.0, 100.0] {
+        let e = SampleOptions { guide: Some((weak.clone(), bad)), ..SampleOptions::new(&strong, name.as_str(), tmp.path().join("unused")) }.validate().unwrap_err().to_string();
+        assert!(e.contains("--guide-weight"), "{bad}: {e}");
+    }
     // a guide in other units is refused, naming its config
     let g2 = Generation { guide: Some(Guidance { model: load(&other), weight: 2.0 }), ..g.clone() };
     let e = generate(&s, &target, &g2, &Device::Cpu).unwrap_err().to_string();

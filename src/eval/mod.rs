@@ -283,7 +283,7 @@ fn rest_pose_height(path: &Path, joints: usize) -> Result<f64> {
     }
     let y: Vec<f32> = (0..joints).map(|j| a[[j, 1]]).collect();
     crate::io::check_finite(path, &y)?;
-    let h = y.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) as f64 - y.iter().fold(f32::INFINITY, |m, &v| m.min(v)) as f64;
+    let h = crate::motion::rest_pose_height(a.view().into_dimensionality().expect("checked"));
     if h <= 0.0 {
         return Err(Error::file(path, "the rest pose has zero height (all joints at the same y): no rig height for the quality figures"));
     }

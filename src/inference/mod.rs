@@ -283,21 +283,21 @@ struct Namesake {
 fn nearest_namesake(ck: &Checkpoint, cond: &SkeletonCond) -> Result<Option<Namesake>> {
     let nj = cond.num_joints();
     let keys: Vec<String> = cond.joint_names.iter().map(|n| name_key(n)).collect();
-    let y = cond.tpos_first_frame.column(1);
-    let height = y.iter().fold(f32::MIN, |a, &b| a.max(b)) - y.iter().fold(f32::MAX, |a, &b| a.min(b));
+    let height = crate::motion::rest_pose_height(cond.tpos_first_frame.view());
     if height.is_nan() || height <= 0.0 {
         return Ok(None);
     }
     let mut best: Option<Namesake> = None;
     for name in &ck.config.skeletons {
-        let (other, _) = ck.skeleton(name)?;
+        // the conditions alone (the name embeddings are not needed)
+        let other = SkeletonCond::read(&ck.dir.join("skeletons").join(name))?;
         let index: std::collections::HashMap<String, usize> = other.joint_names.iter().enumerate().map(|(i, n)| (name_key(n), i)).collect();
         let matched: Vec<(usize, usize)> = keys.iter().enumerate().filter_map(|(j, k)| index.get(k).map(|&o| (j, o))).collect();
         if (matched.len() as f64) < BORROW_MIN_MATCHED * nj as f64 || !matched.contains(&(0, 0)) {
             continue;
         }
         let apart = |&(j, o): &(usize, usize)| (0..3).map(|c| (cond.tpos_first_frame[[j, c]] - other.tpos_first_frame[[o, c]]).powi(2)).sum::<f32>().sqrt() as f64;
-        let shape = matched.iter().map(apart).sum::<f64>() / (matched.len() as f64 * height as f64);
+        let shape = matched.iter().map(apart).sum::<f64>() / (matched.len() as f64 * height);
         if shape <= BORROW_MAX_SHAPE && best.as_ref().is_none_or(|b| shape < b.shape) {
             best = Some(Namesake { shape, cond: other, matched });
         }

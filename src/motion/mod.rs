@@ -9,5 +9,5 @@ pub mod recover;
 pub mod stats;
 
 pub mod retarget;
-pub use process::{FaceJoints, Placement, RestPose, FEATURE_LEN};
+pub use process::{rest_pose_height, FaceJoints, Placement, RestPose, FEATURE_LEN};
 pub use stats::{compute_stats, denormalise_value, normalise_value, Stats, STD_EPS};

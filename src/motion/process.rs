@@ -221,3 +221,10 @@ pub fn rest_features(rest: &RestPose, face: &FaceJoints, foot: &[usize]) -> Vec<
         features(&two, face, foot)
     }
 }
+
+/// The height of a rest pose given as its `(J, 13)` features (`tpos_first_frame`): max − min of the joints'
+/// y channel (the rig height of `eval`'s body-relative figures).
+pub fn rest_pose_height(tpos: ndarray::ArrayView2<f32>) -> f64 {
+    let y = tpos.column(1);
+    y.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v)) as f64 - y.iter().fold(f32::INFINITY, |m, &v| m.min(v)) as f64
+}

@@ -59,6 +59,8 @@ pub struct SampleOptions {
 pub const MAX_FRAMES: usize = 10_000;
 pub const MAX_SAMPLES: usize = 1_000;
 pub const MAX_BATCH_FRAMES: usize = 200_000;
+/// Largest `--guide-weight`.
+pub const MAX_GUIDE_WEIGHT: f32 = 20.0;
 
 impl SampleOptions {
     /// The options of `anytop sample --model MODEL --skeleton SKELETON --out OUT --sampler ddpm` with every
@@ -105,6 +107,9 @@ impl SampleOptions {
         }
         if let Some(s) = self.steps {
             crate::error::check_count("--steps", s as u64, 100_000)?;
+        }
+        if let Some((_, w)) = self.guide.as_ref().filter(|(_, w)| !(w.is_finite() && (0.0..=MAX_GUIDE_WEIGHT).contains(w))) {
+            return Err(Error::invalid(format!("--guide-weight must be between 0 and {MAX_GUIDE_WEIGHT}, not {w}")));
         }
         self.sampler.validate()
     }
@@ -463,10 +468,8 @@ impl Guidance {
         if a.feature_layout_version != b.feature_layout_version || a.model.feature_len != b.model.feature_len {
             return Err(differs("feature layout", format!("{}", a.feature_layout_version), format!("{}", b.feature_layout_version)));
         }
-        let encoder = |e: &crate::text::TextEncoder, dim: usize| {
-            format!("{} ({dim} dims)", serde_json::to_value(e).ok().and_then(|v| v.get("kind").and_then(|k| k.as_str().map(String::from))).unwrap_or_default())
-        };
-        if std::mem::discriminant(&a.text_encoder) != std::mem::discriminant(&b.text_encoder) || a.model.text_dim != b.model.text_dim {
+        if a.text_encoder.kind() != b.text_encoder.kind() || a.model.text_dim != b.model.text_dim {
+            let encoder = |e: &crate::text::TextEncoder, dim: usize| format!("{} ({dim} dims)", e.kind());
             return Err(differs("joint-name encoder", encoder(&a.text_encoder, a.model.text_dim), encoder(&b.text_encoder, b.model.text_dim)));
         }
         if a.train.root_std != b.train.root_std {
@@ -474,9 +477,6 @@ impl Guidance {
         }
         if a.train.diffusion_steps != b.train.diffusion_steps || a.model.x0_skip_schedule != b.model.x0_skip_schedule {
             return Err(differs("noise schedule", format!("{} steps", a.train.diffusion_steps), format!("{} steps", b.train.diffusion_steps)));
-        }
-        if !(self.weight.is_finite() && (0.0..=20.0).contains(&self.weight)) {
-            return Err(Error::invalid(format!("--guide-weight must be between 0 and 20, not {}", self.weight)));
         }
         Ok(())
     }

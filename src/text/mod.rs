@@ -53,6 +53,15 @@ impl TextEncoder {
         }
     }
 
+    /// The recorded `kind` (`hash-ngram`, `minilm`, `t5`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            TextEncoder::HashNgram { .. } => "hash-ngram",
+            TextEncoder::Minilm { .. } => "minilm",
+            TextEncoder::T5 { .. } => "t5",
+        }
+    }
+
     pub fn dim(&self) -> usize {
         match self {
             TextEncoder::HashNgram { dim } => *dim,
