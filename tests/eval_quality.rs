@@ -73,6 +73,16 @@ fn real_clips_against_themselves_and_a_held_pose() {
     assert!(j["quality"]["skeletons"]["biped"]["real"]["coverage_rel"].is_null());
     assert!(j["quality"]["FINAL"]["floor"]["energy"].is_number());
     assert!(j["biped"]["coverage"]["mean"].is_number(), "the official layout is kept");
+    // per real clip, by name: all of it covered, at distance 0
+    assert_eq!(q.real_clips.len(), 4);
+    assert!(q.real_clips.iter().all(|n| n.starts_with("biped_")), "{:?}", q.real_clips);
+    assert_eq!(g.clip_coverage, vec![100.0; 4]);
+    assert!(g.clip_distance.iter().all(|d| d.is_some_and(|d| d.abs() < 1e-9)), "{:?}", g.clip_distance);
+    assert_eq!(j["quality"]["skeletons"]["biped"]["generated"]["clip_coverage"].as_array().map(|a| a.len()), Some(4));
+    assert!(j["quality"]["FINAL"]["generated"]["clip_coverage"].is_null(), "no per-clip lists in FINAL");
+    let t = anytop::eval::format_per_clip_table(&r);
+    assert_eq!(t.lines().count(), 5, "a header and a line per real clip:\n{t}");
+    assert!(q.real_clips.iter().all(|c| t.contains(c.as_str())) && t.lines().nth(1).is_some_and(|l| l.contains("100.0")), "{t}");
 
     // a held pose: the first real frame for 120 frames, no velocity
     let first = &clips[0];
@@ -87,6 +97,17 @@ fn real_clips_against_themselves_and_a_held_pose() {
     assert_eq!(q.generated.coverage_rel, q.floor.coverage_rel, "a held first frame is the floor");
     assert_eq!(q.generated.per_clip_coverage, q.floor.per_clip_coverage);
     assert!(q.generated.coverage_rel.unwrap() < 100.0);
+    // per clip: the covered clips are those with at least half their windows covered, and a clip's windows
+    // are covered where its median distance to the held pose lies below the threshold
+    let fl = &q.generated;
+    assert_eq!(fl.clip_coverage.iter().filter(|&&c| c >= 50.0).count(), fl.covered_clips);
+    for (c, d) in fl.clip_coverage.iter().zip(&fl.clip_distance) {
+        let d = d.expect("a distance");
+        assert!(d >= 0.0 && (*c >= 50.0) == (d < 4.0), "coverage {c} % at median distance {d} %");
+    }
+    for (a, b) in fl.clip_distance.iter().zip(&q.floor.clip_distance) {
+        close(a.unwrap(), b.unwrap(), 1e-9, "the floor row is the held first frame");
+    }
     // a stricter threshold covers less, a looser one at least as much
     let strict = evaluate_with(&opts(&ds, &still), &QualityOptions { threshold_rel: 0.01 }).unwrap();
     let loose = evaluate_with(&opts(&ds, &still), &QualityOptions { threshold_rel: 0.2 }).unwrap();

@@ -29,6 +29,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         lr: None,
         frame_positions: None,
         loop_crops: false,
+        chain_clips: false,
         dropout: None,
         clip_sampling: None,
         root_std: None,
@@ -161,13 +162,13 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let untrained = train::validation_loss(&m0, &data[i..i + 1], ccfg, &mcfg, 1, 3, &Device::Cpu).unwrap();
         assert!(r.loss < 0.8 * untrained, "{}: {} vs untrained {untrained}", r.name, r.loss);
         // a trained model beats predicting the rig's mean pose on the same crops
-        assert!(r.mean_baseline > r.loss && r.vs_mean() > 0.0 && r.vs_mean() < 1.0, "{}: {} vs mean pose {}", r.name, r.loss, r.mean_baseline);
+        assert!(r.mean_baseline > r.loss && r.vs_mean().is_some_and(|v| v > 0.0 && v < 1.0), "{}: {} vs mean pose {}", r.name, r.loss, r.mean_baseline);
     }
     // the mean-pose baseline does not depend on the model: an untrained one gets the same, and a larger ratio
     let trained = std::mem::replace(&mut ck.model, anytop::model::Denoiser::Candle(train::build_model(&mcfg, &Device::Cpu).unwrap().0));
     let fresh = train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
     for (a, b) in rows.iter().zip(&fresh) {
-        assert!((a.mean_baseline - b.mean_baseline).abs() <= 1e-9 * a.mean_baseline && b.vs_mean() > a.vs_mean(), "{}: {a:?} vs {b:?}", a.name);
+        assert!((a.mean_baseline - b.mean_baseline).abs() <= 1e-9 * a.mean_baseline && b.vs_mean() > a.vs_mean() && a.vs_mean().is_some(), "{}: {a:?} vs {b:?}", a.name);
     }
     ck.model = trained;
     // scored on the same draws whatever the run's crop sampling: another run's figures pair with these
@@ -176,6 +177,12 @@ fn cpu_small_loss_falls_and_sampling_works() {
     assert_eq!(train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap(), rows);
     let table = train::format_skeleton_losses(&rows);
     assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss") && table.contains("vs mean"), "{table}");
+    // a rig that never leaves its mean pose has no ratio: printed as "-", left out of the mean, never NaN
+    let still = train::SkeletonLoss { name: "still".into(), seen: true, loss: 0.01, mse: 0.01, geodesic: 0.0, mean_baseline: 0.0 };
+    assert_eq!(still.vs_mean(), None);
+    let table = train::format_skeleton_losses(&[rows[0].clone(), still]);
+    assert!(!table.contains("NaN") && !table.contains("inf") && table.lines().nth(2).is_some_and(|l| l.trim_end().ends_with('-')), "{table}");
+    assert!(table.contains(&format!("mean vs mean pose {:.3}", rows[0].vs_mean().unwrap())), "{table}");
     assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
 
@@ -370,7 +377,13 @@ fn looping_clips_give_full_crops_that_carry_the_heading_on() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         (0..300)
             .map(|_| {
-                train::draw(&data, train::Crops { frames: 140, positions: train::FramePositions::Crop, wrap_loops, clips: train::ClipSampling::Uniform }, false, &mut rng).unwrap()
+                train::draw(
+                    &data,
+                    train::Crops { frames: 140, positions: train::FramePositions::Crop, wrap_loops, clips: train::ClipSampling::Uniform, chain: false },
+                    false,
+                    &mut rng,
+                )
+                .unwrap()
             })
             .collect::<Vec<_>>()
     };
@@ -378,6 +391,15 @@ fn looping_clips_give_full_crops_that_carry_the_heading_on() {
     assert!(wrapped.iter().filter(|d| d.sample.name == "biped" && d.sample.motion.shape()[0] < 140).count() <= wrapped.iter().filter(|d| d.sample.name == "biped").count() / 3);
     assert!(wrapped.iter().any(|d| d.len == 140 && d.start + 140 > 149));
     assert!(draws(false).iter().all(|d| d.start + d.len <= 149 && d.len <= 140));
+    // chained crops: a looping clip runs on into further clips, so 100-frame crops reach past the shorter
+    // clips and sit anywhere in the sampled window, at their frames in the sequence
+    let window = anytop::sample::WINDOW_FRAMES;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+    let crops = train::Crops { frames: 100, positions: train::FramePositions::Crop, wrap_loops: false, clips: train::ClipSampling::Uniform, chain: true };
+    let chained: Vec<_> = (0..300).map(|_| train::draw(&data, crops, false, &mut rng).unwrap()).filter(|d| d.sample.name == "biped").collect();
+    assert!(chained.iter().all(|d| d.position == d.start && d.start + 100 <= window.max(100)));
+    assert!(chained.iter().filter(|d| d.len == 100).count() >= chained.len() * 2 / 3, "most crops are full");
+    assert!(chained.iter().any(|d| d.len == 100 && d.start > 0), "crops start after the first clip's frame 0");
 }
 
 /// Where the training crops sit on the positional encoding's frame axis: `crop` (the reference, the
@@ -396,7 +418,7 @@ fn frame_positions_of_the_crops() {
     let draws = |p: FramePositions| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         (0..400)
-            .map(|_| train::draw(&data, train::Crops { frames: 100, positions: p, wrap_loops: false, clips: train::ClipSampling::Uniform }, false, &mut rng).unwrap())
+            .map(|_| train::draw(&data, train::Crops { frames: 100, positions: p, wrap_loops: false, clips: train::ClipSampling::Uniform, chain: false }, false, &mut rng).unwrap())
             .collect::<Vec<_>>()
     };
     let crop = draws(FramePositions::Crop);
@@ -449,7 +471,7 @@ fn clip_sampling_weights_clips_by_their_frames() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let mut count: Vec<Vec<usize>> = data.iter().map(|s| vec![0; s.clips().len()]).collect();
         for _ in 0..n {
-            let d = train::draw(&data, train::Crops { frames: 100_000, positions: train::FramePositions::Crop, wrap_loops: false, clips }, false, &mut rng).unwrap();
+            let d = train::draw(&data, train::Crops { frames: 100_000, positions: train::FramePositions::Crop, wrap_loops: false, clips, chain: false }, false, &mut rng).unwrap();
             let si = data.iter().position(|s| s.cond.name == d.sample.name).unwrap();
             let ci = data[si].clips().iter().position(|c| *c == d.sample.motion).unwrap();
             count[si][ci] += 1;
@@ -540,7 +562,7 @@ fn augment_option_is_recorded_and_reaches_the_batches() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
     let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 16 }).unwrap();
-    let crops = train::Crops { frames: 40, positions: train::FramePositions::Crop, wrap_loops: false, clips: train::ClipSampling::Uniform };
+    let crops = train::Crops { frames: 40, positions: train::FramePositions::Crop, wrap_loops: false, clips: train::ClipSampling::Uniform, chain: false };
     let augmented = |on: bool| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         (0..300).filter(|_| train::draw(&data, crops, on, &mut rng).unwrap().stored_topology.is_none()).count()

@@ -41,6 +41,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         lr: None,
         frame_positions: None,
         loop_crops: false,
+        chain_clips: false,
         dropout: None,
         clip_sampling: None,
         root_std: None,

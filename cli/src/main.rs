@@ -137,6 +137,12 @@ struct TrainArgs {
     /// the paper, see docs/deviations.md). With --resume, turns it on for a run that has it off.
     #[arg(long)]
     loop_crops: bool,
+    /// Let a crop run on into further clips of its rig that start where its clip ends (a game rig's idles,
+    /// attacks and hit reactions share one stance; each clip turned to carry the heading on), so that
+    /// actions are trained at every position of the sample window (not in the paper, see
+    /// docs/deviations.md). With --resume, turns it on for a run that has it off.
+    #[arg(long)]
+    chain_clips: bool,
     /// Dropout probability in the network while training (default: the preset's, 0.1 as the reference;
     /// 0 gives the training rigs a little more coverage but loses unseen rigs, see docs/deviations.md); with
     /// --resume, the run continues with this one.
@@ -468,6 +474,10 @@ struct EvalArgs {
     /// Quality figures: coverage threshold as a fraction of the rig's rest-pose height (docs/eval.md).
     #[arg(long, default_value_t = anytop::eval::quality::DEFAULT_THRESHOLD_REL, value_parser = threshold_rel)]
     threshold_rel: f64,
+    /// Also print, per real clip, the share of its windows the generated clips, the held pose and the tiled
+    /// real clips cover, and their median distance to it (% of the rig height): which actions are reached.
+    #[arg(long)]
+    per_clip: bool,
     /// Also write the metrics as JSON ({skeleton|FINAL: {metric: {mean, std}}, quality: {...}}; docs/formats.md).
     #[arg(long)]
     json: Option<PathBuf>,
@@ -841,6 +851,7 @@ fn train(a: TrainArgs) -> Result<()> {
             LossWeightingArg::V => anytop::train::LossWeighting::V,
         }),
         loop_crops: a.loop_crops,
+        chain_clips: a.chain_clips,
         dropout: a.dropout,
         clip_sampling: a.clip_sampling.map(|c| match c {
             ClipSamplingArg::Uniform => anytop::train::ClipSampling::Uniform,
@@ -956,6 +967,10 @@ fn eval(a: EvalArgs) -> Result<()> {
     print!("{}", anytop::eval::format_table(&r));
     println!();
     print!("{}", anytop::eval::format_quality_table(&r));
+    if a.per_clip {
+        println!();
+        print!("{}", anytop::eval::format_per_clip_table(&r));
+    }
     println!("({} skeletons, {:.2} s)", r.order.len(), t.elapsed().as_secs_f64());
     if let Some(j) = a.json {
         let text = serde_json::to_string_pretty(&anytop::eval::to_json(&r))?;

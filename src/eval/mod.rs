@@ -483,7 +483,9 @@ pub fn evaluate_group(g: &Group, d: &GroupDraws) -> Result<PerSample> {
 pub fn quality_group(g: &Group, mode: Mode, costs: Option<&[Vec<f64>]>, q: &QualityOptions) -> SkeletonQuality {
     let real: Vec<&Kinematics> = g.gt_kin.iter().collect();
     let gen: Vec<&Kinematics> = g.gen_kin.iter().collect();
-    quality::skeleton_quality(&real, &gen, g.rig_height.clone(), costs.filter(|_| mode == Mode::Loc && !g.posed), q)
+    let mut out = quality::skeleton_quality(&real, &gen, g.rig_height.clone(), costs.filter(|_| mode == Mode::Loc && !g.posed), q);
+    out.real_clips = g.gt.iter().map(|(p, _)| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+    out
 }
 
 fn evaluate_group_with_costs(g: &Group, d: &GroupDraws, costs: &[Vec<f64>]) -> Result<PerSample> {
@@ -648,6 +650,11 @@ pub fn format_table(r: &EvalReport) -> String {
 /// The quality table (after the paper's in `anytop eval`).
 pub fn format_quality_table(r: &EvalReport) -> String {
     quality::format_quality(&r.order, &r.quality, &r.quality_final, r.quality_options.threshold_rel)
+}
+
+/// The per-clip table (`anytop eval --per-clip`): every real clip's coverage and distance per row.
+pub fn format_per_clip_table(r: &EvalReport) -> String {
+    quality::format_per_clip(&r.order, &r.quality)
 }
 
 /// JSON as the official `metrics_*.json`: `{skeleton or FINAL: {metric: {mean, std}}}`, plus the quality

@@ -266,6 +266,15 @@ pub struct Row {
     pub windows: usize,
     pub covered_clips: usize,
     pub real_clips: usize,
+    /// Per real clip (in [`SkeletonQuality::real_clips`]' order): % of its windows covered, so that one can
+    /// see which actions are reached (empty for the real row and in FINAL).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clip_coverage: Vec<f64>,
+    /// Per real clip: the (lower) median over its windows of the distance to the nearest window of this
+    /// row's clips (mean per-joint distance, % of the rig height): how near the row comes to each action.
+    /// Below `threshold_rel` exactly when the clip counts as covered. Empty for the real row and in FINAL.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clip_distance: Vec<Option<f64>>,
     /// This row's clips, frames and (frame, joint) pairs in contact.
     pub clips: usize,
     pub frames: usize,
@@ -286,6 +295,9 @@ pub struct SkeletonQuality {
     pub ceiling: Row,
     /// The real clips themselves (the reference of the ratios).
     pub real: Row,
+    /// The real clips' names (file stems), in the order of [`Row::clip_coverage`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub real_clips: Vec<String>,
 }
 
 impl SkeletonQuality {
@@ -297,7 +309,7 @@ impl SkeletonQuality {
 
 /// Coverage of the real windows from `best[i]` = the smallest window-cost sum at start `i` of the real clips
 /// concatenated (windows straddling two real clips are not evaluated).
-fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f64) {
+fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f64, h: f64) {
     let mut o = 0;
     for r in real {
         let f = r.frames();
@@ -306,6 +318,10 @@ fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f
         row.covered_windows += hits;
         row.windows += n;
         row.real_clips += 1;
+        row.clip_coverage.push(100.0 * hits as f64 / n.max(1) as f64);
+        let mut d: Vec<f64> = best[o..o + n].iter().map(|b| 100.0 * b / TMIN as f64 / h).collect(); // NaN / inf when h is 0: none
+        d.sort_by(f64::total_cmp);
+        row.clip_distance.push(d.get(n.saturating_sub(1) / 2).copied().filter(|v| v.is_finite()));
         if n > 0 && hits as f64 >= CLIP_COVERED_SHARE * n as f64 {
             row.covered_clips += 1;
         }
@@ -431,7 +447,7 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
             .unwrap_or_else(|| vec![f64::INFINITY; (lt + 1).saturating_sub(TMIN)]),
         None => best_of(gen, &real_cat.loc),
     };
-    fill_coverage(&mut generated, &best, real, threshold);
+    fill_coverage(&mut generated, &best, real, threshold, h);
     fill_motion(&mut generated, &sums(gen), &real_sums, h);
 
     // floor: the first real frame held, zero velocity, its contacts kept. Every held clip is the same
@@ -439,7 +455,7 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
     let mut floor = Row::default();
     let first = &real[0];
     let held = first.gather((0..TMIN).map(|_| 0));
-    fill_coverage(&mut floor, &best_of(&[&held], &real_cat.loc), real, threshold);
+    fill_coverage(&mut floor, &best_of(&[&held], &real_cat.loc), real, threshold, h);
     let gen_frames: usize = gen.iter().map(|k| k.frames()).sum();
     let floor_sums = Sums {
         joint: 0.0,
@@ -467,14 +483,14 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
     // ceiling
     let mut ceiling = Row::default();
     let ranges = ceiling_pieces(lt, &gen.iter().map(|k| k.frames()).collect::<Vec<_>>());
-    fill_coverage(&mut ceiling, &ceiling_best(&real_cat.loc, real, &ranges), real, threshold);
+    fill_coverage(&mut ceiling, &ceiling_best(&real_cat.loc, real, &ranges), real, threshold, h);
     let pieces: Vec<Kinematics> = ranges.iter().map(|&(p, len)| real_cat.gather(p..p + len)).collect();
     fill_motion(&mut ceiling, &sums(&pieces.iter().collect::<Vec<_>>()), &real_sums, h);
 
     let mut real_row = Row::default();
     fill_motion(&mut real_row, &real_sums, &real_sums, h);
 
-    SkeletonQuality { rig_height, threshold_rel: opts.threshold_rel, threshold, generated, floor, ceiling, real: real_row }
+    SkeletonQuality { rig_height, threshold_rel: opts.threshold_rel, threshold, generated, floor, ceiling, real: real_row, real_clips: Vec::new() }
 }
 
 /// FINAL: per row, each figure averaged over the skeletons where it is defined; counts summed.
@@ -507,6 +523,8 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
                 windows: sum(|r| r.windows),
                 covered_clips: sum(|r| r.covered_clips),
                 real_clips: sum(|r| r.real_clips),
+                clip_coverage: Vec::new(),
+                clip_distance: Vec::new(),
                 clips: sum(|r| r.clips),
                 frames: sum(|r| r.frames),
                 contacts: sum(|r| r.contacts),
@@ -514,6 +532,33 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
         );
     }
     out
+}
+
+/// Per skeleton and real clip: the share of its windows each row covers and the row's (lower) median
+/// distance to them, % of the rig height ([`Row::clip_coverage`], [`Row::clip_distance`]): which actions
+/// the generated clips reach, and how far they stay from the rest.
+pub fn format_per_clip(order: &[String], q: &BTreeMap<String, SkeletonQuality>) -> String {
+    let f = |v: Option<&f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+    let g = |v: Option<&Option<f64>>| f(v.and_then(|x| x.as_ref()));
+    let mut s = format!("{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "skeleton", "real clip", "gen cov%", "gen dist", "floor cov", "floor dst", "ceil cov", "ceil dist");
+    for name in order {
+        let Some(k) = q.get(name) else { continue };
+        for (i, clip) in k.real_clips.iter().enumerate() {
+            let (gr, fl, ce) = (&k.generated, &k.floor, &k.ceiling);
+            s += &format!(
+                "{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+                name,
+                clip,
+                f(gr.clip_coverage.get(i)),
+                g(gr.clip_distance.get(i)),
+                f(fl.clip_coverage.get(i)),
+                g(fl.clip_distance.get(i)),
+                f(ce.clip_coverage.get(i)),
+                g(ce.clip_distance.get(i))
+            );
+        }
+    }
+    s
 }
 
 /// The quality table `anytop eval` prints after the paper's.

@@ -26,22 +26,28 @@ const MIN_LOOP_FRAMES: usize = 8;
 /// (`None`: too short, or no joint besides the root). Channels as `docs/formats.md`: 0:3 root-relative
 /// positions in the heading frame (y absolute), 9:12 the step to the next frame.
 pub fn loop_seam(clip: ArrayView3<f32>) -> Option<(f64, f64)> {
-    let (nf, nj, nc) = clip.dim();
-    if nf < MIN_LOOP_FRAMES || nj < 2 || nc != FEATURE_LEN {
+    seam_between(clip, clip)
+}
+
+/// How far the pose one step past `from`'s end lies from `to`'s first frame, and `from`'s median per-frame
+/// step (`None`: `from` too short, no joint besides the root, or the clips of different rigs).
+pub fn seam_between(from: ArrayView3<f32>, to: ArrayView3<f32>) -> Option<(f64, f64)> {
+    let (nf, nj, nc) = from.dim();
+    if nf < MIN_LOOP_FRAMES || nj < 2 || nc != FEATURE_LEN || to.dim().0 == 0 || to.dim().1 != nj || to.dim().2 != nc {
         return None;
     }
-    let rel = |f: usize, j: usize| [clip[[f, j, 0]] as f64, clip[[f, j, 1]] as f64, clip[[f, j, 2]] as f64];
+    let rel = |c: ArrayView3<f32>, f: usize, j: usize| [c[[f, j, 0]] as f64, c[[f, j, 1]] as f64, c[[f, j, 2]] as f64];
     let dist = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    let mut steps: Vec<f64> = (0..nf - 1).map(|f| (1..nj).map(|j| dist(rel(f + 1, j), rel(f, j))).sum::<f64>() / (nj - 1) as f64).collect();
+    let mut steps: Vec<f64> = (0..nf - 1).map(|f| (1..nj).map(|j| dist(rel(from, f + 1, j), rel(from, f, j))).sum::<f64>() / (nj - 1) as f64).collect();
     steps.sort_by(f64::total_cmp);
     let median = steps[steps.len() / 2];
     let last = nf - 1;
-    let (rvx, rvz) = (clip[[last, 0, 9]] as f64, clip[[last, 0, 11]] as f64);
+    let (rvx, rvz) = (from[[last, 0, 9]] as f64, from[[last, 0, 11]] as f64);
     let seam = (1..nj)
         .map(|j| {
-            let p = rel(last, j);
-            let v = [clip[[last, j, 9]] as f64 - rvx, clip[[last, j, 10]] as f64, clip[[last, j, 11]] as f64 - rvz];
-            dist([p[0] + v[0], p[1] + v[1], p[2] + v[2]], rel(0, j))
+            let p = rel(from, last, j);
+            let v = [from[[last, j, 9]] as f64 - rvx, from[[last, j, 10]] as f64, from[[last, j, 11]] as f64 - rvz];
+            dist([p[0] + v[0], p[1] + v[1], p[2] + v[2]], rel(to, 0, j))
         })
         .sum::<f64>()
         / (nj - 1) as f64;
@@ -50,7 +56,14 @@ pub fn loop_seam(clip: ArrayView3<f32>) -> Option<(f64, f64)> {
 
 /// Whether the clip loops ([`LOOP_SEAM_STEPS`]).
 pub fn is_loop(clip: ArrayView3<f32>) -> bool {
-    loop_seam(clip).is_some_and(|(seam, median)| seam <= LOOP_SEAM_STEPS * median + LOOP_SEAM_FLOOR)
+    continues(clip, clip)
+}
+
+/// Whether `to` can follow `from` without a visible jump: `to` starts where `from` would go on, within
+/// [`LOOP_SEAM_STEPS`] of `from`'s median steps (a game rig's attack that ends in the stance its idles
+/// start from; not its gallop, which starts mid-stride).
+pub fn continues(from: ArrayView3<f32>, to: ArrayView3<f32>) -> bool {
+    seam_between(from, to).is_some_and(|(seam, median)| seam <= LOOP_SEAM_STEPS * median + LOOP_SEAM_FLOOR)
 }
 
 /// `len` frames of a looping clip from frame `start`, wrapping past its end. Pass `k` of the clip is the
@@ -88,6 +101,56 @@ pub fn wrapped_crop(clip: ArrayView3<f32>, parents: &[i64], start: usize, len: u
         for &j in &root_children {
             put_six(&mut out, i, j, (pass_turn * Quat::from_cont6d(six(clip, f, j))).to_cont6d());
         }
+    }
+    out
+}
+
+/// Clips played one after another, each turned about the vertical so that it starts where the one before
+/// would have gone on (the turn of [`wrapped_crop`]: clip `k`'s first heading becomes the previous clip's
+/// heading one step past its end), `len` frames from frame `start` of the whole sequence (`len` is cut
+/// short where the clips end first). For clips that start and end in the rig's stance (a game rig's
+/// attacks, hit reactions, idles and gaits) the sequence is a plausible string of actions.
+pub fn chained_crop(clips: &[ArrayView3<f32>], parents: &[i64], start: usize, len: usize) -> Array3<f32> {
+    let nj = clips.first().map_or(0, |c| c.dim().1);
+    let nc = clips.first().map_or(FEATURE_LEN, |c| c.dim().2);
+    let total: usize = clips.iter().map(|c| c.dim().0).sum();
+    let len = len.min(total.saturating_sub(start));
+    let root_children: Vec<usize> = (0..nj).filter(|&j| parents.get(j) == Some(&0)).collect();
+    let mut out = Array3::<f32>::zeros((len, nj, nc));
+    // the last two headings written so far (in the sequence's frame), and the sequence frame reached
+    let (mut last, mut before_last): (Option<Quat>, Option<Quat>) = (None, None);
+    let mut at = 0;
+    for (k, clip) in clips.iter().enumerate() {
+        let nf = clip.dim().0;
+        if at >= start + len {
+            break;
+        }
+        let heading = |f: usize| Quat::from_cont6d(six(*clip, f, 0));
+        // the turn W with H_0 W⁻¹ = the heading one step past the sequence so far
+        let turn = match (last, before_last) {
+            (Some(h1), Some(h2)) => (h1 * (h2.inverse() * h1)).inverse() * heading(0),
+            (Some(h1), None) => h1.inverse() * heading(0),
+            _ => Quat::IDENTITY,
+        }
+        .normalized();
+        for f in 0..nf {
+            let h = (heading(f) * turn.inverse()).normalized();
+            (before_last, last) = (last, Some(h));
+            let i = at + f;
+            if i < start || i >= start + len {
+                continue;
+            }
+            let o = i - start;
+            out.slice_mut(s![o, .., ..]).assign(&clip.slice(s![f, .., ..]));
+            if k == 0 {
+                continue; // the first clip as it is
+            }
+            put_six(&mut out, o, 0, h.to_cont6d());
+            for &j in &root_children {
+                put_six(&mut out, o, j, (turn * Quat::from_cont6d(six(*clip, f, j))).to_cont6d());
+            }
+        }
+        at += nf;
     }
     out
 }
@@ -169,5 +232,46 @@ mod tests {
             let err = (r.inverse() * want.inverse()).normalized().log();
             assert!(crate::math::norm(err) < 1e-5, "frame {i}: root rotation off by {err:?}");
         }
+    }
+
+    #[test]
+    fn a_chained_crop_plays_the_clips_in_turn_and_carries_the_heading_on() {
+        let (yaw_a, yaw_b) = (0.05, -0.02);
+        let (a, b) = (circling(20, yaw_a), circling(14, yaw_b));
+        let parents = [-1i64, 0];
+        let views = [a.view(), b.view(), a.view()];
+        let crop = chained_crop(&views, &parents, 12, 30);
+        assert_eq!(crop.dim(), (30, 2, FEATURE_LEN));
+        // the first clip as it is, the later ones' heading-relative channels unchanged
+        assert_eq!(crop.slice(s![0..8, .., ..]), a.slice(s![12..20, .., ..]));
+        for i in 8..30 {
+            let (clip, f) = if i < 22 { (&b, i - 8) } else { (&a, i - 22) };
+            for c in (0..3).chain(9..FEATURE_LEN) {
+                assert_eq!(crop[[i, 1, c]], clip[[f, 1, c]]);
+            }
+        }
+        // the heading turns at each clip's own rate and never jumps at a seam: clip A turns by yaw_a per
+        // frame up to its end and one step past it (where B starts), then B by yaw_b, then A again
+        let angle = |i: usize| -> f64 {
+            let k = 12 + i; // the sequence's frame
+            if k < 20 {
+                -yaw_a * k as f64
+            } else if k < 34 {
+                -yaw_a * 20.0 - yaw_b * (k - 20) as f64
+            } else {
+                -yaw_a * 20.0 - yaw_b * 14.0 - yaw_a * (k - 34) as f64
+            }
+        };
+        for i in 0..30 {
+            let want = Quat::from_angle_axis(angle(i), [0.0, 1.0, 0.0]);
+            let h = Quat::from_cont6d(six(crop.view(), i, 0));
+            let err = (h.inverse() * want).normalized().log();
+            assert!(crate::math::norm(err) < 1e-5, "frame {i}: heading off by {err:?}");
+            let r = Quat::from_cont6d(six(crop.view(), i, 1));
+            let err = (r.inverse() * want.inverse()).normalized().log();
+            assert!(crate::math::norm(err) < 1e-5, "frame {i}: root rotation off by {err:?}");
+        }
+        // cut short where the clips end
+        assert_eq!(chained_crop(&views, &parents, 50, 30).dim().0, 4);
     }
 }

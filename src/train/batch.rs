@@ -18,6 +18,8 @@ pub struct SkeletonData {
     clips: Vec<Array3<f32>>,
     /// Per clip: whether it loops ([`crate::motion::cycle::is_loop`]).
     loops: Vec<bool>,
+    /// Per clip: the clips that can follow it ([`crate::motion::cycle::continues`]).
+    successors: Vec<Vec<usize>>,
     /// `J x E` joint-name embeddings.
     pub names: Array2<f32>,
     /// Clip indices weighted by frames and by their square root ([`ClipSampling`]), built once.
@@ -29,10 +31,11 @@ impl SkeletonData {
     /// Fails when the clips have no frames at all (the dataset loader rejects empty clips).
     pub fn new(cond: SkeletonCond, clips: Vec<Array3<f32>>, names: Array2<f32>) -> std::result::Result<Self, rand::distr::weighted::Error> {
         let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
+        let successors = clips.iter().map(|a| (0..clips.len()).filter(|&b| crate::motion::cycle::continues(a.view(), clips[b].view())).collect()).collect();
         let frames = || clips.iter().map(|c| c.shape()[0]);
         let by_frames = WeightedIndex::new(frames())?;
         let by_sqrt_frames = WeightedIndex::new(frames().map(|f| (f as f64).sqrt()))?;
-        Ok(SkeletonData { cond, clips, loops, names, by_frames, by_sqrt_frames })
+        Ok(SkeletonData { cond, clips, loops, successors, names, by_frames, by_sqrt_frames })
     }
 
     /// The skeleton's clips, `(frames, J, 13)` each.
@@ -43,6 +46,11 @@ impl SkeletonData {
     /// Per clip: whether it loops ([`crate::motion::cycle::is_loop`]).
     pub fn loops(&self) -> &[bool] {
         &self.loops
+    }
+
+    /// Per clip: the clips that can follow it without a jump ([`crate::motion::cycle::continues`]).
+    pub fn successors(&self) -> &[Vec<usize>] {
+        &self.successors
     }
 
     /// The index of the clip a crop is cut from.
@@ -90,13 +98,21 @@ pub struct Crops {
     pub wrap_loops: bool,
     /// How the skeleton's clip is chosen.
     pub clips: ClipSampling,
+    /// A clip that another can follow is followed by such clips of its skeleton (each drawn uniformly among
+    /// those that start where it ends, [`SkeletonData::successors`]) until the sequence fills the window
+    /// `sample` generates or a clip that none can follow ends it, and the crop is cut from the sequence
+    /// ([`crate::motion::cycle::chained_crop`]).
+    pub chain: bool,
 }
 
 /// Draw one training sample: skeleton, clip, crop, its frame positions, augmentation.
 pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
-    let Crops { frames: crop, positions, wrap_loops, clips } = crops;
+    let Crops { frames: crop, positions, wrap_loops, clips, chain } = crops;
     let sk = &data[rng.random_range(0..data.len())];
     let ci = sk.draw_clip(clips, rng);
+    if chain && !sk.successors[ci].is_empty() {
+        return chained(sk, ci, crops, augment_on, rng);
+    }
     let clip = &sk.clips[ci];
     let nf = clip.shape()[0];
     let wrap = wrap_loops && sk.loops[ci];
@@ -113,6 +129,38 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
         FramePositions::Crop => start,
         FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
     };
+    finish(sk, motion, len, start, position, augment_on, rng)
+}
+
+/// [`draw`] for a chain of clips that starts with `first` ([`Crops::chain`]): the crop
+/// starts anywhere in the sequence's first [`crate::sample::WINDOW_FRAMES`] frames, at that position.
+fn chained<R: Rng>(sk: &SkeletonData, first: usize, crops: Crops, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
+    let window = crate::sample::WINDOW_FRAMES.max(crops.frames);
+    let mut order = vec![first];
+    let mut total = sk.clips[first].shape()[0];
+    while total < window {
+        let after = &sk.successors[*order.last().expect("one clip")];
+        if after.is_empty() {
+            break;
+        }
+        let next = after[rng.random_range(0..after.len())];
+        total += sk.clips[next].shape()[0];
+        order.push(next);
+    }
+    let reach = total.min(window);
+    let start = if reach > crops.frames { rng.random_range(0..=reach - crops.frames) } else { 0 };
+    let views: Vec<_> = order.iter().map(|&i| sk.clips[i].view()).collect();
+    let motion = crate::motion::cycle::chained_crop(&views, &sk.cond.parents, start, crops.frames);
+    let len = motion.shape()[0];
+    let position = match crops.positions {
+        FramePositions::Crop => start,
+        FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
+    };
+    finish(sk, motion, len, start, position, augment_on, rng)
+}
+
+/// The drawn sample of `motion` (a crop of `sk`'s clips), augmented when `augment_on`.
+fn finish<R: Rng>(sk: &SkeletonData, motion: Array3<f32>, len: usize, start: usize, position: usize, augment_on: bool, rng: &mut R) -> crate::Result<Drawn> {
     let c = &sk.cond;
     let sample = Sample {
         name: c.name.clone(),

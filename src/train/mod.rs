@@ -63,6 +63,10 @@ pub struct TrainConfig {
     /// `docs/deviations.md`). Runs written before the choice existed read as off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub loop_crops: bool,
+    /// A crop from a looping clip runs on into further clips of its skeleton ([`Crops::chain`]; not in the
+    /// reference, `docs/deviations.md`). Runs written before the choice existed read as off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub chain_clips: bool,
     /// How a skeleton's clip is chosen for a crop ([`ClipSampling`]). Runs written before the choice existed
     /// read as `uniform` (the reference).
     #[serde(default, skip_serializing_if = "ClipSampling::is_uniform")]
@@ -210,6 +214,7 @@ pub fn preset(name: &str, text_dim: usize) -> Result<(ModelConfig, TrainConfig)>
         frame_positions: FramePositions::Crop,
         loss_weighting: LossWeighting::Uniform,
         loop_crops: false,
+        chain_clips: false,
         clip_sampling: ClipSampling::Uniform,
         root_std: RootStd::Pooled,
     };
@@ -303,6 +308,9 @@ pub struct TrainOptions {
     /// Wrap crops around looping clips ([`TrainConfig::loop_crops`]); with `resume`, turns it on for a run
     /// that has it off (recorded in `config.json`).
     pub loop_crops: bool,
+    /// Chain crops of looping clips into further clips ([`TrainConfig::chain_clips`]); with `resume`, turns it
+    /// on for a run that has it off (recorded in `config.json`).
+    pub chain_clips: bool,
     /// Dropout probability of the network's dropout sites (default: the preset's, 0.1 as the reference);
     /// with `resume`, replaces the run's from the current step on (recorded in `config.json`). Training
     /// only: sampling never drops.
@@ -527,7 +535,7 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
 /// Draw the batch, timesteps and noise of `step`.
 pub fn step_inputs(data: &[SkeletonData], cfg: &TrainConfig, model: &ModelConfig, diff: &Diffusion, step: u64, device: &Device) -> Result<(Batch, Vec<usize>, Tensor, u64)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed, step));
-    let crops = Crops { frames: cfg.crop_frames, positions: cfg.frame_positions, wrap_loops: cfg.loop_crops, clips: cfg.clip_sampling };
+    let crops = Crops { frames: cfg.crop_frames, positions: cfg.frame_positions, wrap_loops: cfg.loop_crops, clips: cfg.clip_sampling, chain: cfg.chain_clips };
     let samples = (0..cfg.batch_size).map(|_| draw(data, crops, cfg.augment, &mut rng)).collect::<Result<Vec<_>>>()?;
     let batch = collate(&samples, cfg.crop_frames, model.d_max, device).map_err(|e| Error::compute("collating the batch", e))?;
     let t: Vec<usize> = (0..cfg.batch_size).map(|_| rng.random_range(0..diff.num_steps())).collect();
@@ -601,6 +609,7 @@ fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions
         t.augment = a;
     }
     t.loop_crops |= opts.loop_crops;
+    t.chain_clips |= opts.chain_clips;
     m.temporal_relative_bias |= opts.temporal_relative_bias;
     if let Some(p) = opts.dropout {
         m.dropout = p;
@@ -845,11 +854,15 @@ pub struct SkeletonLoss {
 
 impl SkeletonLoss {
     /// `loss / mean_baseline`: the share of the mean predictor's loss that remains (1 = no better than the
-    /// mean pose), comparable between rigs whose data vary by different amounts.
-    pub fn vs_mean(&self) -> f64 {
-        self.loss / self.mean_baseline
+    /// mean pose), comparable between rigs whose data vary by different amounts. None for a rig whose
+    /// crops never leave its mean pose (a baseline of 0: nothing to compare with).
+    pub fn vs_mean(&self) -> Option<f64> {
+        (self.mean_baseline > MIN_MEAN_BASELINE).then(|| self.loss / self.mean_baseline)
     }
 }
+
+/// Mean-pose baselines at or below this are a rig that does not move ([`SkeletonLoss::vs_mean`]).
+const MIN_MEAN_BASELINE: f64 = 1e-9;
 
 /// Crops per batch of [`skeleton_losses`], whatever the run's batch size.
 pub const LOSS_BATCH: usize = 8;
@@ -894,7 +907,7 @@ pub fn skeleton_losses(
 /// [`LOSS_BATCH`] crops per batch, clips uniform, crops at their clip positions and no wrapping, whatever the
 /// run trained with.
 pub fn loss_protocol(run: &TrainConfig) -> TrainConfig {
-    TrainConfig { batch_size: LOSS_BATCH, clip_sampling: ClipSampling::Uniform, frame_positions: FramePositions::Crop, loop_crops: false, ..run.clone() }
+    TrainConfig { batch_size: LOSS_BATCH, clip_sampling: ClipSampling::Uniform, frame_positions: FramePositions::Crop, loop_crops: false, chain_clips: false, ..run.clone() }
 }
 
 /// The table `anytop loss` prints: one row per skeleton in the dataset's order, then the mean of the seen
@@ -903,13 +916,16 @@ pub fn format_skeleton_losses(rows: &[SkeletonLoss]) -> String {
     let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9} {:>10} {:>8}\n", "skeleton", "", "loss", "mse", "geodesic", "mean pose", "vs mean");
     for r in rows {
         let kind = if r.seen { "seen" } else { "held out" };
-        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4} {:>10.4} {:>8.3}\n", r.name, kind, r.loss, r.mse, r.geodesic, r.mean_baseline, r.vs_mean());
+        let vs = r.vs_mean().map_or("-".to_string(), |v| format!("{v:.3}"));
+        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4} {:>10.4} {:>8}\n", r.name, kind, r.loss, r.mse, r.geodesic, r.mean_baseline, vs);
     }
     for (label, seen) in [("seen", true), ("held out", false)] {
         let l: Vec<&SkeletonLoss> = rows.iter().filter(|r| r.seen == seen).collect();
         if !l.is_empty() {
-            let avg = |f: &dyn Fn(&SkeletonLoss) -> f64| l.iter().map(|r| f(r)).sum::<f64>() / l.len() as f64;
-            s += &format!("{label}: mean loss {:.4}, mean vs mean pose {:.3}, over {} skeletons\n", avg(&|r| r.loss), avg(&|r| r.vs_mean()), l.len());
+            let loss = l.iter().map(|r| r.loss).sum::<f64>() / l.len() as f64;
+            let vs: Vec<f64> = l.iter().filter_map(|r| r.vs_mean()).collect();
+            let vs = if vs.is_empty() { "-".to_string() } else { format!("{:.3}", vs.iter().sum::<f64>() / vs.len() as f64) };
+            s += &format!("{label}: mean loss {loss:.4}, mean vs mean pose {vs} (rigs that move), over {} skeletons\n", l.len());
         }
     }
     s
