@@ -32,15 +32,29 @@ pub fn loop_seam(clip: ArrayView3<f32>) -> Option<(f64, f64)> {
 /// How far the pose one step past `from`'s end lies from `to`'s first frame, and `from`'s median per-frame
 /// step (`None`: `from` too short, no joint besides the root, or the clips of different rigs).
 pub fn seam_between(from: ArrayView3<f32>, to: ArrayView3<f32>) -> Option<(f64, f64)> {
-    let (nf, nj, nc) = from.dim();
-    if nf < MIN_LOOP_FRAMES || nj < 2 || nc != FEATURE_LEN || to.dim().0 == 0 || to.dim().1 != nj || to.dim().2 != nc {
+    let median = median_step(from)?;
+    Some((seam_distance(from, to)?, median))
+}
+
+/// The median over `clip`'s transitions of the mean step of its non-root joints (`None`: too short for a
+/// loop, no joint besides the root, or not a feature clip).
+fn median_step(clip: ArrayView3<f32>) -> Option<f64> {
+    let (nf, nj, nc) = clip.dim();
+    if nf < MIN_LOOP_FRAMES || nj < 2 || nc != FEATURE_LEN {
         return None;
     }
-    let rel = |c: ArrayView3<f32>, f: usize, j: usize| [c[[f, j, 0]] as f64, c[[f, j, 1]] as f64, c[[f, j, 2]] as f64];
-    let dist = |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    let mut steps: Vec<f64> = (0..nf - 1).map(|f| (1..nj).map(|j| dist(rel(from, f + 1, j), rel(from, f, j))).sum::<f64>() / (nj - 1) as f64).collect();
+    let mut steps: Vec<f64> = (0..nf - 1).map(|f| (1..nj).map(|j| dist(rel(clip, f + 1, j), rel(clip, f, j))).sum::<f64>() / (nj - 1) as f64).collect();
     steps.sort_by(f64::total_cmp);
-    let median = steps[steps.len() / 2];
+    Some(steps[steps.len() / 2])
+}
+
+/// The mean over the non-root joints of the distance between the pose one step past `from`'s last frame
+/// and `to`'s first frame (`None` when they are not clips of one rig).
+fn seam_distance(from: ArrayView3<f32>, to: ArrayView3<f32>) -> Option<f64> {
+    let (nf, nj, nc) = from.dim();
+    if nf == 0 || nj < 2 || to.dim().0 == 0 || to.dim().1 != nj || to.dim().2 != nc || nc != FEATURE_LEN {
+        return None;
+    }
     let last = nf - 1;
     let (rvx, rvz) = (from[[last, 0, 9]] as f64, from[[last, 0, 11]] as f64);
     let seam = (1..nj)
@@ -51,7 +65,30 @@ pub fn seam_between(from: ArrayView3<f32>, to: ArrayView3<f32>) -> Option<(f64, 
         })
         .sum::<f64>()
         / (nj - 1) as f64;
-    Some((seam, median))
+    Some(seam)
+}
+
+fn rel(c: ArrayView3<f32>, f: usize, j: usize) -> [f64; 3] {
+    [c[[f, j, 0]] as f64, c[[f, j, 1]] as f64, c[[f, j, 2]] as f64]
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn within_seam(seam: f64, median: f64) -> bool {
+    seam <= LOOP_SEAM_STEPS * median + LOOP_SEAM_FLOOR
+}
+
+/// Per clip, the clips that [`continues`] it, each clip's median step computed once.
+pub fn successors(clips: &[ArrayView3<f32>]) -> Vec<Vec<usize>> {
+    clips
+        .iter()
+        .map(|a| match median_step(*a) {
+            Some(median) => (0..clips.len()).filter(|&b| seam_distance(*a, clips[b]).is_some_and(|s| within_seam(s, median))).collect(),
+            None => Vec::new(),
+        })
+        .collect()
 }
 
 /// Whether the clip loops ([`LOOP_SEAM_STEPS`]).
@@ -63,7 +100,7 @@ pub fn is_loop(clip: ArrayView3<f32>) -> bool {
 /// [`LOOP_SEAM_STEPS`] of `from`'s median steps (a game rig's attack that ends in the stance its idles
 /// start from; not its gallop, which starts mid-stride).
 pub fn continues(from: ArrayView3<f32>, to: ArrayView3<f32>) -> bool {
-    seam_between(from, to).is_some_and(|(seam, median)| seam <= LOOP_SEAM_STEPS * median + LOOP_SEAM_FLOOR)
+    seam_between(from, to).is_some_and(|(seam, median)| within_seam(seam, median))
 }
 
 /// `len` frames of a looping clip from frame `start`, wrapping past its end. Pass `k` of the clip is the
@@ -206,6 +243,11 @@ mod tests {
         assert!(seam > 5.0 * median, "seam {seam} median {median}");
         assert!(!is_loop(half.view()));
         assert!(loop_seam(cycle.slice(s![..4, .., ..])).is_none());
+        // successors: the same pairwise test, each clip's median step computed once
+        let clips = [cycle.view(), half.view(), cycle.slice(s![..4, .., ..])];
+        let want: Vec<Vec<usize>> = clips.iter().map(|a| (0..3).filter(|&b| continues(*a, clips[b])).collect()).collect();
+        assert_eq!(successors(&clips), want);
+        assert!(want[0].contains(&0) && !want[1].contains(&1) && want[2].is_empty(), "{want:?}");
     }
 
     #[test]

@@ -31,7 +31,7 @@ impl SkeletonData {
     /// Fails when the clips have no frames at all (the dataset loader rejects empty clips).
     pub fn new(cond: SkeletonCond, clips: Vec<Array3<f32>>, names: Array2<f32>) -> std::result::Result<Self, rand::distr::weighted::Error> {
         let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
-        let successors = clips.iter().map(|a| (0..clips.len()).filter(|&b| crate::motion::cycle::continues(a.view(), clips[b].view())).collect()).collect();
+        let successors = crate::motion::cycle::successors(&clips.iter().map(|c| c.view()).collect::<Vec<_>>());
         let frames = || clips.iter().map(|c| c.shape()[0]);
         let by_frames = WeightedIndex::new(frames())?;
         let by_sqrt_frames = WeightedIndex::new(frames().map(|f| (f as f64).sqrt()))?;
