@@ -319,7 +319,8 @@ fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f
         row.windows += n;
         row.real_clips += 1;
         row.clip_coverage.push(100.0 * hits as f64 / n.max(1) as f64);
-        let mut d: Vec<f64> = best[o..o + n].iter().map(|b| 100.0 * b / TMIN as f64 / h).collect(); // NaN / inf when h is 0: none
+        // a rig height of 0 gives no finite distance: none
+        let mut d: Vec<f64> = best[o..o + n].iter().map(|b| 100.0 * b / TMIN as f64 / h).collect();
         d.sort_by(f64::total_cmp);
         row.clip_distance.push(d.get(n.saturating_sub(1) / 2).copied().filter(|v| v.is_finite()));
         if n > 0 && hits as f64 >= CLIP_COVERED_SHARE * n as f64 {

@@ -101,7 +101,8 @@ pub struct Crops {
     /// A clip that another can follow is followed by such clips of its skeleton (each drawn uniformly among
     /// those that start where it ends, [`SkeletonData::successors`]) until the sequence fills the window
     /// `sample` generates or a clip that none can follow ends it, and the crop is cut from the sequence
-    /// ([`crate::motion::cycle::chained_crop`]).
+    /// ([`crate::motion::cycle::chained_crop`]). With `wrap_loops` too, chaining wins for the clips it
+    /// applies to (a looping clip is its own successor).
     pub chain: bool,
 }
 
