@@ -110,36 +110,9 @@ pub fn continues(from: ArrayView3<f32>, to: ArrayView3<f32>) -> bool {
 /// heading-relative channel as it is and changes two: the heading, `H ← H W⁻¹`, and the root's world
 /// rotation held by the root's children, `R ← W R`.
 pub fn wrapped_crop(clip: ArrayView3<f32>, parents: &[i64], start: usize, len: usize) -> Array3<f32> {
-    let (nf, nj, nc) = clip.dim();
-    let heading = |f: usize| Quat::from_cont6d(six(clip, f, 0));
-    let turn = if nf >= 2 {
-        let (h0, h1, h2) = (heading(0), heading(nf - 1), heading(nf - 2));
-        let past_end = h1 * (h2.inverse() * h1);
-        (past_end.inverse() * h0).normalized()
-    } else {
-        Quat::IDENTITY
-    };
-    let root_children: Vec<usize> = (0..nj).filter(|&j| parents.get(j) == Some(&0)).collect();
-    let mut out = Array3::<f32>::zeros((len, nj, nc));
-    let mut pass_turn = Quat::IDENTITY;
-    let mut pass = usize::MAX;
-    for i in 0..len {
-        let f = (start + i) % nf;
-        let k = (start + i) / nf;
-        if k != pass {
-            pass_turn = (0..k).fold(Quat::IDENTITY, |q, _| turn * q).normalized();
-            pass = k;
-        }
-        out.slice_mut(s![i, .., ..]).assign(&clip.slice(s![f, .., ..]));
-        if k == 0 {
-            continue;
-        }
-        put_six(&mut out, i, 0, (heading(f) * pass_turn.inverse()).to_cont6d());
-        for &j in &root_children {
-            put_six(&mut out, i, j, (pass_turn * Quat::from_cont6d(six(clip, f, j))).to_cont6d());
-        }
-    }
-    out
+    // for turns about the vertical, chaining the clip onto itself turns pass k by W^k
+    let passes = (start + len).div_ceil(clip.dim().0.max(1)).max(1);
+    chained_crop(&vec![clip; passes], parents, start, len)
 }
 
 /// Clips played one after another, each turned about the vertical so that it starts where the one before

@@ -30,8 +30,9 @@ pub struct SkeletonData {
 impl SkeletonData {
     /// Fails when the clips have no frames at all (the dataset loader rejects empty clips).
     pub fn new(cond: SkeletonCond, clips: Vec<Array3<f32>>, names: Array2<f32>) -> std::result::Result<Self, rand::distr::weighted::Error> {
-        let loops = clips.iter().map(|c| crate::motion::cycle::is_loop(c.view())).collect();
         let successors = crate::motion::cycle::successors(&clips.iter().map(|c| c.view()).collect::<Vec<_>>());
+        // a clip loops when it can follow itself (`is_loop`)
+        let loops = successors.iter().enumerate().map(|(i, next)| next.contains(&i)).collect();
         let frames = || clips.iter().map(|c| c.shape()[0]);
         let by_frames = WeightedIndex::new(frames())?;
         let by_sqrt_frames = WeightedIndex::new(frames().map(|f| (f as f64).sqrt()))?;
@@ -126,11 +127,16 @@ pub fn draw<R: Rng>(data: &[SkeletonData], crops: Crops, augment_on: bool, rng: 
     };
     let len = if wrap { crop } else { crop.min(nf) };
     let motion = if wrap { crate::motion::cycle::wrapped_crop(clip.view(), &sk.cond.parents, start, len) } else { clip.slice(s![start..start + len, .., ..]).to_owned() };
-    let position = match positions {
+    let position = position(positions, start, len, rng);
+    finish(sk, motion, len, start, position, augment_on, rng)
+}
+
+/// Where a crop of `len` frames cut at `start` sits on the positional encoding's frame axis.
+fn position<R: Rng>(positions: FramePositions, start: usize, len: usize, rng: &mut R) -> usize {
+    match positions {
         FramePositions::Crop => start,
         FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
-    };
-    finish(sk, motion, len, start, position, augment_on, rng)
+    }
 }
 
 /// [`draw`] for a chain of clips that starts with `first` ([`Crops::chain`]): the crop
@@ -153,10 +159,7 @@ fn chained<R: Rng>(sk: &SkeletonData, first: usize, crops: Crops, augment_on: bo
     let views: Vec<_> = order.iter().map(|&i| sk.clips[i].view()).collect();
     let motion = crate::motion::cycle::chained_crop(&views, &sk.cond.parents, start, crops.frames);
     let len = motion.shape()[0];
-    let position = match crops.positions {
-        FramePositions::Crop => start,
-        FramePositions::Random => rng.random_range(0..=crate::sample::WINDOW_FRAMES.saturating_sub(len)),
-    };
+    let position = position(crops.positions, start, len, rng);
     finish(sk, motion, len, start, position, augment_on, rng)
 }
 
