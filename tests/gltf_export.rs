@@ -199,6 +199,50 @@ fn bvh_clips_of_a_gltf_rig_are_processed_like_its_own() {
     assert!(own.contains(&clip.motion), "the Walk clip's features differ from the rig's own processing");
 }
 
+/// A glTF with one animation is one clip of its rig, as one BVH file is: its statistics are borrowed from a
+/// training rig like it (the fox's Walk alone: the same figures as its Walk given as a BVH file).
+#[test]
+fn a_gltf_with_one_animation_borrows_statistics_like_one_bvh_clip() {
+    let Some(dir) = glb_dir() else { return };
+    let Some(ck) = model() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let glb = dir.join("fox.glb");
+    let (files, _) = anytop::import::import_files(std::slice::from_ref(&glb), tmp.path(), &ImportOptions::default()).unwrap();
+    let walk_bvh = files.iter().find(|f| f.to_string_lossy().ends_with("fox__Walk.bvh")).unwrap();
+    // fox.glb with its Walk animation alone
+    let bytes = std::fs::read(&glb).unwrap();
+    let (mut json, bin) = chunks(&bytes);
+    let walk: Vec<_> = json["animations"].as_array().unwrap().iter().filter(|a| a["name"] == "Walk").cloned().collect();
+    assert_eq!(walk.len(), 1);
+    json["animations"] = serde_json::Value::Array(walk);
+    let mut text = serde_json::to_vec(&json).unwrap();
+    text.resize(text.len().div_ceil(4) * 4, b' ');
+    let mut one = Vec::new();
+    one.extend_from_slice(b"glTF");
+    one.extend_from_slice(&2u32.to_le_bytes());
+    one.extend_from_slice(&((12 + 8 + text.len() + 8 + bin.len()) as u32).to_le_bytes());
+    one.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    one.extend_from_slice(b"JSON");
+    one.extend_from_slice(&text);
+    one.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    one.extend_from_slice(b"BIN\0");
+    one.extend_from_slice(&bin);
+    let one_glb = tmp.path().join("fox_walk.glb");
+    std::fs::write(&one_glb, one).unwrap();
+    let resolve = |p: &Path| resolve_skeleton(&ck, &SkeletonSpec { skeleton: p.display().to_string(), ..Default::default() }).unwrap().0;
+    let (g, b, all) = (resolve(&one_glb), resolve(walk_bvh), resolve(&glb));
+    assert!(g.stats_source.contains("borrowed from"), "{}", g.stats_source);
+    assert_eq!(g.stats_source, b.stats_source);
+    assert!(all.stats_source.contains("its own motion") && all.stats_source.contains("animations"), "{}", all.stats_source);
+    let most = |x: &ndarray::Array2<f32>, y: &ndarray::Array2<f32>| x.iter().zip(y).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(most(&g.cond.mean, &b.cond.mean) < 1e-4 && most(&g.cond.std, &b.cond.std) < 1e-4, "the GLB's statistics differ from the BVH clip's");
+    // and the clip generated for it, resting in the bind pose, is written onto the file's joints exactly
+    let out = tmp.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let (_, worst, _) = check_round_trip(&ck, &one_glb, &out);
+    assert!(worst < 1e-3, "re-imported positions differ by {worst} rig heights");
+}
+
 #[test]
 fn gltf_with_external_buffer_becomes_an_animated_glb() {
     let Some(dir) = glb_dir() else { return };

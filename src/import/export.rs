@@ -43,14 +43,15 @@ pub struct GltfRig {
 }
 
 impl GltfRig {
-    /// `rest`: the imported rest-pose clip the features are relative to; `names`: the processed skeleton's
-    /// joints (the imported joints and their End Sites).
-    pub fn new(path: &Path, imported: &ImportedRig, rest: Bvh, names: &[String], face: &FaceJoints, placement: Placement) -> Result<GltfRig> {
+    /// `rest`: the imported rest-pose clip the features are relative to (its bind pose when `bind_rest`, as
+    /// [`OriginalRig::from_bvh`]); `names`: the processed skeleton's joints (the imported joints and their End
+    /// Sites).
+    pub fn new(path: &Path, imported: &ImportedRig, rest: Bvh, names: &[String], face: &FaceJoints, placement: Placement, bind_rest: bool) -> Result<GltfRig> {
         let joints: Vec<Option<(usize, Mat)>> = names.iter().map(|n| imported.names.iter().position(|m| m == n).map(|k| (imported.nodes[k], imported.bind[k]))).collect();
         if joints.iter().flatten().count() < 2 {
             return Err(Error::file(path, "the processed skeleton does not match the file's joints: cannot write clips onto it"));
         }
-        Ok(GltfRig { path: path.to_path_buf(), rig: OriginalRig::from_bvh(rest, face, placement, false), joints, scale: imported.scale })
+        Ok(GltfRig { path: path.to_path_buf(), rig: OriginalRig::from_bvh(rest, face, placement, bind_rest), joints, scale: imported.scale })
     }
 
     /// The node of each processed joint (`None`: an End Site, which has no node).

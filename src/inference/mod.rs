@@ -160,7 +160,8 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let path = Path::new(&spec.skeleton);
     let in_data = spec.data.as_ref().filter(|d| d.join("skeletons").join(&spec.skeleton).join("parents.npy").exists());
     let mut clips = Vec::new();
-    // frames of the one BVH clip a rig was given as (its statistics come from that clip alone)
+    // frames of the one clip a rig was given as (a BVH file, a glTF with one animation: its statistics come
+    // from that clip alone)
     let mut one_clip = None;
     let mut origin = None;
     let mut gltf = None;
@@ -181,7 +182,13 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         gltf = Some(std::sync::Arc::new(rig));
         clips = p.clips;
         let frames = p.entry.clips.iter().map(|c| c.frames).sum::<usize>();
-        (p.cond, names, format!("its own motion ({frames} frames of {} clips)", p.entry.clips.len()), p.warnings, p.entry.fps)
+        // a file with one animation is one clip of the rig, as a BVH file is
+        one_clip = (p.entry.clips.len() == 1).then_some(frames);
+        let source = match p.entry.clips.len() {
+            1 => format!("its own motion ({frames} frames of its one animation)"),
+            n => format!("its own motion ({frames} frames of {n} animations)"),
+        };
+        (p.cond, names, source, p.warnings, p.entry.fps)
     } else if path.exists() {
         // one BVH clip of the rig (resting in its bind pose), or a folder of its BVH clips (the preprocess
         // rules: a `tpos` file, an idle clip, else the first clip's first frame), with their statistics
@@ -460,6 +467,8 @@ fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize) -> Result<(crate
     po.d_max = d_max;
     po.face_joints = spec.face_joints.clone();
     po.rest_pose = spec.rest_pose.clone();
+    // one animation rests in the file's bind pose, as one BVH clip does
+    po.bind_rest = spec.rest_pose.is_none() && im.clips.len() == 1;
     po.allow_no_motion = true;
     // messages name the user's file and clip, not the temporary BVH
     let described: Vec<(String, String)> = files.iter().zip(&im.clips).map(|(f, (clip, _))| (f.display().to_string(), format!("{} (clip '{clip}')", path.display()))).collect();
@@ -469,7 +478,8 @@ fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize) -> Result<(crate
     p.warnings.extend(im.warnings.iter().map(|w| format!("{}: {w}", path.display())));
     let rest = crate::bvh::read_bvh(&p.entry.rest_pose)?;
     let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
-    let rig = crate::import::export::GltfRig::new(path, &im.rig, rest, &p.cond.joint_names, &p.cond.face_joints, placement)?;
+    let bind_rest = p.entry.rest_pose_rule == crate::dataset::preprocess::BIND_POSE_RULE;
+    let rig = crate::import::export::GltfRig::new(path, &im.rig, rest, &p.cond.joint_names, &p.cond.face_joints, placement, bind_rest)?;
     p.entry.rest_pose = in_tmp(&p.entry.rest_pose);
     for c in p.entry.clips.iter_mut() {
         c.source = in_tmp(&c.source);
