@@ -539,8 +539,8 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
 /// distance to them, % of the rig height ([`Row::clip_coverage`], [`Row::clip_distance`]): which actions
 /// the generated clips reach, and how far they stay from the rest.
 pub fn format_per_clip(order: &[String], q: &BTreeMap<String, SkeletonQuality>) -> String {
-    let f = |v: Option<&f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
-    let g = |v: Option<&Option<f64>>| f(v.and_then(|x| x.as_ref()));
+    let f = |v: Option<&f64>| figure(v.copied(), 1);
+    let g = |v: Option<&Option<f64>>| figure(v.copied().flatten(), 1);
     let mut s = format!("{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "skeleton", "real clip", "gen cov%", "gen dist", "floor cov", "floor dst", "ceil cov", "ceil dist");
     for name in order {
         let Some(k) = q.get(name) else { continue };
@@ -562,9 +562,14 @@ pub fn format_per_clip(order: &[String], q: &BTreeMap<String, SkeletonQuality>) 
     s
 }
 
+/// A table cell: the figure with `prec` decimals, "-" where there is none.
+fn figure(v: Option<f64>, prec: usize) -> String {
+    v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into())
+}
+
 /// The quality table `anytop eval` prints after the paper's.
 pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, fin: &BTreeMap<String, Row>, threshold_rel: f64) -> String {
-    let f = |v: Option<f64>, prec: usize| v.map(|x| format!("{x:.prec$}")).unwrap_or_else(|| "-".into());
+    let f = figure;
     let mut s = format!(
         "quality: {TMIN}-frame windows of the real clips, coverage threshold {:.1} % of the rig's rest-pose height; speeds and skating in rig heights per frame\n",
         100.0 * threshold_rel
