@@ -184,17 +184,23 @@ fn animated_glb_round_trips_on_every_quaternius_animal() {
     }
 }
 
+/// The cached fox.glb and its Walk clip as `import` writes it (a BVH file in `out`).
+fn fox_and_its_walk(dir: &Path, out: &Path) -> (PathBuf, PathBuf) {
+    let glb = dir.join("fox.glb");
+    let (files, _) = anytop::import::import_files(std::slice::from_ref(&glb), out, &ImportOptions::default()).unwrap();
+    let walk = files.into_iter().find(|f| f.to_string_lossy().ends_with("fox__Walk.bvh")).unwrap();
+    (glb, walk)
+}
+
 #[test]
 fn bvh_clips_of_a_gltf_rig_are_processed_like_its_own() {
     let Some(dir) = glb_dir() else { return };
     let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let glb = dir.join("fox.glb");
-    let (files, _) = anytop::import::import_files(std::slice::from_ref(&glb), tmp.path(), &ImportOptions::default()).unwrap();
-    let walk = files.iter().find(|f| f.to_string_lossy().ends_with("fox__Walk.bvh")).unwrap();
+    let (glb, walk) = fox_and_its_walk(&dir, tmp.path());
     let spec = SkeletonSpec { skeleton: glb.display().to_string(), ..Default::default() };
     let (_, own) = resolve_skeleton(&ck, &spec).unwrap();
-    let clip = anytop::inference::load_clip(&ck, std::slice::from_ref(walk), &spec).unwrap();
+    let clip = anytop::inference::load_clip(&ck, std::slice::from_ref(&walk), &spec).unwrap();
     assert!(clip.target.gltf.is_some());
     assert!(own.contains(&clip.motion), "the Walk clip's features differ from the rig's own processing");
 }
@@ -206,9 +212,7 @@ fn a_gltf_with_one_animation_borrows_statistics_like_one_bvh_clip() {
     let Some(dir) = glb_dir() else { return };
     let Some(ck) = model() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let glb = dir.join("fox.glb");
-    let (files, _) = anytop::import::import_files(std::slice::from_ref(&glb), tmp.path(), &ImportOptions::default()).unwrap();
-    let walk_bvh = files.iter().find(|f| f.to_string_lossy().ends_with("fox__Walk.bvh")).unwrap();
+    let (glb, walk_bvh) = fox_and_its_walk(&dir, tmp.path());
     // fox.glb with its Walk animation alone
     let bytes = std::fs::read(&glb).unwrap();
     let (mut json, bin) = chunks(&bytes);
@@ -217,20 +221,10 @@ fn a_gltf_with_one_animation_borrows_statistics_like_one_bvh_clip() {
     json["animations"] = serde_json::Value::Array(walk);
     let mut text = serde_json::to_vec(&json).unwrap();
     text.resize(text.len().div_ceil(4) * 4, b' ');
-    let mut one = Vec::new();
-    one.extend_from_slice(b"glTF");
-    one.extend_from_slice(&2u32.to_le_bytes());
-    one.extend_from_slice(&((12 + 8 + text.len() + 8 + bin.len()) as u32).to_le_bytes());
-    one.extend_from_slice(&(text.len() as u32).to_le_bytes());
-    one.extend_from_slice(b"JSON");
-    one.extend_from_slice(&text);
-    one.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-    one.extend_from_slice(b"BIN\0");
-    one.extend_from_slice(&bin);
     let one_glb = tmp.path().join("fox_walk.glb");
-    std::fs::write(&one_glb, one).unwrap();
+    std::fs::write(&one_glb, anytop::import::export::glb(&text, &bin)).unwrap();
     let resolve = |p: &Path| resolve_skeleton(&ck, &SkeletonSpec { skeleton: p.display().to_string(), ..Default::default() }).unwrap().0;
-    let (g, b, all) = (resolve(&one_glb), resolve(walk_bvh), resolve(&glb));
+    let (g, b, all) = (resolve(&one_glb), resolve(&walk_bvh), resolve(&glb));
     assert!(g.stats_source.contains("borrowed from"), "{}", g.stats_source);
     assert_eq!(g.stats_source, b.stats_source);
     assert!(all.stats_source.contains("its own motion") && all.stats_source.contains("animations"), "{}", all.stats_source);

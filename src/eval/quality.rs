@@ -569,7 +569,6 @@ fn figure(v: Option<f64>, prec: usize) -> String {
 
 /// The quality table `anytop eval` prints after the paper's.
 pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, fin: &BTreeMap<String, Row>, threshold_rel: f64) -> String {
-    let f = figure;
     let mut s = format!(
         "quality: {TMIN}-frame windows of the real clips, coverage threshold {:.1} % of the rig's rest-pose height; speeds and skating in rig heights per frame\n",
         100.0 * threshold_rel
@@ -583,17 +582,17 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
             "{:<20} {:<10} {:>9} {:>10} {:>10} {:>8} {:>15} {:>10} {:>7} {:>10} {:>10} {:>10} {:>10}\n",
             name,
             which,
-            f(h, 4),
-            f(r.coverage_rel, 2),
-            f(r.per_clip_coverage, 1),
-            f(r.energy, 3),
+            figure(h, 4),
+            figure(r.coverage_rel, 2),
+            figure(r.per_clip_coverage, 1),
+            figure(r.energy, 3),
             r.energy_thirds.map(|t| format!("{:.2}/{:.2}/{:.2}", t[0], t[1], t[2])).unwrap_or_else(|| "-".into()),
-            f(r.peak_step, 2),
-            f(r.jitter, 3),
-            f(r.root_speed_ratio, 3),
-            f(r.joint_speed, 5),
-            f(r.root_speed, 5),
-            f(r.skating, 5)
+            figure(r.peak_step, 2),
+            figure(r.jitter, 3),
+            figure(r.root_speed_ratio, 3),
+            figure(r.joint_speed, 5),
+            figure(r.root_speed, 5),
+            figure(r.skating, 5)
         )
     };
     for name in order {

@@ -363,8 +363,8 @@ fn image_mime(b: &[u8]) -> Option<&'static str> {
     }
 }
 
-/// A `.glb` from its JSON (padded with spaces) and binary chunk (padded with zeros).
-fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
+/// A `.glb` from its JSON (padded to a multiple of 4 bytes with spaces) and binary chunk (padded with zeros).
+pub fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
     let total = 12 + 8 + json.len() + 8 + bin.len();
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
