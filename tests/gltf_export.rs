@@ -87,7 +87,16 @@ fn check_round_trip(ck: &Checkpoint, file: &Path, out: &Path) -> (PathBuf, f64, 
     assert!(!own.is_empty());
     let rig = target.gltf.clone().expect("a glTF rig");
     let frames = 40;
-    let g = anytop::sample::Generation { frames, num: 1, seed: 3, steps: Some(3), sampler: Default::default(), progress: anytop::progress::Progress::none(), guide: None };
+    let g = anytop::sample::Generation {
+        frames,
+        num: 1,
+        seed: 3,
+        steps: Some(3),
+        sampler: Default::default(),
+        spacing: Default::default(),
+        progress: anytop::progress::Progress::none(),
+        guide: None,
+    };
     let clip = generate(ck, &target, &g, &Device::Cpu).unwrap().remove(0);
     let stem = format!("{}_sample00", target.cond.name);
     let files = write_clip(&target, &clip, out, &stem).unwrap();

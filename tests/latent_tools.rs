@@ -273,6 +273,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         steps: Some(10),
         // DDIM through inpainting: the kept frames must come out the same
         sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+        spacing: Default::default(),
         out: out.clone(),
         progress: anytop::progress::Progress::none(),
         device: Device::Cpu,
@@ -296,5 +297,5 @@ fn inbetween_with(keep_prefix: f64, keep_suffix: f64) -> anytop::inpaint::Mode {
 }
 
 fn draws(num: usize, seed: u64, steps: Option<usize>) -> anytop::inpaint::Draws {
-    anytop::inpaint::Draws { num, seed, steps, sampler: Default::default(), progress: anytop::progress::Progress::none() }
+    anytop::inpaint::Draws { num, seed, steps, sampler: Default::default(), spacing: Default::default(), progress: anytop::progress::Progress::none() }
 }

@@ -1,7 +1,7 @@
 //! Diffusion schedule, posterior, ancestral step and losses against `../shared/reference/model`.
 
 mod common;
-use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion, Sampler};
+use anytop::diffusion::{geodesic_loss, masked_mse, valid_mask, Diffusion, Sampler, Spacing};
 use candle_core::{Device, Tensor};
 use std::path::Path;
 
@@ -101,6 +101,85 @@ fn respaced_process_is_consistent() {
     assert!(Diffusion::respaced(100, 100).betas == full.betas);
 }
 
+#[test]
+fn log_snr_spacing_keeps_the_top_of_the_schedule() {
+    let full = Diffusion::cosine(100);
+    let log_snr = |t: u32| (full.alphas_cumprod[t as usize] / (1.0 - full.alphas_cumprod[t as usize])).ln();
+    let widest_gap = |d: &Diffusion| d.timestep_map.windows(2).map(|w| log_snr(w[0]) - log_snr(w[1])).fold(0.0, f64::max);
+    for n in [2, 8, 10, 25, 50, 99] {
+        let d = Diffusion::respaced_by(100, n, Spacing::LogSnr);
+        let map = &d.timestep_map;
+        assert_eq!(map.len(), n, "{map:?}");
+        assert!(map.windows(2).all(|w| w[0] < w[1]) && map[0] == 0 && map[n - 1] == 99, "{map:?}");
+        for (i, &k) in map.iter().enumerate() {
+            assert!((d.alphas_cumprod[i] - full.alphas_cumprod[k as usize]).abs() < 1e-12);
+        }
+        if n >= 25 {
+            // every step at the top of the schedule, where one whole step already multiplies the SNR by 2-4
+            assert!(map.ends_with(&[97, 98, 99]), "{map:?}");
+        }
+        if (8..=50).contains(&n) {
+            assert!(widest_gap(&d) < widest_gap(&Diffusion::respaced(100, n)), "{n}: {map:?}");
+        }
+    }
+    assert_eq!(Diffusion::respaced_by(100, 1, Spacing::LogSnr).timestep_map, vec![99]);
+    assert!(Diffusion::respaced_by(100, 100, Spacing::LogSnr).betas == full.betas);
+    assert_eq!(Diffusion::respaced_by(100, 25, Spacing::Uniform).timestep_map, Diffusion::respaced(100, 25).timestep_map);
+}
+
+/// DDIM (eta 0) with the *exact* denoiser of a handful of points, over 25 respaced steps: where each sample
+/// ends. Half the points lie near their mean (per-dimension spread 0.3) and half far from it (1.0), in 8,000
+/// dimensions (a clip of 40 frames of a 15-joint rig has about as many features).
+fn exact_ddim_far_share(spacing: Spacing) -> f64 {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let (dims, k) = (8000, 8);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let points: Vec<Vec<f32>> = (0..k)
+        .map(|i| {
+            let r = if i < k / 2 { 0.3 } else { 1.0 };
+            (0..dims)
+                .map(|_| {
+                    let z: f32 = StandardNormal.sample(&mut rng);
+                    r * z
+                })
+                .collect()
+        })
+        .collect();
+    let d = Diffusion::respaced_by(100, 25, spacing);
+    let sq = |a: &[f32], b: &[f32], s: f32| a.iter().zip(b).map(|(x, y)| ((x - s * y) as f64).powi(2)).sum::<f64>();
+    let (mut far, samples, zeros) = (0, 100, vec![0f32; dims]);
+    for _ in 0..samples {
+        let mut x: Vec<f32> = (0..dims).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let mut x0 = vec![0f32; dims];
+        for t in (0..d.num_steps()).rev() {
+            // posterior mean of the points given x_t = sqrt(abar) x0 + sqrt(1 - abar) eps
+            let (a, var) = (d.alphas_cumprod[t].sqrt() as f32, 1.0 - d.alphas_cumprod[t]);
+            let logits: Vec<f64> = points.iter().map(|p| -sq(&x, p, a) / (2.0 * var)).collect();
+            let top = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let w: Vec<f64> = logits.iter().map(|l| (l - top).exp()).collect();
+            let total: f64 = w.iter().sum();
+            for (i, v) in x0.iter_mut().enumerate() {
+                *v = points.iter().zip(&w).map(|(p, &wk)| (wk / total) as f32 * p[i]).sum();
+            }
+            d.step_slice(Sampler::Ddim { eta: 0.0 }, &x0, &mut x, t, &zeros);
+        }
+        let nearest = (0..k).min_by(|&i, &j| sq(&x0, &points[i], 1.0).total_cmp(&sq(&x0, &points[j], 1.0))).unwrap();
+        far += usize::from(nearest >= k / 2);
+    }
+    far as f64 / samples as f64
+}
+
+#[test]
+fn log_snr_spacing_reaches_points_far_from_the_mean() {
+    // with even spacing the first step (ᾱ 2.5e-4 -> 6.1e-3) puts the samples at the points' average, and
+    // the points nearest it take them; the exact process would end far from it half the time
+    let (uniform, log_snr) = (exact_ddim_far_share(Spacing::Uniform), exact_ddim_far_share(Spacing::LogSnr));
+    println!("share of samples ending at the far points: uniform spacing {uniform:.2}, log-SNR spacing {log_snr:.2} (exact: 0.5)");
+    assert!(uniform < 0.2, "uniform {uniform}");
+    assert!(log_snr > 0.3, "log-SNR {log_snr}");
+}
+
 /// A fixed pseudo-random vector (no RNG crate needed for the arithmetic checks below).
 fn pseudo(n: usize, salt: u32) -> Vec<f32> {
     (0..n).map(|i| (((i as u32).wrapping_mul(2_654_435_761) ^ salt.wrapping_mul(40_503)) % 2001) as f32 / 1000.0 - 1.0).collect()
@@ -169,7 +248,7 @@ fn ddim_with_eta_one_samples_what_ddpm_samples() {
     let ck = Checkpoint::load(&model, &Device::Cpu).unwrap();
     let (target, _) = resolve_skeleton(&ck, &SkeletonSpec { skeleton: "horse".into(), ..Default::default() }).unwrap();
     let run = |sampler: Sampler| {
-        let g = Generation { frames: 30, num: 2, seed: 5, steps: Some(6), sampler, progress: anytop::progress::Progress::none(), guide: None };
+        let g = Generation { frames: 30, num: 2, seed: 5, steps: Some(6), sampler, spacing: Default::default(), progress: anytop::progress::Progress::none(), guide: None };
         generate(&ck, &target, &g, &Device::Cpu).unwrap()
     };
     let diff = |a: &[ndarray::Array3<f32>], b: &[ndarray::Array3<f32>]| -> f32 {

@@ -163,6 +163,18 @@ fn cpu_small_loss_falls_and_sampling_works() {
         assert!(r.loss < 0.8 * untrained, "{}: {} vs untrained {untrained}", r.name, r.loss);
         // a trained model beats predicting the rig's mean pose on the same crops
         assert!(r.mean_baseline > r.loss && r.vs_mean().is_some_and(|v| v > 0.0 && v < 1.0), "{}: {} vs mean pose {}", r.name, r.loss, r.mean_baseline);
+        // per fifth of the schedule: the bands cover it, their crops average to the whole, and the model,
+        // which uses its noisy input, does better against the mean pose at low noise than at high noise
+        let bands = &r.by_noise;
+        assert_eq!(bands.iter().map(|b| b.steps).collect::<Vec<_>>(), vec![(0, 19), (20, 39), (40, 59), (60, 79), (80, 99)]);
+        let crops = 3 * train::LOSS_BATCH;
+        assert!(bands.iter().map(|b| b.crops).sum::<usize>() == crops && bands.iter().all(|b| b.crops.abs_diff(crops / 5) <= 1), "{bands:?}");
+        let mean_of = |f: fn(&train::NoiseBand) -> f64| bands.iter().map(|b| f(b) * b.crops as f64).sum::<f64>() / crops as f64;
+        assert!((mean_of(|b| b.loss) - r.loss).abs() < 1e-6 * r.loss && (mean_of(|b| b.mean_baseline) - r.mean_baseline).abs() < 1e-6 * r.mean_baseline, "{}: {bands:?}", r.name);
+        assert!(bands[0].loss / bands[0].mean_baseline < bands[4].loss / bands[4].mean_baseline, "{}: {bands:?}", r.name);
+        // blind (pure noise in), it does worse than with the noisy crop, and no better than a tenth of the mean
+        // pose: these rigs' clips are longer than the crops, so their conditions do not give the crop away
+        assert!(r.blind > r.loss && r.blind_vs_mean().is_some_and(|v| v > 0.1), "{}: blind {} vs loss {} and mean pose {}", r.name, r.blind, r.loss, r.mean_baseline);
     }
     // the mean-pose baseline does not depend on the model: an untrained one gets the same, and a larger ratio
     let trained = std::mem::replace(&mut ck.model, anytop::model::Denoiser::Candle(train::build_model(&mcfg, &Device::Cpu).unwrap().0));
@@ -178,10 +190,12 @@ fn cpu_small_loss_falls_and_sampling_works() {
     let table = train::format_skeleton_losses(&rows);
     assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss") && table.contains("vs mean"), "{table}");
     // a rig that never leaves its mean pose has no ratio: printed as "-", left out of the mean, never NaN
-    let still = train::SkeletonLoss { name: "still".into(), seen: true, loss: 0.01, mse: 0.01, geodesic: 0.0, mean_baseline: 0.0 };
-    assert_eq!(still.vs_mean(), None);
+    let still = train::SkeletonLoss { name: "still".into(), seen: true, loss: 0.01, mse: 0.01, geodesic: 0.0, mean_baseline: 0.0, blind: 0.02, by_noise: rows[0].by_noise.clone() };
+    assert_eq!((still.vs_mean(), still.blind_vs_mean()), (None, None));
     let table = train::format_skeleton_losses(&[rows[0].clone(), still]);
-    assert!(!table.contains("NaN") && !table.contains("inf") && table.lines().nth(2).is_some_and(|l| l.trim_end().ends_with('-')), "{table}");
+    assert!(!table.contains("NaN") && !table.contains("inf"), "{table}");
+    let still_row: Vec<&str> = table.lines().nth(2).unwrap().split_whitespace().collect();
+    assert_eq!(still_row[6..8], ["-", "-"], "{table}");
     assert!(table.contains(&format!("mean vs mean pose {:.3}", rows[0].vs_mean().unwrap())), "{table}");
     assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
@@ -794,6 +808,7 @@ fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
         seed: 7,
         steps: Some(5),
         sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+        spacing: Default::default(),
         progress: anytop::progress::Progress::none(),
         guide: None,
     };

@@ -207,6 +207,12 @@ struct SampleArgs {
     /// or `ddpm` (ancestral, the paper's protocol: `--sampler ddpm` samples the full 100 steps).
     #[arg(long, value_enum, default_value = "ddim")]
     sampler: SamplerArg,
+    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `log-snr` (the default: as
+    /// evenly spaced in log signal-to-noise ratio as whole steps allow, every step at the top of the
+    /// schedule) or `uniform` (evenly spaced, the reference's respacing; its first step's jump draws the
+    /// samples toward the clips nearest the rig's average motion: docs/deviations.md).
+    #[arg(long, value_enum, default_value = "log-snr")]
+    spacing: SpacingArg,
     /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
     /// sampler's variance. Only with --sampler ddim.
     #[arg(long)]
@@ -378,6 +384,12 @@ struct InpaintArgs {
     /// its fresh noise scaled by --eta).
     #[arg(long, value_enum, default_value = "ddpm")]
     sampler: SamplerArg,
+    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `log-snr` (the default: as
+    /// evenly spaced in log signal-to-noise ratio as whole steps allow, every step at the top of the
+    /// schedule) or `uniform` (evenly spaced, the reference's respacing; its first step's jump draws the
+    /// samples toward the clips nearest the rig's average motion: docs/deviations.md).
+    #[arg(long, value_enum, default_value = "log-snr")]
+    spacing: SpacingArg,
     /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
     /// sampler's variance. Only with --sampler ddim.
     #[arg(long)]
@@ -893,6 +905,21 @@ enum SamplerArg {
     Ddim,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SpacingArg {
+    LogSnr,
+    Uniform,
+}
+
+impl From<SpacingArg> for anytop::diffusion::Spacing {
+    fn from(s: SpacingArg) -> Self {
+        match s {
+            SpacingArg::LogSnr => anytop::diffusion::Spacing::LogSnr,
+            SpacingArg::Uniform => anytop::diffusion::Spacing::Uniform,
+        }
+    }
+}
+
 fn sampler(s: SamplerArg, eta: Option<f64>) -> Result<anytop::diffusion::Sampler> {
     match (s, eta) {
         (SamplerArg::Ddpm, None) => Ok(anytop::diffusion::Sampler::Ddpm),
@@ -918,6 +945,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         seed: a.run.seed,
         steps,
         sampler,
+        spacing: a.spacing.into(),
         out: a.out.clone(),
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
@@ -1069,6 +1097,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         seed: a.run.seed,
         steps: a.steps,
         sampler: sampler(a.sampler, a.eta)?,
+        spacing: a.spacing.into(),
         out: a.out,
         progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,

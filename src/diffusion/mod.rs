@@ -65,6 +65,73 @@ pub fn cosine_betas(steps: usize) -> Vec<f64> {
     (0..steps).map(|i| (1.0 - ab((i + 1) as f64 / steps as f64) / ab(i as f64 / steps as f64)).min(0.999)).collect()
 }
 
+/// Which timesteps of the base schedule a sampler with fewer steps keeps.
+///
+/// `Uniform` keeps evenly spaced timesteps (guided-diffusion's `space_timesteps`, the reference's rule for
+/// respaced sampling). On the cosine schedule of 100 steps its first step jumps from ᾱ = 2.5e-4 (step 99) to
+/// 6.1e-3 (step 95): a 25-fold rise in signal-to-noise ratio, which the model's x0 for pure noise — the
+/// average of the rig's motion — carries into the rest of the trajectory, so that the samples end in the
+/// clips nearest that average (a game rig's idles). Even the *exact* denoiser of a rig's clips does so:
+/// on the horse's 13 clips (first 30 frames), DDIM over 25 evenly spaced steps ends in one of the five idles
+/// 97 times in 100 (never the walk, gallop, kick or jump), over all 100 steps it reaches 12 of the 13 clips
+/// (distribution entropy 0.92 of uniform), and over 25 steps spaced evenly in log signal-to-noise ratio
+/// all 13 (0.92; `docs/eval.md`). `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as
+/// whole steps allow: every step at the top of the schedule, fewer in the middle, more again near 0.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Spacing {
+    #[default]
+    LogSnr,
+    Uniform,
+}
+
+/// `n` evenly spaced timesteps of `0..base` (ascending, the first 0 and the last `base - 1`).
+fn uniform_timesteps(base: usize, n: usize) -> Vec<usize> {
+    if n == 1 {
+        return vec![base - 1];
+    }
+    let frac = (base - 1) as f64 / (n - 1) as f64;
+    (0..n).map(|i| (i as f64 * frac).round() as usize).collect()
+}
+
+/// `n` timesteps of the schedule with cumulative products `ac` (ascending; the last step always, 0 always
+/// when `n > 1`), chosen walking down from the last: each next one is the highest step at least `gap` below
+/// in log signal-to-noise ratio, with `gap` the widest that still gives `n` steps (found by bisection; where
+/// no gap gives exactly `n`, the nearest count above it, trimmed from the least-noisy end but for step 0).
+fn log_snr_timesteps(ac: &[f64], n: usize) -> Vec<usize> {
+    let last = ac.len() - 1;
+    if n == 1 {
+        return vec![last];
+    }
+    let log_snr: Vec<f64> = ac.iter().map(|&a| (a / (1.0 - a).max(1e-300)).ln()).collect();
+    let walk = |gap: f64| -> Vec<usize> {
+        let mut keep = vec![last];
+        let mut at = last;
+        while at > 0 {
+            let next = (0..at).rev().find(|&t| log_snr[t] - log_snr[at] >= gap).unwrap_or(0);
+            keep.push(next);
+            at = next;
+        }
+        keep
+    };
+    let (mut lo, mut hi) = (0.0, log_snr[0] - log_snr[last]);
+    let mut best = walk(lo);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        let keep = walk(mid);
+        if keep.len() >= n {
+            lo = mid;
+            best = keep;
+        } else {
+            hi = mid;
+        }
+    }
+    while best.len() > n {
+        best.remove(best.len() - 2); // the step just above 0
+    }
+    best.reverse();
+    best
+}
+
 impl Diffusion {
     /// The paper's process: cosine schedule with `steps` (100) steps.
     pub fn cosine(steps: usize) -> Self {
@@ -74,20 +141,27 @@ impl Diffusion {
     /// A respaced process using only `num_steps` of the base schedule's timesteps, evenly spaced (the
     /// guided-diffusion `space_timesteps` rule); the model is still called with the original timesteps.
     pub fn respaced(base_steps: usize, num_steps: usize) -> Self {
+        Self::respaced_by(base_steps, num_steps, Spacing::Uniform)
+    }
+
+    /// A respaced process keeping `num_steps` of the base schedule's timesteps chosen by `spacing`.
+    pub fn respaced_by(base_steps: usize, num_steps: usize, spacing: Spacing) -> Self {
         let base = Self::cosine(base_steps);
         if num_steps >= base_steps {
             return base;
         }
-        let n = num_steps.max(1);
-        let keep: Vec<usize> = if n == 1 {
-            vec![base_steps - 1]
-        } else {
-            let frac = (base_steps - 1) as f64 / (n - 1) as f64;
-            (0..n).map(|i| (i as f64 * frac).round() as usize).collect()
+        let keep = match spacing {
+            Spacing::Uniform => uniform_timesteps(base_steps, num_steps.max(1)),
+            Spacing::LogSnr => log_snr_timesteps(&base.alphas_cumprod, num_steps.max(1)),
         };
+        Self::keeping(&base, &keep)
+    }
+
+    /// The process through the base process's timesteps `keep` (ascending).
+    fn keeping(base: &Diffusion, keep: &[usize]) -> Self {
         let mut last = 1.0;
         let mut betas = Vec::new();
-        for &k in &keep {
+        for &k in keep {
             let ac = base.alphas_cumprod[k];
             betas.push(1.0 - ac / last);
             last = ac;

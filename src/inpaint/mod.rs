@@ -72,6 +72,7 @@ pub struct Draws {
     pub seed: u64,
     pub steps: Option<usize>,
     pub sampler: crate::diffusion::Sampler,
+    pub spacing: crate::diffusion::Spacing,
     pub progress: crate::progress::Progress,
 }
 
@@ -87,7 +88,16 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
     let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
-    let g = crate::sample::Generation { frames: nf, num: draws.num, seed: draws.seed, steps: draws.steps, sampler: draws.sampler, progress: draws.progress.clone(), guide: None };
+    let g = crate::sample::Generation {
+        frames: nf,
+        num: draws.num,
+        seed: draws.seed,
+        steps: draws.steps,
+        sampler: draws.sampler,
+        spacing: draws.spacing,
+        progress: draws.progress.clone(),
+        guide: None,
+    };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
@@ -168,6 +178,7 @@ pub struct InpaintRequest {
     pub steps: Option<usize>,
     /// Ancestral DDPM (the paper's) or DDIM.
     pub sampler: crate::diffusion::Sampler,
+    pub spacing: crate::diffusion::Spacing,
     pub out: std::path::PathBuf,
     pub progress: crate::progress::Progress,
     pub device: Device,
@@ -184,7 +195,7 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
     req.sampler.validate()?;
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
-    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, sampler: req.sampler, progress: req.progress.clone() };
+    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, sampler: req.sampler, spacing: req.spacing, progress: req.progress.clone() };
     let outs = inpaint(&ck, &clip, &req.mode, &draws, &req.device)?;
     // written into a staging folder, moved into --out once complete
     let staging = crate::io::Staging::new(&req.out)?;

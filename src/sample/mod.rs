@@ -6,7 +6,7 @@
 //! window come from overlapping windows ([`generate_long`]). Checkpoints, skeletons and statistics:
 //! [`crate::inference`].
 
-use crate::diffusion::{Diffusion, Sampler};
+use crate::diffusion::{Diffusion, Sampler, Spacing};
 use crate::error::{Error, Result};
 use crate::inference::{conditions, denormalise, normalise, resolve_skeleton, skeleton_inputs, Checkpoint, SkeletonSpec, Target};
 use crate::model::fast;
@@ -31,6 +31,8 @@ pub struct SampleOptions {
     pub steps: Option<usize>,
     /// Ancestral DDPM (the paper's, the default) or DDIM.
     pub sampler: Sampler,
+    /// Which timesteps a respaced schedule keeps (log-SNR by default).
+    pub spacing: Spacing,
     pub out: PathBuf,
     pub stats_from: Option<String>,
     pub face_joints: Option<[String; 4]>,
@@ -76,6 +78,7 @@ impl SampleOptions {
             seed: 10,
             steps: None,
             sampler: Sampler::Ddpm,
+            spacing: Spacing::default(),
             out: out.into(),
             stats_from: None,
             face_joints: None,
@@ -303,6 +306,8 @@ pub struct Generation {
     pub steps: Option<usize>,
     /// How each step goes from `x_t` to `x_{t-1}` (ancestral DDPM, the paper's, by default).
     pub sampler: Sampler,
+    /// Which timesteps `steps` keeps ([`Spacing`]).
+    pub spacing: Spacing,
     pub progress: Progress,
     /// Autoguidance by a weaker model ([`Guidance`]); none by default.
     pub guide: Option<Guidance>,
@@ -320,7 +325,7 @@ pub fn generate_with(ck: &Checkpoint, target: &Target, g: &Generation, inpaint: 
     let c = &target.cond;
     let nj = c.num_joints();
     let diff = match steps {
-        Some(s) => Diffusion::respaced(ck.config.train.diffusion_steps, s),
+        Some(s) => Diffusion::respaced_by(ck.config.train.diffusion_steps, s, g.spacing),
         None => Diffusion::cosine(ck.config.train.diffusion_steps),
     };
     let fl = crate::motion::FEATURE_LEN;
@@ -537,7 +542,8 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
         Some((dir, weight)) => Some(Guidance { model: std::sync::Arc::new(Checkpoint::load_with(dir, &opts.device, opts.inference)?), weight: *weight }),
         None => None,
     };
-    let g = Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, progress: opts.progress.clone(), guide };
+    let g =
+        Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, spacing: opts.spacing, progress: opts.progress.clone(), guide };
     let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights

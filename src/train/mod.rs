@@ -810,31 +810,79 @@ pub fn validation_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConf
     Ok(denoising_terms(model, data, cfg, model_cfg, seed, n, device)?[0])
 }
 
-/// [`validation_terms`] of the model and, on the same crops, of the *mean predictor* (x0 = the skeleton's
-/// mean, 0 in normalised units, whatever the input): `[model, mean]`.
-fn denoising_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<[(f64, f64); 2]> {
+/// The loss terms `(mse, geodesic)` of one validation crop.
+type Terms = (f64, f64);
+
+/// One validation crop of [`denoising_crops`]: its step of the schedule and the loss terms of the model, of
+/// the *mean predictor* (x0 = the skeleton's mean, 0 in normalised units, whatever the input) and of the
+/// model *blind*: called at the last step with pure noise for its input, so that nothing of the crop reaches
+/// it but its conditions (rig, rest pose, joint names, frame positions, valid length).
+struct CropTerms {
+    t: usize,
+    model: Terms,
+    mean: Terms,
+    blind: Terms,
+}
+
+/// [`validation_terms`] of the model and, on the same crops, of the mean predictor: `[model, mean]`.
+fn denoising_terms(model: &Denoiser, data: &[SkeletonData], cfg: &TrainConfig, model_cfg: &ModelConfig, seed: u64, n: usize, device: &Device) -> Result<[Terms; 2]> {
+    let crops = denoising_crops(model, data, cfg, model_cfg, seed, n, false, device)?;
+    Ok([average(crops.iter().map(|c| c.model)), average(crops.iter().map(|c| c.mean))])
+}
+
+fn average(terms: impl Iterator<Item = Terms>) -> Terms {
+    let (mut n, mut sum) = (0usize, (0.0, 0.0));
+    for (m, g) in terms {
+        n += 1;
+        sum = (sum.0 + m, sum.1 + g);
+    }
+    (sum.0 / n.max(1) as f64, sum.1 / n.max(1) as f64)
+}
+
+/// The terms of every crop of `n` deterministic batches (no augmentation, timesteps spread evenly over the
+/// schedule); the blind terms only when `blind` (they cost a second forward pass), else zero.
+#[allow(clippy::too_many_arguments)]
+fn denoising_crops(
+    model: &Denoiser,
+    data: &[SkeletonData],
+    cfg: &TrainConfig,
+    model_cfg: &ModelConfig,
+    seed: u64,
+    n: usize,
+    blind: bool,
+    device: &Device,
+) -> Result<Vec<CropTerms>> {
     let diff = Diffusion::cosine(cfg.diffusion_steps);
     let ce = |e: candle_core::Error| Error::compute("validation loss", e);
-    let mean = |t: Tensor| -> Result<f64> { Ok(t.mean_all().map_err(ce)?.to_scalar::<f32>().map_err(ce)? as f64) };
-    let mut sums = [(0.0, 0.0); 2];
+    let per_crop = |t: Tensor| -> Result<Vec<f64>> { Ok(t.to_vec1::<f32>().map_err(ce)?.into_iter().map(f64::from).collect()) };
+    let mut crops = Vec::new();
     for k in 0..n {
         let vcfg = TrainConfig { augment: false, seed: seed ^ 0x5eed, ..cfg.clone() };
         let (batch, _, noise, _) = step_inputs(data, &vcfg, model_cfg, &diff, k as u64, device)?;
         let b = cfg.batch_size;
-        let t: Vec<usize> = (0..b).map(|i| (i * diff.num_steps() + k) / b % diff.num_steps()).collect();
+        // crop i of batch k is number i n + k of the b n crops, noised at that fraction of the schedule
+        let t: Vec<usize> = (0..b).map(|i| (i * n + k) * diff.num_steps() / (b * n)).collect();
         let x_t = diff.q_sample(&batch.x0, &t, &noise).map_err(ce)?;
         let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
-        let out = model.forward(&x_t, &ts, &batch.cond, false)?;
         let (bb, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
         let c = &batch.cond;
         let mask = valid_mask(bb, nf, nj, &c.lengths, &c.n_joints, device).map_err(ce)?;
-        let at_mean = batch.x0.zeros_like().map_err(ce)?;
-        for (sum, x0) in sums.iter_mut().zip([&out.x0, &at_mean]) {
-            sum.0 += mean(masked_mse(&batch.x0, x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
-            sum.1 += mean(geodesic_loss(&batch.x0, x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+        let terms = |x0: &Tensor| -> Result<Vec<Terms>> {
+            let mse = per_crop(masked_mse(&batch.x0, x0, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+            let geo = per_crop(geodesic_loss(&batch.x0, x0, &batch.mean, &batch.std, &mask, &c.lengths, &c.n_joints).map_err(ce)?)?;
+            Ok(mse.into_iter().zip(geo).collect())
+        };
+        let with_model = terms(&model.forward(&x_t, &ts, c, false)?.x0)?;
+        let at_mean = terms(&batch.x0.zeros_like().map_err(ce)?)?;
+        let blind_terms = match blind {
+            true => terms(&model.forward(&noise, &vec![diff.timestep_map[diff.num_steps() - 1]; bb], c, false)?.x0)?,
+            false => vec![(0.0, 0.0); bb],
+        };
+        for i in 0..bb {
+            crops.push(CropTerms { t: t[i], model: with_model[i], mean: at_mean[i], blind: blind_terms[i] });
         }
     }
-    Ok(sums.map(|(m, g)| (m / n as f64, g / n as f64)))
+    Ok(crops)
 }
 
 /// A trained model's denoising loss on one skeleton ([`skeleton_losses`]).
@@ -850,7 +898,29 @@ pub struct SkeletonLoss {
     /// The same loss, on the same crops, of predicting the skeleton's mean pose for every frame (x0 = 0 in
     /// normalised units): what the loss would be had the model learned nothing about this rig's motion.
     pub mean_baseline: f64,
+    /// The loss of the model *blind*, on the same crops: called at the last step of the schedule with pure
+    /// noise for its input, so that it sees nothing of the crop but its conditions (rig, rest pose, joint
+    /// names, frame positions, valid length). What it should reach there is the spread of the rig's motion
+    /// around its average (near `mean_baseline` for a rig of many clips); far below it, the conditions
+    /// alone tell the model which crop it is denoising, and its samples, drawn with the same conditions,
+    /// do not depend on their noise (one clip whatever the seed).
+    pub blind: f64,
+    /// The loss and the mean predictor's over each fifth of the schedule, least noise first.
+    pub by_noise: Vec<NoiseBand>,
 }
+
+/// [`SkeletonLoss`] over the crops noised at steps `steps.0 ..= steps.1` of the schedule.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct NoiseBand {
+    pub steps: (usize, usize),
+    /// Crops noised in the band (the timesteps are spread evenly over all of the skeleton's crops).
+    pub crops: usize,
+    pub loss: f64,
+    pub mean_baseline: f64,
+}
+
+/// Bands of the schedule that [`SkeletonLoss::by_noise`] splits the loss into.
+pub const NOISE_BANDS: usize = 5;
 
 impl SkeletonLoss {
     /// `loss / mean_baseline`: the share of the mean predictor's loss that remains (1 = no better than the
@@ -858,6 +928,12 @@ impl SkeletonLoss {
     /// crops never leave its mean pose (a baseline of 0: nothing to compare with).
     pub fn vs_mean(&self) -> Option<f64> {
         (self.mean_baseline > MIN_MEAN_BASELINE).then(|| self.loss / self.mean_baseline)
+    }
+
+    /// `blind / mean_baseline` (about 1 when the model needs its input to tell the rig's crops apart, near 0
+    /// when its conditions give the crop away); None for a rig that does not move.
+    pub fn blind_vs_mean(&self) -> Option<f64> {
+        (self.mean_baseline > MIN_MEAN_BASELINE).then(|| self.blind / self.mean_baseline)
     }
 }
 
@@ -892,11 +968,23 @@ pub fn skeleton_losses(
     let bar = progress.begin("skeletons", skeletons.len() as u64);
     let mut out = Vec::with_capacity(skeletons.len());
     for (i, sk) in skeletons.iter().enumerate() {
-        let [(mse, geodesic), (base_mse, base_geodesic)] = denoising_terms(&ck.model, &skeletons[i..i + 1], cfg, model_cfg, seed, batches, device)?;
+        let crops = denoising_crops(&ck.model, &skeletons[i..i + 1], cfg, model_cfg, seed, batches, true, device)?;
+        let loss = |t: Terms| t.0 + cfg.lambda_geo * t.1;
+        let (mse, geodesic) = average(crops.iter().map(|c| c.model));
+        let mean_baseline = loss(average(crops.iter().map(|c| c.mean)));
+        let blind = loss(average(crops.iter().map(|c| c.blind)));
+        let steps = cfg.diffusion_steps;
+        let by_noise = (0..NOISE_BANDS)
+            .map(|k| {
+                let steps = (k * steps / NOISE_BANDS, (k + 1) * steps / NOISE_BANDS - 1);
+                let band: Vec<&CropTerms> = crops.iter().filter(|c| (steps.0..=steps.1).contains(&c.t)).collect();
+                let (model, mean) = (average(band.iter().map(|c| c.model)), average(band.iter().map(|c| c.mean)));
+                NoiseBand { steps, crops: band.len(), loss: loss(model), mean_baseline: loss(mean) }
+            })
+            .collect();
         let name = sk.cond.name.clone();
         let seen = ck.config.skeletons.contains(&name);
-        let mean_baseline = base_mse + cfg.lambda_geo * base_geodesic;
-        out.push(SkeletonLoss { name, seen, loss: mse + cfg.lambda_geo * geodesic, mse, geodesic, mean_baseline });
+        out.push(SkeletonLoss { name, seen, loss: loss((mse, geodesic)), mse, geodesic, mean_baseline, blind, by_noise });
         bar.inc(1);
     }
     bar.finish();
@@ -913,20 +1001,41 @@ pub fn loss_protocol(run: &TrainConfig) -> TrainConfig {
 /// The table `anytop loss` prints: one row per skeleton in the dataset's order, then the mean of the seen
 /// and of the other skeletons.
 pub fn format_skeleton_losses(rows: &[SkeletonLoss]) -> String {
-    let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9} {:>10} {:>8}\n", "skeleton", "", "loss", "mse", "geodesic", "mean pose", "vs mean");
+    let ratio = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    let bands = rows.first().map_or(Vec::new(), |r| r.by_noise.iter().map(|b| format!("t{}-{}", b.steps.0, b.steps.1)).collect());
+    let mut s = format!("{:<24} {:<8} {:>8} {:>8} {:>9} {:>10} {:>8} {:>7}", "skeleton", "", "loss", "mse", "geodesic", "mean pose", "vs mean", "blind");
+    for b in &bands {
+        s += &format!(" {b:>7}");
+    }
+    s += "\n";
     for r in rows {
         let kind = if r.seen { "seen" } else { "held out" };
-        let vs = r.vs_mean().map_or("-".to_string(), |v| format!("{v:.3}"));
-        s += &format!("{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4} {:>10.4} {:>8}\n", r.name, kind, r.loss, r.mse, r.geodesic, r.mean_baseline, vs);
+        s += &format!(
+            "{:<24} {:<8} {:>8.4} {:>8.4} {:>9.4} {:>10.4} {:>8} {:>7}",
+            r.name,
+            kind,
+            r.loss,
+            r.mse,
+            r.geodesic,
+            r.mean_baseline,
+            ratio(r.vs_mean()),
+            ratio(r.blind_vs_mean())
+        );
+        for b in &r.by_noise {
+            s += &format!(" {:>7}", ratio((b.mean_baseline > MIN_MEAN_BASELINE).then(|| b.loss / b.mean_baseline)));
+        }
+        s += "\n";
     }
     for (label, seen) in [("seen", true), ("held out", false)] {
         let l: Vec<&SkeletonLoss> = rows.iter().filter(|r| r.seen == seen).collect();
         if !l.is_empty() {
             let loss = l.iter().map(|r| r.loss).sum::<f64>() / l.len() as f64;
-            let vs: Vec<f64> = l.iter().filter_map(|r| r.vs_mean()).collect();
-            let vs = if vs.is_empty() { "-".to_string() } else { format!("{:.3}", vs.iter().sum::<f64>() / vs.len() as f64) };
-            s += &format!("{label}: mean loss {loss:.4}, mean vs mean pose {vs} (rigs that move), over {} skeletons\n", l.len());
+            let mean_of = |v: Vec<f64>| if v.is_empty() { "-".to_string() } else { format!("{:.3}", v.iter().sum::<f64>() / v.len() as f64) };
+            let vs = mean_of(l.iter().filter_map(|r| r.vs_mean()).collect());
+            let blind = mean_of(l.iter().filter_map(|r| r.blind_vs_mean()).collect());
+            s += &format!("{label}: mean loss {loss:.4}, mean vs mean pose {vs}, blind {blind} (rigs that move), over {} skeletons\n", l.len());
         }
     }
+    s += "vs mean: loss / mean pose's; blind: the loss with pure noise for input at the last step, / mean pose's (near 0: the conditions give the crop away); tA-B: vs mean over steps A..=B\n";
     s
 }
