@@ -172,8 +172,8 @@ fn cpu_small_loss_falls_and_sampling_works() {
         let mean_of = |f: fn(&train::NoiseBand) -> f64| bands.iter().map(|b| f(b) * b.crops as f64).sum::<f64>() / crops as f64;
         assert!((mean_of(|b| b.loss) - r.loss).abs() < 1e-6 * r.loss && (mean_of(|b| b.mean_baseline) - r.mean_baseline).abs() < 1e-6 * r.mean_baseline, "{}: {bands:?}", r.name);
         assert!(bands[0].loss / bands[0].mean_baseline < bands[4].loss / bands[4].mean_baseline, "{}: {bands:?}", r.name);
-        // blind (pure noise in), it does worse than with the noisy crop, and no better than a tenth of the mean
-        // pose: these rigs' clips are longer than the crops, so their conditions do not give the crop away
+        // blind (pure noise in) it does worse than with the noisy crop and keeps above a tenth of the mean
+        // pose's loss: these rigs' clips are longer than the crops, so their conditions do not give a crop away
         assert!(r.blind > r.loss && r.blind_vs_mean().is_some_and(|v| v > 0.1), "{}: blind {} vs loss {} and mean pose {}", r.name, r.blind, r.loss, r.mean_baseline);
     }
     // the mean-pose baseline does not depend on the model: an untrained one gets the same, and a larger ratio

@@ -72,10 +72,10 @@ pub fn cosine_betas(steps: usize) -> Vec<f64> {
 /// 6.1e-3 (step 95): a 25-fold rise in signal-to-noise ratio, which the model's x0 for pure noise — the
 /// average of the rig's motion — carries into the rest of the trajectory, so that the samples end in the
 /// clips nearest that average (a game rig's idles). Even the *exact* denoiser of a rig's clips does so:
-/// on the horse's 13 clips (first 30 frames), DDIM over 25 evenly spaced steps ends in one of the five idles
-/// 97 times in 100 (never the walk, gallop, kick or jump), over all 100 steps it reaches 12 of the 13 clips
-/// (distribution entropy 0.92 of uniform), and over 25 steps spaced evenly in log signal-to-noise ratio
-/// all 13 (0.92; `docs/eval.md`). `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as
+/// on the horse's 13 clips (first 30 frames), DDIM over 25 evenly spaced steps ends in one of its five idle
+/// clips 97 times in 100 (never the walk, gallop, kick or jump), over all 100 steps it reaches 12 of the 13
+/// clips (distribution entropy 0.92 of uniform's), and over 25 steps spaced evenly in log signal-to-noise
+/// ratio all 13 (0.91; `docs/deviations.md`). `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as
 /// whole steps allow: every step at the top of the schedule, fewer in the middle, more again near 0.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Spacing {
