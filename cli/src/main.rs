@@ -207,11 +207,12 @@ struct SampleArgs {
     /// or `ddpm` (ancestral, the paper's protocol: `--sampler ddpm` samples the full 100 steps).
     #[arg(long, value_enum, default_value = "ddim")]
     sampler: SamplerArg,
-    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `log-snr` (the default: as
-    /// evenly spaced in log signal-to-noise ratio as whole steps allow, every step at the top of the
-    /// schedule) or `uniform` (evenly spaced, the reference's respacing; its first step's jump draws the
-    /// samples toward the clips nearest the rig's average motion: docs/deviations.md).
-    #[arg(long, value_enum, default_value = "log-snr")]
+    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `uniform` (evenly spaced, the
+    /// reference's respacing; the default) or `log-snr` (as evenly spaced in log signal-to-noise ratio as whole
+    /// steps allow, every step at the top of the schedule: samples less drawn to the clips nearest the rig's
+    /// average, more motion on the seen rigs, less coverage over all rigs with the shipped model;
+    /// docs/deviations.md).
+    #[arg(long, value_enum, default_value = "uniform")]
     spacing: SpacingArg,
     /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
     /// sampler's variance. Only with --sampler ddim.
@@ -384,11 +385,12 @@ struct InpaintArgs {
     /// its fresh noise scaled by --eta).
     #[arg(long, value_enum, default_value = "ddpm")]
     sampler: SamplerArg,
-    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `log-snr` (the default: as
-    /// evenly spaced in log signal-to-noise ratio as whole steps allow, every step at the top of the
-    /// schedule) or `uniform` (evenly spaced, the reference's respacing; its first step's jump draws the
-    /// samples toward the clips nearest the rig's average motion: docs/deviations.md).
-    #[arg(long, value_enum, default_value = "log-snr")]
+    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `uniform` (evenly spaced, the
+    /// reference's respacing; the default) or `log-snr` (as evenly spaced in log signal-to-noise ratio as whole
+    /// steps allow, every step at the top of the schedule: samples less drawn to the clips nearest the rig's
+    /// average, more motion on the seen rigs, less coverage over all rigs with the shipped model;
+    /// docs/deviations.md).
+    #[arg(long, value_enum, default_value = "uniform")]
     spacing: SpacingArg,
     /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
     /// sampler's variance. Only with --sampler ddim.

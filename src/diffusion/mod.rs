@@ -76,11 +76,13 @@ pub fn cosine_betas(steps: usize) -> Vec<f64> {
 /// clips 97 times in 100 (never the walk, gallop, kick or jump), over all 100 steps it reaches 12 of the 13
 /// clips (distribution entropy 0.92 of uniform's), and over 25 steps spaced evenly in log signal-to-noise
 /// ratio all 13 (0.91; `docs/deviations.md`). `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as
-/// whole steps allow: every step at the top of the schedule, fewer in the middle, more again near 0.
+/// whole steps allow: every step at the top of the schedule, fewer in the middle, more again near 0. On the
+/// shipped model it moves the seen Quaternius rigs more (nearer their real clips) but covers less over all
+/// 43 rigs (25.96 against 27.14 %), so `Uniform` stays the default (`docs/deviations.md`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Spacing {
-    #[default]
     LogSnr,
+    #[default]
     Uniform,
 }
 

@@ -31,7 +31,7 @@ pub struct SampleOptions {
     pub steps: Option<usize>,
     /// Ancestral DDPM (the paper's, the default) or DDIM.
     pub sampler: Sampler,
-    /// Which timesteps a respaced schedule keeps (log-SNR by default).
+    /// Which timesteps a respaced schedule keeps (evenly spaced by default, as the reference).
     pub spacing: Spacing,
     pub out: PathBuf,
     pub stats_from: Option<String>,
