@@ -821,7 +821,7 @@ struct CropTerms {
     t: usize,
     model: Terms,
     mean: Terms,
-    blind: Terms,
+    blind: Option<Terms>,
 }
 
 /// [`validation_terms`] of the model and, on the same crops, of the mean predictor: `[model, mean]`.
@@ -840,7 +840,7 @@ fn average(terms: impl Iterator<Item = Terms>) -> Terms {
 }
 
 /// The terms of every crop of `n` deterministic batches (no augmentation, timesteps spread evenly over the
-/// schedule); the blind terms only when `blind` (they cost a second forward pass), else zero.
+/// schedule); the blind terms only when `blind` (they cost a second forward pass).
 #[allow(clippy::too_many_arguments)]
 fn denoising_crops(
     model: &Denoiser,
@@ -875,11 +875,11 @@ fn denoising_crops(
         let with_model = terms(&model.forward(&x_t, &ts, c, false)?.x0)?;
         let at_mean = terms(&batch.x0.zeros_like().map_err(ce)?)?;
         let blind_terms = match blind {
-            true => terms(&model.forward(&noise, &vec![diff.timestep_map[diff.num_steps() - 1]; bb], c, false)?.x0)?,
-            false => vec![(0.0, 0.0); bb],
+            true => Some(terms(&model.forward(&noise, &vec![diff.timestep_map[diff.num_steps() - 1]; bb], c, false)?.x0)?),
+            false => None,
         };
         for i in 0..bb {
-            crops.push(CropTerms { t: t[i], model: with_model[i], mean: at_mean[i], blind: blind_terms[i] });
+            crops.push(CropTerms { t: t[i], model: with_model[i], mean: at_mean[i], blind: blind_terms.as_ref().map(|b| b[i]) });
         }
     }
     Ok(crops)
@@ -927,14 +927,26 @@ impl SkeletonLoss {
     /// mean pose), comparable between rigs whose data vary by different amounts. None for a rig whose
     /// crops never leave its mean pose (a baseline of 0: nothing to compare with).
     pub fn vs_mean(&self) -> Option<f64> {
-        (self.mean_baseline > MIN_MEAN_BASELINE).then(|| self.loss / self.mean_baseline)
+        share_of_mean(self.loss, self.mean_baseline)
     }
 
     /// `blind / mean_baseline` (about 1 when the model needs its input to tell the rig's crops apart, near 0
     /// when its conditions give the crop away); None for a rig that does not move.
     pub fn blind_vs_mean(&self) -> Option<f64> {
-        (self.mean_baseline > MIN_MEAN_BASELINE).then(|| self.blind / self.mean_baseline)
+        share_of_mean(self.blind, self.mean_baseline)
     }
+}
+
+impl NoiseBand {
+    /// `loss / mean_baseline` over the band ([`SkeletonLoss::vs_mean`]).
+    pub fn vs_mean(&self) -> Option<f64> {
+        share_of_mean(self.loss, self.mean_baseline)
+    }
+}
+
+/// `loss / mean_baseline`, None for a rig that does not move (a baseline of about 0).
+fn share_of_mean(loss: f64, mean_baseline: f64) -> Option<f64> {
+    (mean_baseline > MIN_MEAN_BASELINE).then(|| loss / mean_baseline)
 }
 
 /// Mean-pose baselines at or below this are a rig that does not move ([`SkeletonLoss::vs_mean`]).
@@ -972,7 +984,7 @@ pub fn skeleton_losses(
         let loss = |t: Terms| t.0 + cfg.lambda_geo * t.1;
         let (mse, geodesic) = average(crops.iter().map(|c| c.model));
         let mean_baseline = loss(average(crops.iter().map(|c| c.mean)));
-        let blind = loss(average(crops.iter().map(|c| c.blind)));
+        let blind = loss(average(crops.iter().filter_map(|c| c.blind)));
         let steps = cfg.diffusion_steps;
         let by_noise = (0..NOISE_BANDS)
             .map(|k| {
@@ -1022,7 +1034,7 @@ pub fn format_skeleton_losses(rows: &[SkeletonLoss]) -> String {
             ratio(r.blind_vs_mean())
         );
         for b in &r.by_noise {
-            s += &format!(" {:>7}", ratio((b.mean_baseline > MIN_MEAN_BASELINE).then(|| b.loss / b.mean_baseline)));
+            s += &format!(" {:>7}", ratio(b.vs_mean()));
         }
         s += "\n";
     }
