@@ -33,6 +33,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         dropout: None,
         clip_sampling: None,
         root_std: None,
+        diffusion_steps: None,
         augment: None,
         temporal_relative_bias: false,
         x0_skip: false,
@@ -913,4 +914,47 @@ fn one_clip_rigs_borrow_the_statistics_of_a_training_rig_like_them() {
     let paw = still.cond.joint_names.iter().position(|n| n == "LeftPaw").unwrap();
     assert!(still.cond.std.row(paw).iter().take(12).all(|&s| s > 1e-4), "{:?}", still.cond.std.row(paw));
     assert_eq!(still.cond.std.row(0), biped.std.row(0));
+}
+
+/// `train --diffusion-steps N` trains on an N-step cosine schedule: the run records it, `anytop loss` spreads
+/// its crops over those N steps, `sample` respaces them (either spacing) and DDPM runs all of them, and
+/// `--resume` refuses another schedule, naming the run's config.
+#[test]
+fn a_run_keeps_its_own_noise_schedule() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let run = tmp.path().join("t400");
+    train::train(&TrainOptions { diffusion_steps: Some(400), ..opts(&ds, &run, "tiny", 2) }).unwrap();
+    let ck = anytop::inference::Checkpoint::load(&run, &Device::Cpu).unwrap();
+    assert_eq!(ck.config.train.diffusion_steps, 400);
+    let rows = train::skeleton_losses(&ck, &ds, 1, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
+    assert_eq!(rows[0].by_noise.iter().map(|b| b.steps).collect::<Vec<_>>(), vec![(0, 79), (80, 159), (160, 239), (240, 319), (320, 399)]);
+    let bvh = std::fs::read_dir(tmp.path().join("bvh")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "bvh")).unwrap();
+    for (i, (sampler, steps, spacing)) in [
+        (anytop::diffusion::Sampler::Ddim { eta: 0.0 }, Some(6), anytop::diffusion::Spacing::Uniform),
+        (anytop::diffusion::Sampler::Ddim { eta: 0.0 }, Some(6), anytop::diffusion::Spacing::LogSnr),
+        (anytop::diffusion::Sampler::Ddpm, None, anytop::diffusion::Spacing::Uniform),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let out = tmp.path().join(format!("s{i}"));
+        let so = anytop::sample::SampleOptions {
+            frames: 12,
+            num: 1,
+            seed: 1,
+            steps,
+            sampler,
+            spacing,
+            clean_feet: false,
+            ..anytop::sample::SampleOptions::new(&run, bvh.display().to_string(), &out)
+        };
+        let files = anytop::sample::sample(&so).unwrap().files;
+        let npy = files.iter().find(|f| f.extension().is_some_and(|e| e == "npy")).expect("a sample .npy");
+        let x = anytop::io::read_npy_f32(npy).unwrap();
+        assert!(x.shape()[0] == 12 && x.iter().all(|v| v.is_finite()), "{}: {:?}", npy.display(), x.shape());
+    }
+    train::train(&TrainOptions { resume: true, ..opts(&ds, &run, "tiny", 3) }).unwrap();
+    let e = train::train(&TrainOptions { resume: true, diffusion_steps: Some(100), ..opts(&ds, &run, "tiny", 4) }).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("400 steps"), "{e}");
 }

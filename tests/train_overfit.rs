@@ -45,6 +45,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         dropout: None,
         clip_sampling: None,
         root_std: None,
+        diffusion_steps: None,
         augment: None,
         temporal_relative_bias: false,
         x0_skip: false,

@@ -161,6 +161,11 @@ struct TrainArgs {
     /// a run.
     #[arg(long, value_enum)]
     root_std: Option<RootStdArg>,
+    /// Steps of a new run's cosine noise schedule (default 100, as the reference). More steps reach noise
+    /// levels between the reference's last two (its top step jumps from log-SNR -8.3 to -15.2), where
+    /// a sample decides which motion it becomes (docs/deviations.md). Fixed for the life of a run.
+    #[arg(long, value_parser = count::<2, 100_000>)]
+    diffusion_steps: Option<usize>,
     /// Train without the online topology augmentation (joint removal and insertion, on by default as the
     /// reference): for a model of known rigs only, or an ablation. With --resume, the run continues so.
     #[arg(long, overrides_with = "augment")]
@@ -185,6 +190,44 @@ struct TrainArgs {
     quiet: bool,
 }
 
+/// How `sample` and `inpaint` denoise.
+#[derive(clap::Args)]
+struct DenoiseArgs {
+    /// Denoising steps: fewer than the checkpoint's schedule (100 steps unless trained with
+    /// --diffusion-steps) use a respaced schedule (default: for `sample` 25 with ddim and the full schedule
+    /// with ddpm; for `inpaint` the full schedule).
+    #[arg(long, value_parser = count::<1, 100_000>)]
+    steps: Option<usize>,
+    /// How each denoising step draws x_{t-1}: `ddim` (Song et al. 2021, its fresh noise scaled by --eta;
+    /// `sample`'s default: on the shipped model it covers more of the real motion than ddpm, in a quarter of
+    /// the time) or `ddpm` (ancestral, the paper's protocol over the full schedule; `inpaint`'s default:
+    /// smoother seams).
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerArg>,
+    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `uniform` (evenly spaced, the
+    /// reference's respacing; the default) or `log-snr` (as evenly spaced in log signal-to-noise ratio as whole
+    /// steps allow, every step at the top of the schedule: samples less drawn to the clips nearest the rig's
+    /// average, more motion on the seen rigs, less coverage over all rigs with the shipped model;
+    /// docs/deviations.md).
+    #[arg(long, value_enum, default_value = "uniform")]
+    spacing: SpacingArg,
+    /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
+    /// sampler's variance. Only with --sampler ddim.
+    #[arg(long)]
+    eta: Option<f64>,
+}
+
+impl DenoiseArgs {
+    /// The sampler asked for, else `default`.
+    fn sampler(&self, default: SamplerArg) -> Result<anytop::diffusion::Sampler> {
+        match (self.sampler.unwrap_or(default), self.eta) {
+            (SamplerArg::Ddpm, None) => Ok(anytop::diffusion::Sampler::Ddpm),
+            (SamplerArg::Ddpm, Some(_)) => bail!("--eta is DDIM's noise scale: use it with --sampler ddim"),
+            (SamplerArg::Ddim, eta) => Ok(anytop::diffusion::Sampler::Ddim { eta: eta.unwrap_or(0.0) }),
+        }
+    }
+}
+
 #[derive(clap::Args)]
 struct SampleArgs {
     /// A skeleton of the checkpoint (by name), a BVH or glTF / GLB file of any rig (a glTF rig also gets
@@ -198,26 +241,8 @@ struct SampleArgs {
     /// Number of samples (generated in one batch).
     #[arg(long, default_value_t = 3, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
-    /// Denoising steps: fewer than the checkpoint's 100 use a respaced schedule (default: 25 with ddim, the
-    /// full 100 with ddpm).
-    #[arg(long, value_parser = count::<1, 100_000>)]
-    steps: Option<usize>,
-    /// How each denoising step draws x_{t-1}: `ddim` (Song et al. 2021, the default: its fresh noise scaled
-    /// by --eta; on the shipped model it covers more of the real motion than ddpm, in a quarter of the time)
-    /// or `ddpm` (ancestral, the paper's protocol: `--sampler ddpm` samples the full 100 steps).
-    #[arg(long, value_enum, default_value = "ddim")]
-    sampler: SamplerArg,
-    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `uniform` (evenly spaced, the
-    /// reference's respacing; the default) or `log-snr` (as evenly spaced in log signal-to-noise ratio as whole
-    /// steps allow, every step at the top of the schedule: samples less drawn to the clips nearest the rig's
-    /// average, more motion on the seen rigs, less coverage over all rigs with the shipped model;
-    /// docs/deviations.md).
-    #[arg(long, value_enum, default_value = "uniform")]
-    spacing: SpacingArg,
-    /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
-    /// sampler's variance. Only with --sampler ddim.
-    #[arg(long)]
-    eta: Option<f64>,
+    #[command(flatten)]
+    denoise: DenoiseArgs,
     /// Output folder.
     #[arg(long, short)]
     out: PathBuf,
@@ -378,24 +403,8 @@ struct InpaintArgs {
     /// Number of edits (one batch).
     #[arg(long, default_value_t = 1, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
-    /// Denoising steps (respaced schedule; default: the full 100).
-    #[arg(long, value_parser = count::<1, 100_000>)]
-    steps: Option<usize>,
-    /// How each denoising step draws x_{t-1}: `ddpm` (ancestral, the paper's) or `ddim` (Song et al. 2021;
-    /// its fresh noise scaled by --eta).
-    #[arg(long, value_enum, default_value = "ddpm")]
-    sampler: SamplerArg,
-    /// Which timesteps a schedule of fewer steps than the checkpoint's keeps: `uniform` (evenly spaced, the
-    /// reference's respacing; the default) or `log-snr` (as evenly spaced in log signal-to-noise ratio as whole
-    /// steps allow, every step at the top of the schedule: samples less drawn to the clips nearest the rig's
-    /// average, more motion on the seen rigs, less coverage over all rigs with the shipped model;
-    /// docs/deviations.md).
-    #[arg(long, value_enum, default_value = "uniform")]
-    spacing: SpacingArg,
-    /// DDIM's noise scale: 0 draws no fresh noise after the start (deterministic), 1 the ancestral
-    /// sampler's variance. Only with --sampler ddim.
-    #[arg(long)]
-    eta: Option<f64>,
+    #[command(flatten)]
+    denoise: DenoiseArgs,
     #[command(flatten)]
     skel: ClipSkeletonArgs,
     #[arg(long, short)]
@@ -877,6 +886,7 @@ fn train(a: TrainArgs) -> Result<()> {
             RootStdArg::Pooled => anytop::train::RootStd::Pooled,
             RootStdArg::Own => anytop::train::RootStd::Own,
         }),
+        diffusion_steps: a.diffusion_steps,
         text_encoder: anytop::text::TextEncoder::parse(&a.text_encoder)?,
         resume: a.resume,
         progress: bars::progress(a.quiet),
@@ -922,19 +932,17 @@ impl From<SpacingArg> for anytop::diffusion::Spacing {
     }
 }
 
-fn sampler(s: SamplerArg, eta: Option<f64>) -> Result<anytop::diffusion::Sampler> {
-    match (s, eta) {
-        (SamplerArg::Ddpm, None) => Ok(anytop::diffusion::Sampler::Ddpm),
-        (SamplerArg::Ddpm, Some(_)) => bail!("--eta is DDIM's noise scale: use it with --sampler ddim"),
-        (SamplerArg::Ddim, eta) => Ok(anytop::diffusion::Sampler::Ddim { eta: eta.unwrap_or(0.0) }),
-    }
-}
-
 /// `sample`'s sampler and denoising steps: `--steps`, else the sampler's default (25 for DDIM, the full
 /// schedule for DDPM).
 fn sampling(a: &SampleArgs) -> Result<(anytop::diffusion::Sampler, Option<usize>)> {
-    let s = sampler(a.sampler, a.eta)?;
-    Ok((s, a.steps.or(s.default_steps())))
+    let s = a.denoise.sampler(SamplerArg::Ddim)?;
+    Ok((s, a.denoise.steps.or(s.default_steps())))
+}
+
+/// `inpaint`'s sampler and denoising steps: DDPM unless asked otherwise, `--steps` else the full schedule
+/// (the seams of in-betweening are smoother so, `docs/deviations.md`).
+fn inpaint_sampling(a: &InpaintArgs) -> Result<(anytop::diffusion::Sampler, Option<usize>)> {
+    Ok((a.denoise.sampler(SamplerArg::Ddpm)?, a.denoise.steps))
 }
 
 fn sample(a: SampleArgs) -> Result<()> {
@@ -947,7 +955,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         seed: a.run.seed,
         steps,
         sampler,
-        spacing: a.spacing.into(),
+        spacing: a.denoise.spacing.into(),
         out: a.out.clone(),
         stats_from: a.stats_from,
         face_joints: a.face_joints.map(|v| [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]),
@@ -1084,6 +1092,7 @@ fn segment(a: SegmentArgs) -> Result<()> {
 }
 
 fn inpaint(a: InpaintArgs) -> Result<()> {
+    let (sampler, steps) = inpaint_sampling(&a)?;
     let mode = match a.mode {
         InpaintModeArg::Inbetween => {
             anytop::inpaint::Mode::Inbetween { keep_prefix: a.keep_prefix, keep_suffix: a.keep_suffix, ease_frames: a.ease_frames, anchor_end: !a.free_end }
@@ -1097,9 +1106,9 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         mode,
         num: a.num,
         seed: a.run.seed,
-        steps: a.steps,
-        sampler: sampler(a.sampler, a.eta)?,
-        spacing: a.spacing.into(),
+        steps,
+        sampler,
+        spacing: a.denoise.spacing.into(),
         out: a.out,
         progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,
@@ -1159,5 +1168,19 @@ mod tests {
         assert_eq!(parsed(&["--sampler", "ddpm", "--steps", "10"]).unwrap(), (Sampler::Ddpm, Some(10)));
         let err = parsed(&["--sampler", "ddpm", "--eta", "0.5"]).unwrap_err().to_string();
         assert!(err.contains("--eta") && err.contains("ddim"), "{err}");
+    }
+
+    #[test]
+    fn inpaint_defaults_to_ddpm_over_the_full_schedule() {
+        let inpaint = |extra: &[&str]| -> Result<(Sampler, Option<usize>)> {
+            let argv = ["anytop", "inpaint", "--input", "a.npy", "--mode", "in-between", "--out", "x"].iter().chain(extra).copied();
+            match Cli::try_parse_from(argv)?.command {
+                Command::Inpaint(a) => inpaint_sampling(&a),
+                _ => bail!("not inpaint"),
+            }
+        };
+        assert_eq!(inpaint(&[]).unwrap(), (Sampler::Ddpm, None));
+        assert_eq!(inpaint(&["--sampler", "ddim", "--eta", "1", "--steps", "30"]).unwrap(), (Sampler::Ddim { eta: 1.0 }, Some(30)));
+        assert!(inpaint(&["--eta", "0.5"]).is_err(), "--eta without ddim");
     }
 }

@@ -325,6 +325,9 @@ pub struct TrainOptions {
     /// How a new run normalises the root's height and heading ([`TrainConfig::root_std`], default: the
     /// preset's, pooled as the reference). Fixed for the life of a run: with `resume` it must match the run.
     pub root_std: Option<RootStd>,
+    /// Steps of a new run's cosine noise schedule ([`TrainConfig::diffusion_steps`], default: the preset's,
+    /// 100 as the reference). Fixed for the life of a run: with `resume` it must match the run.
+    pub diffusion_steps: Option<usize>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
     /// Where the step counter, loss and speed are reported.
@@ -640,6 +643,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                 ),
             ));
         }
+        if let Some(n) = opts.diffusion_steps.filter(|&n| n != t.diffusion_steps) {
+            return Err(Error::file(
+                run.join("config.json"),
+                format!("the run's noise schedule has {} steps, not {n}; the network learned its timesteps on it, so it is chosen when a run starts", t.diffusion_steps),
+            ));
+        }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
                 run.join("config.json"),
@@ -670,6 +679,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         }
         if let Some(r) = opts.root_std {
             t.root_std = r;
+        }
+        if let Some(n) = opts.diffusion_steps {
+            t.diffusion_steps = n;
         }
         m.x0_skip_schedule = opts.x0_skip.then_some(t.diffusion_steps);
         (t, m, opts.text_encoder.clone())
