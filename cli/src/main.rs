@@ -161,9 +161,10 @@ struct TrainArgs {
     /// a run.
     #[arg(long, value_enum)]
     root_std: Option<RootStdArg>,
-    /// Steps of a new run's cosine noise schedule (default 100, as the reference). More steps reach noise
-    /// levels between the reference's last two (its top step jumps from log-SNR -8.3 to -15.2), where
-    /// a sample decides which motion it becomes (docs/deviations.md). Fixed for the life of a run.
+    /// Steps of a new run's cosine noise schedule (default 100, as the reference). More steps train noise
+    /// levels between the reference's last two (its top step jumps from log-SNR -8.3 to -15.2), where a
+    /// sample decides which motion it becomes; measured no help on its own (docs/deviations.md). Fixed for
+    /// the life of a run; `dift --t` counts steps of this schedule.
     #[arg(long, value_parser = count::<2, 100_000>)]
     diffusion_steps: Option<usize>,
     /// Train without the online topology augmentation (joint removal and insertion, on by default as the
