@@ -17,6 +17,11 @@ fn dataset(dir: &Path) -> PathBuf {
     ds
 }
 
+/// A BVH clip written by [`dataset`] under `dir`.
+fn first_bvh(dir: &Path) -> std::path::PathBuf {
+    std::fs::read_dir(dir.join("bvh")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "bvh")).unwrap()
+}
+
 fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
     TrainOptions {
         data: data.to_path_buf(),
@@ -755,7 +760,7 @@ fn the_root_std_is_fixed_for_a_run_and_reaches_every_use() {
     }
     assert!(checked > 0, "no skeleton whose root height moves");
     // a rig given as a BVH gets the run's units too
-    let bvh = std::fs::read_dir(tmp.path().join("bvh")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "bvh")).unwrap();
+    let bvh = first_bvh(tmp.path());
     let spec = anytop::inference::SkeletonSpec { skeleton: bvh.display().to_string(), ..Default::default() };
     let resolve = |run: &Path| anytop::inference::resolve_skeleton(&anytop::inference::Checkpoint::load(run, &Device::Cpu).unwrap(), &spec).unwrap().0.cond.std;
     let (p, o) = (resolve(&plain), resolve(&own));
@@ -929,7 +934,7 @@ fn a_run_keeps_its_own_noise_schedule() {
     assert_eq!(ck.config.train.diffusion_steps, 400);
     let rows = train::skeleton_losses(&ck, &ds, 1, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
     assert_eq!(rows[0].by_noise.iter().map(|b| b.steps).collect::<Vec<_>>(), vec![(0, 79), (80, 159), (160, 239), (240, 319), (320, 399)]);
-    let bvh = std::fs::read_dir(tmp.path().join("bvh")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "bvh")).unwrap();
+    let bvh = first_bvh(tmp.path());
     for (i, (sampler, steps, spacing)) in [
         (anytop::diffusion::Sampler::Ddim { eta: 0.0 }, Some(6), anytop::diffusion::Spacing::Uniform),
         (anytop::diffusion::Sampler::Ddim { eta: 0.0 }, Some(6), anytop::diffusion::Spacing::LogSnr),
@@ -939,6 +944,7 @@ fn a_run_keeps_its_own_noise_schedule() {
     .enumerate()
     {
         let out = tmp.path().join(format!("s{i}"));
+        let denoising = std::sync::Arc::new(StepCount::default());
         let so = anytop::sample::SampleOptions {
             frames: 12,
             num: 1,
@@ -947,9 +953,12 @@ fn a_run_keeps_its_own_noise_schedule() {
             sampler,
             spacing,
             clean_feet: false,
+            progress: anytop::progress::Progress::to(denoising.clone()),
             ..anytop::sample::SampleOptions::new(&run, bvh.display().to_string(), &out)
         };
         let files = anytop::sample::sample(&so).unwrap().files;
+        // DDPM without --steps denoises over all 400 steps, a respaced schedule over the steps asked for
+        assert_eq!(*denoising.0.lock().unwrap(), Some(steps.unwrap_or(400) as u64), "{sampler:?} {spacing:?}");
         let npy = files.iter().find(|f| f.extension().is_some_and(|e| e == "npy")).expect("a sample .npy");
         let x = anytop::io::read_npy_f32(npy).unwrap();
         assert!(x.shape()[0] == 12 && x.iter().all(|v| v.is_finite()), "{}: {:?}", npy.display(), x.shape());
@@ -957,4 +966,17 @@ fn a_run_keeps_its_own_noise_schedule() {
     train::train(&TrainOptions { resume: true, ..opts(&ds, &run, "tiny", 3) }).unwrap();
     let e = train::train(&TrainOptions { resume: true, diffusion_steps: Some(100), ..opts(&ds, &run, "tiny", 4) }).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("400 steps"), "{e}");
+}
+
+/// Records how many denoising steps `sample` announces.
+#[derive(Default)]
+struct StepCount(std::sync::Mutex<Option<u64>>);
+
+impl anytop::progress::Reporter for StepCount {
+    fn begin(&self, what: &str, total: u64) -> Box<dyn anytop::progress::Task> {
+        if what == "sample" {
+            *self.0.lock().unwrap() = Some(total);
+        }
+        anytop::progress::Progress::none().begin(what, total)
+    }
 }

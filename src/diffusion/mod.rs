@@ -67,18 +67,14 @@ pub fn cosine_betas(steps: usize) -> Vec<f64> {
 
 /// Which timesteps of the base schedule a sampler with fewer steps keeps.
 ///
-/// `Uniform` keeps evenly spaced timesteps (guided-diffusion's `space_timesteps`, the reference's rule for
-/// respaced sampling). On the cosine schedule of 100 steps its first step jumps from ᾱ = 2.5e-4 (step 99) to
-/// 6.1e-3 (step 95): a 25-fold rise in signal-to-noise ratio, which the model's x0 for pure noise — the
-/// average of the rig's motion — carries into the rest of the trajectory, so that the samples end in the
-/// clips nearest that average (a game rig's idles). Even the *exact* denoiser of a rig's clips does so:
-/// on the horse's 13 clips (first 30 frames), DDIM over 25 evenly spaced steps ends in one of its five idle
-/// clips 97 times in 100 (never the walk, gallop, kick or jump), over all 100 steps it reaches 12 of the 13
-/// clips (distribution entropy 0.92 of uniform's), and over 25 steps spaced evenly in log signal-to-noise
-/// ratio all 13 (0.91; `docs/deviations.md`). `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as
-/// whole steps allow: every step at the top of the schedule, fewer in the middle, more again near 0. On the
-/// shipped model it moves the seen Quaternius rigs more (nearer their real clips) but covers less over all
-/// 43 rigs (25.96 against 27.14 %), so `Uniform` stays the default (`docs/deviations.md`).
+/// `Uniform` (the default) keeps evenly spaced timesteps (guided-diffusion's `space_timesteps`, the
+/// reference's rule for respaced sampling). On the 100-step cosine schedule its first step multiplies the
+/// signal-to-noise ratio 25-fold (ᾱ 2.5e-4 at step 99 to 6.1e-3 at step 95), which carries the x0 for pure
+/// noise, the rig's average motion, into the trajectory: even the exact denoiser then ends in the clips
+/// nearest that average. `LogSnr` keeps the timesteps as evenly spaced in `ln(ᾱ / (1 − ᾱ))` as whole steps
+/// allow: every step at the top of the schedule, fewer in the middle, more again near 0. The figures for
+/// both, and why `Uniform` stays the default, are in `docs/deviations.md` (*timesteps of a respaced
+/// schedule*).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Spacing {
     LogSnr,
