@@ -278,6 +278,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         progress: anytop::progress::Progress::none(),
         device: Device::Cpu,
         inference: anytop::model::Inference::default(),
+        guide: None,
     };
     let files = anytop::inpaint::run(&req).unwrap();
     let npy = anytop::io::read_npy_f32(files.iter().find(|p| p.extension().unwrap() == "npy").unwrap()).unwrap();
@@ -297,5 +298,5 @@ fn inbetween_with(keep_prefix: f64, keep_suffix: f64) -> anytop::inpaint::Mode {
 }
 
 fn draws(num: usize, seed: u64, steps: Option<usize>) -> anytop::inpaint::Draws {
-    anytop::inpaint::Draws { num, seed, steps, sampler: Default::default(), spacing: Default::default(), progress: anytop::progress::Progress::none() }
+    anytop::inpaint::Draws { num, seed, steps, sampler: Default::default(), spacing: Default::default(), progress: anytop::progress::Progress::none(), guide: None }
 }

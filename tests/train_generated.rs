@@ -840,6 +840,37 @@ fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
     let g2 = Generation { guide: Some(Guidance { model: load(&other), weight: 2.0 }), ..g.clone() };
     let e = generate(&s, &target, &g2, &Device::Cpu).unwrap_err().to_string();
     assert!(e.contains("config.json") && e.contains("--root-std"), "{e}");
+
+    // inpaint takes the same guide: weight 1 is the model alone, 2.5 another in-between; a bad weight is
+    // refused, naming the option
+    let clip = first_bvh(tmp.path());
+    let inpaint = |guide: Option<(PathBuf, f32)>, out: &str| {
+        let req = anytop::inpaint::InpaintRequest {
+            model: strong.clone(),
+            inputs: vec![clip.clone()],
+            skeleton: Default::default(),
+            mode: anytop::inpaint::Mode::Inbetween { keep_prefix: 0.25, keep_suffix: 0.75, ease_frames: 0, anchor_end: false },
+            num: 1,
+            seed: 3,
+            steps: Some(5),
+            sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+            spacing: Default::default(),
+            out: tmp.path().join(out),
+            progress: anytop::progress::Progress::none(),
+            device: Device::Cpu,
+            inference: Default::default(),
+            guide,
+        };
+        anytop::inpaint::run(&req).map(|files| {
+            let npy = files.iter().find(|p| p.extension().is_some_and(|e| e == "npy")).unwrap();
+            anytop::io::read_npy_f32(npy).unwrap().iter().copied().collect::<Vec<f32>>()
+        })
+    };
+    let edit = inpaint(None, "edit").unwrap();
+    assert!(max_diff(&inpaint(Some((weak.clone(), 1.0)), "edit1").unwrap(), &edit) < 1e-3);
+    assert!(max_diff(&inpaint(Some((weak.clone(), 2.5)), "edit2").unwrap(), &edit) > 1e-3);
+    let e = inpaint(Some((weak.clone(), f32::NAN)), "edit3").unwrap_err().to_string();
+    assert!(e.contains("--guide-weight") && !tmp.path().join("edit3").exists(), "{e}");
 }
 
 /// `--batch-size` with `--resume` continues the run with that batch (it was once ignored there) and the

@@ -216,9 +216,21 @@ struct DenoiseArgs {
     /// sampler's variance. Only with --sampler ddim.
     #[arg(long)]
     eta: Option<f64>,
+    /// Autoguidance (not in the paper): guide each denoising step away from this weaker model of the same
+    /// data and units (a run folder: e.g. the same run early in its training), by --guide-weight.
+    #[arg(long)]
+    guide_model: Option<PathBuf>,
+    /// With --guide-model: x0 = x0_weak + W (x0 - x0_weak); 1 is the model alone.
+    #[arg(long, default_value_t = 2.0, requires = "guide_model")]
+    guide_weight: f32,
 }
 
 impl DenoiseArgs {
+    /// `--guide-model DIR --guide-weight W`.
+    fn guide(&self) -> Option<(PathBuf, f32)> {
+        self.guide_model.clone().map(|m| (m, self.guide_weight))
+    }
+
     /// The sampler asked for, else `default`.
     fn sampler(&self, default: SamplerArg) -> Result<anytop::diffusion::Sampler> {
         match (self.sampler.unwrap_or(default), self.eta) {
@@ -272,13 +284,6 @@ struct SampleArgs {
     /// are held by IK on the legs alone.
     #[arg(long)]
     keep_root_path: bool,
-    /// Autoguidance (not in the paper): guide each denoising step away from this weaker model of the same
-    /// data and units (a run folder: e.g. the same run early in its training), by --guide-weight.
-    #[arg(long)]
-    guide_model: Option<PathBuf>,
-    /// With --guide-model: x0 = x0_weak + W (x0 - x0_weak); 1 is the model alone.
-    #[arg(long, default_value_t = 2.0, requires = "guide_model")]
-    guide_weight: f32,
     #[arg(long)]
     quiet: bool,
 }
@@ -967,7 +972,7 @@ fn sample(a: SampleArgs) -> Result<()> {
         inference: a.run.compute.inference(),
         clean_feet: a.clean_feet || !a.no_clean_feet,
         keep_root_path: a.keep_root_path,
-        guide: a.guide_model.map(|m| (m, a.guide_weight)),
+        guide: a.denoise.guide(),
     };
     let r = anytop::sample::sample(&opts).context("sample failed")?;
     for w in &r.warnings {
@@ -1114,6 +1119,7 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         progress: bars::progress(a.quiet),
         device: a.run.compute.device()?,
         inference: a.run.compute.inference(),
+        guide: a.denoise.guide(),
     };
     for f in anytop::inpaint::run(&req).context("inpaint failed")? {
         println!("{}", f.display());

@@ -65,7 +65,7 @@ pub fn keep_mask(joint_names: &[String], parents: &[i64], frames: usize, mode: &
 }
 
 /// How many edits to draw and how: `num` clips from `seed`, over the full schedule or `steps` respaced
-/// steps, the denoising steps reported to `progress`.
+/// steps, autoguided by `guide` when given, the denoising steps reported to `progress`.
 #[derive(Clone, Debug)]
 pub struct Draws {
     pub num: usize,
@@ -74,6 +74,7 @@ pub struct Draws {
     pub sampler: crate::diffusion::Sampler,
     pub spacing: crate::diffusion::Spacing,
     pub progress: crate::progress::Progress,
+    pub guide: Option<crate::sample::Guidance>,
 }
 
 /// Default of `Mode::Inbetween::ease_frames` (a third of a second at 30 fps).
@@ -96,7 +97,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
         sampler: draws.sampler,
         spacing: draws.spacing,
         progress: draws.progress.clone(),
-        guide: None,
+        guide: draws.guide.clone(),
     };
     let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
     let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
@@ -184,6 +185,8 @@ pub struct InpaintRequest {
     pub device: Device,
     /// The denoiser implementation (the fast path on the CPU unless `Engine::Candle`).
     pub inference: crate::model::Inference,
+    /// Autoguidance (`--guide-model DIR --guide-weight W`, [`crate::sample::Guidance`]); none by default.
+    pub guide: Option<(std::path::PathBuf, f32)>,
 }
 
 /// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit; returns the written files.
@@ -193,9 +196,13 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
         crate::error::check_count("--steps", s as u64, 100_000)?;
     }
     req.sampler.validate()?;
+    if let Some((_, w)) = &req.guide {
+        crate::sample::check_guide_weight(*w)?;
+    }
     let ck = Checkpoint::load_with(&req.model, &req.device, req.inference)?;
     let clip = crate::inference::load_clip(&ck, &req.inputs, &req.skeleton)?;
-    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, sampler: req.sampler, spacing: req.spacing, progress: req.progress.clone() };
+    let guide = crate::sample::load_guide(req.guide.as_ref(), &req.device, req.inference)?;
+    let draws = Draws { num: req.num, seed: req.seed, steps: req.steps, sampler: req.sampler, spacing: req.spacing, progress: req.progress.clone(), guide };
     let outs = inpaint(&ck, &clip, &req.mode, &draws, &req.device)?;
     // written into a staging folder, moved into --out once complete
     let staging = crate::io::Staging::new(&req.out)?;

@@ -111,8 +111,8 @@ impl SampleOptions {
         if let Some(s) = self.steps {
             crate::error::check_count("--steps", s as u64, 100_000)?;
         }
-        if let Some((_, w)) = self.guide.as_ref().filter(|(_, w)| !(w.is_finite() && (0.0..=MAX_GUIDE_WEIGHT).contains(w))) {
-            return Err(Error::invalid(format!("--guide-weight must be between 0 and {MAX_GUIDE_WEIGHT}, not {w}")));
+        if let Some((_, w)) = &self.guide {
+            check_guide_weight(*w)?;
         }
         self.sampler.validate()
     }
@@ -461,6 +461,22 @@ impl std::fmt::Debug for Guidance {
     }
 }
 
+/// `--guide-weight` between 0 and [`MAX_GUIDE_WEIGHT`]; the error names the option.
+pub fn check_guide_weight(w: f32) -> Result<()> {
+    match w.is_finite() && (0.0..=MAX_GUIDE_WEIGHT).contains(&w) {
+        true => Ok(()),
+        false => Err(Error::invalid(format!("--guide-weight must be between 0 and {MAX_GUIDE_WEIGHT}, not {w}"))),
+    }
+}
+
+/// The [`Guidance`] of `--guide-model DIR --guide-weight W` (`sample`, `inpaint`): the weight checked, the
+/// run loaded; whether it fits the model is checked when the two meet ([`Guidance::check_against`]).
+pub fn load_guide(spec: Option<&(PathBuf, f32)>, device: &Device, inference: crate::model::Inference) -> Result<Option<Guidance>> {
+    let Some((dir, weight)) = spec else { return Ok(None) };
+    check_guide_weight(*weight)?;
+    Ok(Some(Guidance { model: std::sync::Arc::new(Checkpoint::load_with(dir, device, inference)?), weight: *weight }))
+}
+
 impl Guidance {
     /// The guide must read and write the same numbers as the model: the same features, joint-name
     /// embeddings, root units and noise schedule.
@@ -538,10 +554,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     opts.validate()?;
     let ck = Checkpoint::load_with(&opts.model, &opts.device, opts.inference)?;
     let target = resolve_target(&ck, opts)?;
-    let guide = match &opts.guide {
-        Some((dir, weight)) => Some(Guidance { model: std::sync::Arc::new(Checkpoint::load_with(dir, &opts.device, opts.inference)?), weight: *weight }),
-        None => None,
-    };
+    let guide = load_guide(opts.guide.as_ref(), &opts.device, opts.inference)?;
     let g =
         Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, spacing: opts.spacing, progress: opts.progress.clone(), guide };
     let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
