@@ -293,6 +293,47 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
     assert!(worst < 1e-4 * height, "generated frames: .npy positions {worst} from the BVH's (rig height {height})");
 }
 
+/// A clip longer than one window (the horse's walk eight times over, 280 frames: windows 0–119, 90–209,
+/// 160–279) is edited window by window: the kept frames exactly the input's, every generated frame new, the
+/// steps where a window's new frames follow the previous window's no larger than the in-between seams allow
+/// (3x the input's typical step); a body-part edit regenerates its subtree in every window and keeps the rest.
+#[test]
+fn inpainting_a_clip_longer_than_one_window() {
+    let Some(r) = real() else { return };
+    let input = load_clip(&r.ck, &vec![clip(&r, "horse", "Walk"); 8], &spec(&r)).unwrap();
+    let (nf, nj, _) = input.motion.dim();
+    assert_eq!(anytop::sample::windows(nf), vec![(0, 120), (90, 210), (160, 280)], "{nf} frames");
+    let in_steps = steps_of(&input.motion);
+    let typical = in_steps.iter().sum::<f64>() / in_steps.len() as f64;
+    let (a, b) = ((0.2 * nf as f64) as usize, (0.8 * nf as f64) as usize);
+    let outs = anytop::inpaint::inpaint(&r.ck, &input, &inbetween_with(0.2, 0.8), &draws(2, 5, Some(25)), &Device::Cpu).unwrap();
+    for o in &outs {
+        assert_eq!(o.dim(), input.motion.dim());
+        assert!(o.iter().all(|v| v.is_finite()));
+        for f in (0..a).chain(b..nf) {
+            assert_eq!(o.slice(ndarray::s![f, .., ..]), input.motion.slice(ndarray::s![f, .., ..]), "kept frame {f} differs");
+        }
+        for f in a..b {
+            assert!(o.slice(ndarray::s![f, .., ..]) != input.motion.slice(ndarray::s![f, .., ..]), "frame {f} of the middle is the input's");
+        }
+        let st = steps_of(o);
+        for seam in [119, 209] {
+            println!("window seam after frame {seam}: step {:.2}x the input's typical step", st[seam] / typical);
+            assert!(st[seam] <= 3.0 * typical, "jump {} after frame {seam} (typical step {typical})", st[seam]);
+        }
+    }
+    assert!(outs[0] != outs[1], "two draws, one edit");
+    let names = &input.target.cond.joint_names;
+    let part = anytop::skeleton::subtree(&input.target.cond.parents, names.iter().position(|n| n == "Neck1").unwrap());
+    let o = &anytop::inpaint::inpaint(&r.ck, &input, &anytop::inpaint::Mode::BodyPart { joints: vec!["Neck1".into()] }, &draws(1, 6, Some(25)), &Device::Cpu).unwrap()[0];
+    for j in 0..nj {
+        for (start, end) in [(0, 90), (120, 160), (210, 280)] {
+            let same = o.slice(ndarray::s![start..end, j, ..]) == input.motion.slice(ndarray::s![start..end, j, ..]);
+            assert_eq!(same, !part.contains(&j), "joint {} frames {start}..{end} kept = {same}", names[j]);
+        }
+    }
+}
+
 fn inbetween_with(keep_prefix: f64, keep_suffix: f64) -> anytop::inpaint::Mode {
     anytop::inpaint::Mode::Inbetween { keep_prefix, keep_suffix, ease_frames: anytop::inpaint::DEFAULT_EASE_FRAMES, anchor_end: true }
 }

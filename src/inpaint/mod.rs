@@ -3,15 +3,17 @@
 //! rest of the body kept). At every denoising step the predicted x0 is replaced by the known motion where
 //! it is kept; the output's kept frames / joints are copied from the input, so they equal it exactly, and an
 //! in-between's generated frames are eased onto the kept motion at the seams ([`crate::sample::ease_seams`]).
+//! A clip longer than one window ([`crate::sample::WINDOW_FRAMES`]) is edited window by window, as `sample`
+//! makes long clips.
 //!
 //! Deviation from the reference (`sample/edit.py`): it feeds an all-zero "known" motion (the per-joint
 //! mean pose after de-normalisation) instead of the input clip; here the real, normalised input is used.
 
 use crate::error::{Error, Result};
 use crate::inference::{normalise, Checkpoint, ClipInput};
-use crate::sample::{generate_with, Inpainting};
+use crate::sample::{ease_seams, generate_with, windows, Generation, Inpainting, SEAM_BLEND, SEAM_EASE, WINDOW_FRAMES};
 use candle_core::Device;
-use ndarray::{Array2, Array3};
+use ndarray::{s, Array2, Array3};
 
 /// What is generated.
 #[derive(Clone, Debug)]
@@ -88,7 +90,6 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
         return Err(Error::invalid("the input clip needs at least 2 frames"));
     }
     let keep = keep_mask(&c.joint_names, &c.parents, nf, mode)?;
-    let ip = Inpainting { known: normalise(c, &clip.motion), keep, blend: None };
     let g = crate::sample::Generation {
         frames: nf,
         num: draws.num,
@@ -99,15 +100,18 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
         progress: draws.progress.clone(),
         guide: draws.guide.clone(),
     };
-    let mut outs = generate_with(ck, &clip.target, &g, Some(&ip), device)?;
-    let generated: Vec<usize> = (0..nf).filter(|&f| !ip.keep[[f, 0]]).collect();
+    let mut outs = match nf <= WINDOW_FRAMES {
+        true => generate_with(ck, &clip.target, &g, Some(&Inpainting { known: normalise(c, &clip.motion), keep: keep.clone(), blend: None }), device)?,
+        false => inpaint_windows(ck, clip, &keep, &g, device)?,
+    };
+    let generated: Vec<usize> = (0..nf).filter(|&f| !keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
         if let Mode::Inbetween { ease_frames, .. } = mode {
-            crate::sample::ease_seams(out, &ip.keep, *ease_frames)?;
+            crate::sample::ease_seams(out, &keep, *ease_frames)?;
         }
         for f in 0..nf {
             for j in 0..nj {
-                if ip.keep[[f, j]] {
+                if keep[[f, j]] {
                     for k in 0..crate::motion::FEATURE_LEN {
                         out[[f, j, k]] = clip.motion[[f, j, k]];
                     }
@@ -118,6 +122,65 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
             anchor_end(out, &clip.motion, a, last + 1)?;
         }
     }
+    Ok(outs)
+}
+
+/// An edit longer than one window, window by window as `sample` makes long clips
+/// ([`crate::sample::generate_long`]), so that every frame is generated at the frame positions the model was
+/// trained on and memory stays that of one window: each window keeps the input's kept entries and, on its
+/// overlap with the window before, that window's output (exactly, then faded out over the overlap's last
+/// [`SEAM_BLEND`] frames); its new frames are then eased onto the overlap over [`SEAM_EASE`] frames. A window
+/// the input keeps whole is the input. De-normalised `(F, J, 13)` per edit, the input's kept entries as they
+/// came out of the denoiser (the caller copies them).
+fn inpaint_windows(ck: &Checkpoint, clip: &ClipInput, keep: &Array2<bool>, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
+    let c = &clip.target.cond;
+    let (nf, nj, _) = clip.motion.dim();
+    let spans = windows(nf);
+    let mut outs = vec![clip.motion.clone(); g.num];
+    let bar = g.progress.begin("windows", spans.len() as u64);
+    let mut prev_end = 0;
+    for (k, &(start, end)) in spans.iter().enumerate() {
+        let len = end - start;
+        let mut wkeep = keep.slice(s![start..end, ..]).to_owned();
+        if wkeep.iter().all(|&v| v) {
+            prev_end = end;
+            bar.inc(1);
+            continue;
+        }
+        // the overlap's entries the input does not keep: the previous window's, faded out at its end
+        let overlap = prev_end.saturating_sub(start);
+        let fade = SEAM_BLEND.min(overlap);
+        let (mut carried, mut blend) = (Array2::from_elem((len, nj), false), Array2::<f32>::ones((len, nj)));
+        for f in 0..overlap {
+            let w = if f + fade < overlap { 1.0 } else { (overlap - f) as f32 / (fade + 1) as f32 };
+            for j in 0..nj {
+                if !wkeep[[f, j]] {
+                    (carried[[f, j]], blend[[f, j]], wkeep[[f, j]]) = (true, w, true);
+                }
+            }
+        }
+        let continues = carried.iter().any(|&v| v);
+        let wseed = if k == 0 { g.seed } else { crate::train::mix(g.seed, k as u64) };
+        // one call for all edits while they share the known motion, one per edit once each continues its own
+        let calls: Vec<Vec<usize>> = if continues { (0..g.num).map(|i| vec![i]).collect() } else { vec![(0..g.num).collect()] };
+        for (ci, edits) in calls.iter().enumerate() {
+            let known = outs[edits[0]].slice(s![start..end, .., ..]).to_owned();
+            let ip = Inpainting { known: normalise(c, &known), keep: wkeep.clone(), blend: continues.then(|| blend.clone()) };
+            let seed = if continues { crate::train::mix(wseed, ci as u64) } else { wseed };
+            let one = Generation { frames: len, num: edits.len(), seed, progress: crate::progress::Progress::none(), ..g.clone() };
+            for (&i, mut w) in edits.iter().zip(generate_with(ck, &clip.target, &one, Some(&ip), device)?) {
+                // the carried entries exactly as the previous window left them, the new frames eased onto them
+                for ((f, j), _) in carried.indexed_iter().filter(|(_, &v)| v) {
+                    w.slice_mut(s![f, j, ..]).assign(&known.slice(s![f, j, ..]));
+                }
+                ease_seams(&mut w, &carried, SEAM_EASE)?;
+                outs[i].slice_mut(s![start..end, .., ..]).assign(&w);
+            }
+        }
+        prev_end = end;
+        bar.inc(1);
+    }
+    bar.finish();
     Ok(outs)
 }
 
