@@ -206,9 +206,10 @@ fn cpu_small_loss_falls_and_sampling_works() {
     assert!(train::skeleton_losses(&ck, &ds, 0, 1, &Device::Cpu, &anytop::progress::Progress::none()).is_err());
     assert!(std::fs::read_to_string(run.join("train.jsonl")).unwrap().lines().count() >= 30);
 
-    // sample a seen skeleton and an unseen rig given as a BVH
+    // sample a seen skeleton and an unseen rig given as a BVH, at 120 fps: resampled to the model's 30, and
+    // written at 30 (the model's motion, at its pace)
     let unseen = tmp.path().join("unseen.bvh");
-    std::fs::write(&unseen, common::synthetic_bvh(40, 1.0 / 30.0)).unwrap();
+    std::fs::write(&unseen, common::synthetic_bvh(160, 1.0 / 120.0)).unwrap();
     for skeleton in ["biped".to_string(), unseen.display().to_string()] {
         let out = tmp.path().join(format!("samples-{}", skeleton.len()));
         let so = anytop::sample::SampleOptions {
@@ -223,6 +224,8 @@ fn cpu_small_loss_falls_and_sampling_works() {
             ..anytop::sample::SampleOptions::new(&run, skeleton.as_str(), &out)
         };
         let rep = anytop::sample::sample(&so).unwrap();
+        let resampled = rep.warnings.iter().any(|w| w.contains("at 120.000 fps, resampled to the model's 30.000"));
+        assert_eq!(resampled, skeleton != "biped", "{:?}", rep.warnings);
         let bvhs: Vec<&PathBuf> = rep.files.iter().filter(|p| p.extension().unwrap() == "bvh").collect();
         // the unseen rig also gets its clips on the original rig (`_on_rig.bvh`)
         let on_rig = bvhs.iter().filter(|p| p.to_string_lossy().ends_with("_on_rig.bvh")).count();

@@ -165,6 +165,8 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     let mut one_clip = None;
     let mut origin = None;
     let mut gltf = None;
+    // the frame rate of a rig's own motion before it was resampled to the model's
+    let mut source_fps = None;
     let from_run = ck.config.skeletons.iter().any(|s| s == &spec.skeleton);
     let (mut cond, names, mut source, mut warnings, fps) = if from_run {
         let (c, n) = ck.skeleton(&spec.skeleton)?;
@@ -177,7 +179,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let n = name_embeddings(&c.joint_names, &ck.config.text_encoder)?;
         (c, n, format!("dataset {}", data.display()), vec![], fps)
     } else if path.exists() && !path.is_dir() && is_gltf(path) {
-        let (p, rig) = process_gltf(path, spec, ck.config.model.d_max)?;
+        let (p, rig) = process_gltf(path, spec, ck.config.model.d_max, ck.config.fps)?;
         let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
         gltf = Some(std::sync::Arc::new(rig));
         clips = p.clips;
@@ -188,6 +190,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
             1 => format!("its own motion ({frames} frames of its one animation)"),
             n => format!("its own motion ({frames} frames of {n} animations)"),
         };
+        source_fps = Some(p.entry.source_fps);
         (p.cond, names, source, p.warnings, p.entry.fps)
     } else if path.exists() {
         // one BVH clip of the rig (resting in its bind pose), or a folder of its BVH clips (the preprocess
@@ -195,6 +198,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let (name, files) = bvh_rig_files(path)?;
         let mut po = PreprocessOptions::new(vec![], PathBuf::new());
         po.d_max = ck.config.model.d_max;
+        po.fps = Some(ck.config.fps);
         po.face_joints = spec.face_joints.clone();
         po.rest_pose = spec.rest_pose.clone();
         po.bind_rest = spec.rest_pose.is_none() && !path.is_dir();
@@ -202,6 +206,7 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         let p = crate::dataset::preprocess::process_files(&name, &files, &po)?;
         let names = name_embeddings(&p.cond.joint_names, &ck.config.text_encoder)?;
         let fps = p.entry.fps;
+        source_fps = Some(p.entry.source_fps);
         clips = p.clips;
         let placement = crate::motion::Placement { root_xz: p.entry.root_xz, scale: p.entry.scale, ground_height: p.entry.ground_height };
         origin = Some(RigOrigin { rest_file: PathBuf::from(&p.entry.rest_pose), bind_rest: p.entry.rest_pose_rule == crate::dataset::preprocess::BIND_POSE_RULE, placement });
@@ -223,6 +228,12 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
     if !from_run {
         // the rig's own statistics, in the units the model was trained with (a run's skeletons are stored so)
         ck.config.train.root_std.apply(&mut cond.std);
+    }
+    if let Some(src) = source_fps.filter(|&f| (f - fps).abs() > 1e-3 * fps) {
+        warnings.push(format!(
+            "{}: its motion is at {src:.3} fps, resampled to the model's {fps:.3} (the model moves at the frame rate it was trained at; outputs are written at {fps:.3} fps)",
+            spec.skeleton
+        ));
     }
     let nj = cond.num_joints();
     let static_stats = cond.std.iter().take(nj * crate::motion::FEATURE_LEN).enumerate().filter(|(i, _)| i % crate::motion::FEATURE_LEN != 12).all(|(_, &s)| s < 1e-6);
@@ -450,7 +461,7 @@ impl Drop for TempDir {
 
 /// A glTF rig: imported (`anytop import`'s defaults), its clips processed as the BVH files `import` writes
 /// would be, and the file's joints kept for writing clips back into it.
-fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize) -> Result<(crate::dataset::preprocess::Processed, crate::import::export::GltfRig)> {
+fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize, fps: f64) -> Result<(crate::dataset::preprocess::Processed, crate::import::export::GltfRig)> {
     let im = crate::import::import_gltf(path, &crate::import::ImportOptions::default())?;
     let name = im.name.split("__").next().unwrap_or(&im.name).to_string();
     let tmp = TempDir::new("gltf")?;
@@ -465,6 +476,7 @@ fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize) -> Result<(crate
     }
     let mut po = PreprocessOptions::new(vec![], PathBuf::new());
     po.d_max = d_max;
+    po.fps = Some(fps);
     po.face_joints = spec.face_joints.clone();
     po.rest_pose = spec.rest_pose.clone();
     // one animation rests in the file's bind pose, as one BVH clip does

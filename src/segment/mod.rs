@@ -238,6 +238,7 @@ pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
         "inputs": req.inputs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "input_starts": clip.starts,
         "skeleton": clip.target.cond.name,
+        "fps": clip.target.fps,
         "k": req.opts.k, "pca_dims": req.opts.pca_dims, "restarts": req.opts.restarts, "seed": req.opts.seed,
         "t": req.dift.t, "layer": req.dift.layer,
         "explained_variance": seg.explained_variance,
