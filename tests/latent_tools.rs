@@ -157,6 +157,58 @@ fn segmentation_separates_an_idle_from_a_gallop() {
     }
 }
 
+/// DIFT features of a clip longer than one window (the idle twice, then the gallop eight times: 344 frames,
+/// windows 0–119, 90–209, 180–299, 224–343) are read window by window: the frames only the first window
+/// sees have that window's features alone (the same noise frame for frame; to float rounding), the shared ones change
+/// smoothly (the step at an overlap's edge at most 3x the median step around it), and a segmentation
+/// of the long clip still tells the idle from the gallop.
+#[test]
+fn long_clips_are_read_window_by_window() {
+    let Some(r) = real() else { return };
+    let mut inputs = vec![clip(&r, "horse", "Idle"); 2];
+    inputs.extend(vec![clip(&r, "horse", "Gallop"); 8]);
+    let long = load_clip(&r.ck, &inputs, &spec(&r)).unwrap();
+    let nf = long.motion.dim().0;
+    let spans = anytop::sample::windows(nf);
+    assert!(spans.len() >= 3, "{nf} frames: {spans:?}");
+    let opts = DiftOptions::frames();
+    let f = anytop::dift::features(&r.ck, &long.target, &long.motion, &opts, &Device::Cpu).unwrap();
+    let first = long.motion.slice(ndarray::s![..spans[0].1, .., ..]).to_owned();
+    let alone = anytop::dift::features(&r.ck, &long.target, &first, &opts, &Device::Cpu).unwrap();
+    let only_first = (&f.slice(ndarray::s![..spans[1].0, .., ..]) - &alone.slice(ndarray::s![..spans[1].0, .., ..])).mapv(f32::abs).fold(0f32, |a, &b| a.max(b));
+    let later = (&f.slice(ndarray::s![spans[1].0..spans[0].1, .., ..]) - &alone.slice(ndarray::s![spans[1].0.., .., ..])).mapv(f32::abs).fold(0f32, |a, &b| a.max(b));
+    assert!(only_first < 1e-5 && later > 1e-3, "first window's own frames: max diff {only_first:e}; shared frames {later:e}");
+    let frames = anytop::dift::frame_descriptors(&f);
+    let steps: Vec<f32> = (1..nf).map(|i| (&frames.row(i) - &frames.row(i - 1)).mapv(|v| v * v).sum().sqrt()).collect();
+    let edges: Vec<usize> = spans.iter().skip(1).flat_map(|&(s, _)| [s, s - 1]).chain(spans.iter().take(spans.len() - 1).map(|&(_, e)| e - 1)).collect();
+    for &e in &edges {
+        // the median step of the 30 frames around the edge (the gallop's steps are larger than the idle's)
+        let mut near: Vec<f32> = (e.saturating_sub(15)..(e + 15).min(nf - 1)).filter(|k| !edges.contains(k)).map(|k| steps[k]).collect();
+        near.sort_by(f32::total_cmp);
+        let median = near[near.len() / 2];
+        println!("DIFT frame step at an overlap's edge (frame {e}): {:.2}x the median around it", steps[e] / median);
+        assert!(steps[e] <= 3.0 * median, "step {} at an overlap's edge (frame {e}), median around it {median}", steps[e]);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let req = anytop::segment::SegmentRequest {
+        model: r.ck.dir.clone(),
+        inputs: inputs.clone(),
+        skeleton: spec(&r),
+        dift: opts,
+        opts: anytop::segment::SegmentOptions { k: 2, ..Default::default() },
+        out: dir.path().to_path_buf(),
+        device: Device::Cpu,
+        inference: anytop::model::Inference::default(),
+    };
+    let rep = anytop::segment::run(&req).unwrap();
+    let (split, l) = (rep.starts[2], &rep.segmentation.labels);
+    let majority = |s: &[usize]| (0..2).max_by_key(|&k| s.iter().filter(|&&v| v == k).count()).unwrap();
+    let (a, b) = (majority(&l[..split]), majority(&l[split..]));
+    assert_ne!(a, b, "idle and gallop get different labels: {l:?}");
+    let pure = l[..split].iter().filter(|&&v| v == a).count() + l[split..].iter().filter(|&&v| v == b).count();
+    assert!(pure as f64 > 0.85 * l.len() as f64, "{pure} of {} frames agree with their clip: {l:?}", l.len());
+}
+
 fn req_clone(r: &anytop::segment::SegmentRequest) -> anytop::segment::SegmentRequest {
     anytop::segment::SegmentRequest {
         model: r.model.clone(),

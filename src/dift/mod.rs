@@ -60,7 +60,11 @@ pub fn layer_features(model: &Denoiser, x_t: &Tensor, timesteps: &[u32], cond: &
     h.narrow(1, 1, t - 1).map_err(ce)
 }
 
-/// DIFT features `(F, J, D)` of a de-normalised clip `(F, J, 13)` of `target`.
+/// DIFT features `(F, J, D)` of a de-normalised clip `(F, J, 13)` of `target`. A clip longer than one window
+/// ([`crate::sample::WINDOW_FRAMES`]) is read window by window ([`crate::sample::windows`]), each at the frame
+/// positions the model was trained on, with the same noise frame for frame; a frame that two windows share
+/// takes their tent-weighted average (weight = its distance to the window's nearer end), so the features
+/// change smoothly across the overlaps (a jump there would split a segmentation).
 pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &DiftOptions, device: &Device) -> Result<Array3<f32>> {
     let ce = |e: candle_core::Error| Error::compute("DIFT forward pass failed", e);
     let steps = ck.config.train.diffusion_steps;
@@ -69,17 +73,39 @@ pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &D
     if nf == 0 {
         return Err(Error::invalid("the clip has zero frames"));
     }
-    let x0 = normalise(&target.cond, motion);
-    let x0 = Tensor::from_vec(x0.iter().copied().collect::<Vec<f32>>(), (1, nf, nj, crate::motion::FEATURE_LEN), device).map_err(ce)?;
+    let fl = crate::motion::FEATURE_LEN;
+    let x0: Vec<f32> = normalise(&target.cond, motion).iter().copied().collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed);
-    let noise: Vec<f32> = (0..nf * nj * crate::motion::FEATURE_LEN).map(|_| StandardNormal.sample(&mut rng)).collect();
-    let noise = Tensor::from_vec(noise, (1, nf, nj, crate::motion::FEATURE_LEN), device).map_err(ce)?;
-    let x_t = Diffusion::cosine(steps).q_sample(&x0, &[opts.t], &noise).map_err(ce)?;
-    let cond = conditions(ck, target, 1, nf, device)?;
-    let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer)?;
-    let d = h.dim(3).map_err(ce)?;
-    let v: Vec<f32> = h.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
-    Ok(Array3::from_shape_vec((nf, nj, d), v).expect("shape"))
+    let noise: Vec<f32> = (0..nf * nj * fl).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let diff = Diffusion::cosine(steps);
+    let spans = crate::sample::windows(nf);
+    let (mut sum, mut weight) = (None::<Array3<f32>>, vec![0f32; nf]);
+    for &(start, end) in &spans {
+        let len = end - start;
+        let rows = start * nj * fl..end * nj * fl;
+        let x0w = Tensor::from_vec(x0[rows.clone()].to_vec(), (1, len, nj, fl), device).map_err(ce)?;
+        let noise_w = Tensor::from_vec(noise[rows].to_vec(), (1, len, nj, fl), device).map_err(ce)?;
+        let x_t = diff.q_sample(&x0w, &[opts.t], &noise_w).map_err(ce)?;
+        let cond = conditions(ck, target, 1, len, device)?;
+        let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer)?;
+        let d = h.dim(3).map_err(ce)?;
+        let v: Vec<f32> = h.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;
+        let h = Array3::from_shape_vec((len, nj, d), v).expect("shape");
+        if spans.len() == 1 {
+            return Ok(h);
+        }
+        let acc = sum.get_or_insert_with(|| Array3::zeros((nf, nj, d)));
+        for (k, frame) in h.outer_iter().enumerate() {
+            let w = (k + 1).min(len - k) as f32;
+            weight[start + k] += w;
+            acc.index_axis_mut(Axis(0), start + k).scaled_add(w, &frame);
+        }
+    }
+    let mut out = sum.expect("at least one window");
+    for (mut frame, w) in out.outer_iter_mut().zip(&weight) {
+        frame.mapv_inplace(|v| v / w);
+    }
+    Ok(out)
 }
 
 /// Per joint, the mean over frames: `(J, D)`.
