@@ -160,7 +160,7 @@ fn segmentation_separates_an_idle_from_a_gallop() {
 /// DIFT features of a clip longer than one window (the idle twice, then the gallop eight times: 344 frames,
 /// windows 0–119, 90–209, 180–299, 224–343) are read window by window: the frames only the first window
 /// sees have that window's features alone (the same noise frame for frame; to float rounding), the shared ones change
-/// smoothly (the step at an overlap's edge at most 3x the median step around it), and a segmentation
+/// smoothly (the step at an overlap's edge at most 2x the median step around it), and a segmentation
 /// of the long clip still tells the idle from the gallop.
 #[test]
 fn long_clips_are_read_window_by_window() {
@@ -187,7 +187,7 @@ fn long_clips_are_read_window_by_window() {
         near.sort_by(f32::total_cmp);
         let median = near[near.len() / 2];
         println!("DIFT frame step at an overlap's edge (frame {e}): {:.2}x the median around it", steps[e] / median);
-        assert!(steps[e] <= 3.0 * median, "step {} at an overlap's edge (frame {e}), median around it {median}", steps[e]);
+        assert!(steps[e] <= 2.0 * median, "step {} at an overlap's edge (frame {e}), median around it {median}", steps[e]);
     }
     let dir = tempfile::tempdir().unwrap();
     let req = anytop::segment::SegmentRequest {
@@ -332,7 +332,7 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
         inference: anytop::model::Inference::default(),
         guide: None,
     };
-    let files = anytop::inpaint::run(&req).unwrap();
+    let files = anytop::inpaint::run(&req).unwrap().files;
     let npy = anytop::io::read_npy_f32(files.iter().find(|p| p.extension().unwrap() == "npy").unwrap()).unwrap();
     for f in (0..a).chain(b..nf) {
         assert_eq!(npy.slice(ndarray::s![f, .., ..]), input.motion.slice(ndarray::s![f, .., ..]), "written kept frame {f} differs");
@@ -347,8 +347,9 @@ fn inpainting_keeps_the_constraints_exactly_and_fills_the_rest() {
 
 /// A clip longer than one window (the horse's walk eight times over, 280 frames: windows 0–119, 90–209,
 /// 160–279) is edited window by window: the kept frames exactly the input's, every generated frame new, the
-/// steps where a window's new frames follow the previous window's no larger than the in-between seams allow
-/// (3x the input's typical step); a body-part edit regenerates its subtree in every window and keeps the rest.
+/// steps where a window's new frames follow the previous window's no larger than the input's typical step
+/// (0.11-0.25x measured); a window the input keeps whole stays the input; a body-part edit regenerates its
+/// subtree in every window and keeps the rest.
 #[test]
 fn inpainting_a_clip_longer_than_one_window() {
     let Some(r) = real() else { return };
@@ -371,15 +372,22 @@ fn inpainting_a_clip_longer_than_one_window() {
         let st = steps_of(o);
         for seam in [119, 209] {
             println!("window seam after frame {seam}: step {:.2}x the input's typical step", st[seam] / typical);
-            assert!(st[seam] <= 3.0 * typical, "jump {} after frame {seam} (typical step {typical})", st[seam]);
+            assert!(st[seam] <= typical, "jump {} after frame {seam} (typical step {typical})", st[seam]);
         }
     }
+    // a window the input keeps whole (the first, with the first half kept) is the input; the others are
+    // generated around the kept part
+    let (a, b) = ((0.5 * nf as f64) as usize, (0.9 * nf as f64) as usize);
+    let o = &anytop::inpaint::inpaint(&r.ck, &input, &inbetween_with(0.5, 0.9), &draws(1, 7, Some(25)), &Device::Cpu).unwrap()[0];
+    assert_eq!(o.slice(ndarray::s![..a, .., ..]), input.motion.slice(ndarray::s![..a, .., ..]));
+    assert_eq!(o.slice(ndarray::s![b.., .., ..]), input.motion.slice(ndarray::s![b.., .., ..]));
+    assert!((a..b).all(|f| o.slice(ndarray::s![f, .., ..]) != input.motion.slice(ndarray::s![f, .., ..])), "the middle is generated");
     assert!(outs[0] != outs[1], "two draws, one edit");
     let names = &input.target.cond.joint_names;
     let part = anytop::skeleton::subtree(&input.target.cond.parents, names.iter().position(|n| n == "Neck1").unwrap());
     let o = &anytop::inpaint::inpaint(&r.ck, &input, &anytop::inpaint::Mode::BodyPart { joints: vec!["Neck1".into()] }, &draws(1, 6, Some(25)), &Device::Cpu).unwrap()[0];
     for j in 0..nj {
-        for (start, end) in [(0, 90), (120, 160), (210, 280)] {
+        for (start, end) in anytop::sample::windows(nf) {
             let same = o.slice(ndarray::s![start..end, j, ..]) == input.motion.slice(ndarray::s![start..end, j, ..]);
             assert_eq!(same, !part.contains(&j), "joint {} frames {start}..{end} kept = {same}", names[j]);
         }

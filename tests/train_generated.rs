@@ -210,6 +210,15 @@ fn cpu_small_loss_falls_and_sampling_works() {
     // written at 30 (the model's motion, at its pace)
     let unseen = tmp.path().join("unseen.bvh");
     std::fs::write(&unseen, common::synthetic_bvh(160, 1.0 / 120.0)).unwrap();
+    // a further BVH clip of a rig given as a file is read at the model's rate too (what inpaint, dift and
+    // segment load), each resampling said
+    let again = tmp.path().join("unseen_again.bvh");
+    std::fs::copy(&unseen, &again).unwrap();
+    let two = anytop::inference::load_clip(&ck, &[unseen.clone(), again], &Default::default()).unwrap();
+    assert_eq!(two.starts, vec![0, two.motion.dim().0 / 2]);
+    assert!(two.motion.dim().0 < 100, "160 frames at 120 fps read as {} at 30", two.motion.dim().0);
+    let said = two.target.warnings.iter().filter(|w| w.contains("at 120.000 fps, resampled to the model's 30.000")).count();
+    assert_eq!(said, 2, "{:?}", two.target.warnings);
     for skeleton in ["biped".to_string(), unseen.display().to_string()] {
         let out = tmp.path().join(format!("samples-{}", skeleton.len()));
         let so = anytop::sample::SampleOptions {
@@ -864,7 +873,8 @@ fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
             inference: Default::default(),
             guide,
         };
-        anytop::inpaint::run(&req).map(|files| {
+        anytop::inpaint::run(&req).map(|r| {
+            let files = r.files;
             let npy = files.iter().find(|p| p.extension().is_some_and(|e| e == "npy")).unwrap();
             anytop::io::read_npy_f32(npy).unwrap().iter().copied().collect::<Vec<f32>>()
         })

@@ -251,7 +251,7 @@ struct SampleArgs {
     /// Frames per sample.
     #[arg(long, default_value_t = 120, value_parser = count::<2, { anytop::sample::MAX_FRAMES as u64 }>)]
     frames: usize,
-    /// Number of samples (generated in one batch).
+    /// Number of samples (one batch; a clip longer than one window continues each sample in its own pass).
     #[arg(long, default_value_t = 3, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
     #[command(flatten)]
@@ -406,7 +406,7 @@ struct InpaintArgs {
     /// Body-part editing: root joint(s) of the regenerated part, by name.
     #[arg(long, num_args = 1..)]
     joints: Vec<String>,
-    /// Number of edits (one batch).
+    /// Number of edits (one batch; a clip longer than one window continues each edit in its own pass).
     #[arg(long, default_value_t = 1, value_parser = count::<1, { anytop::sample::MAX_SAMPLES as u64 }>)]
     num: usize,
     #[command(flatten)]
@@ -1060,6 +1060,9 @@ fn dift(a: DiftArgs) -> Result<()> {
         inference: a.run.compute.inference(),
     };
     let r = anytop::dift::run(&req).context("dift failed")?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
     if let Some(rn) = &r.reference_name {
         println!("{} -> {} (t={}, layer={})", r.target_name, rn, opts.t, opts.layer);
         for m in &r.matches {
@@ -1087,6 +1090,9 @@ fn segment(a: SegmentArgs) -> Result<()> {
         inference: a.run.compute.inference(),
     };
     let r = anytop::segment::run(&req).context("segment failed")?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
     println!("{} segments (PCA keeps {:.1} % of the variance):", r.segmentation.segments.len(), 100.0 * r.segmentation.explained_variance);
     for s in &r.segmentation.segments {
         println!("  frames {:>5}..{:<5} label {}", s.start, s.end, s.label);
@@ -1121,7 +1127,11 @@ fn inpaint(a: InpaintArgs) -> Result<()> {
         inference: a.run.compute.inference(),
         guide: a.denoise.guide(),
     };
-    for f in anytop::inpaint::run(&req).context("inpaint failed")? {
+    let r = anytop::inpaint::run(&req).context("inpaint failed")?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    for f in &r.files {
         println!("{}", f.display());
     }
     Ok(())

@@ -212,6 +212,8 @@ pub struct DiftReport {
     pub matches: Vec<Match>,
     pub target_name: String,
     pub reference_name: Option<String>,
+    /// What the caller should hear about the inputs (e.g. resampled to the model's frame rate).
+    pub warnings: Vec<String>,
 }
 
 fn stem(p: &std::path::Path) -> String {
@@ -231,8 +233,10 @@ pub fn run(req: &DiftRequest) -> Result<DiftReport> {
     files.push(p);
     let mut matches = Vec::new();
     let mut reference_name = None;
+    let mut warnings = tgt.target.warnings.clone();
     if let Some((rin, rspec)) = &req.reference {
         let rc = crate::inference::load_clip(&ck, rin, rspec)?;
+        warnings.extend(rc.target.warnings.iter().cloned());
         let rf = features(&ck, &rc.target, &rc.motion, &req.opts, &req.device)?;
         let p = req.out.join(format!("{}_dift.npy", stem(&rin[0])));
         crate::io::write_npy(&p, &rf)?;
@@ -268,5 +272,5 @@ pub fn run(req: &DiftRequest) -> Result<DiftReport> {
     } else if req.correspond.is_some() {
         return Err(Error::invalid("--correspond needs --ref (the reference clip)"));
     }
-    Ok(DiftReport { files, matches, target_name: tgt.target.cond.name.clone(), reference_name })
+    Ok(DiftReport { files, matches, target_name: tgt.target.cond.name.clone(), reference_name, warnings })
 }

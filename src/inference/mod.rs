@@ -229,11 +229,9 @@ pub fn resolve_skeleton(ck: &Checkpoint, spec: &SkeletonSpec) -> Result<(Target,
         // the rig's own statistics, in the units the model was trained with (a run's skeletons are stored so)
         ck.config.train.root_std.apply(&mut cond.std);
     }
-    if let Some(src) = source_fps.filter(|&f| (f - fps).abs() > 1e-3 * fps) {
-        warnings.push(format!(
-            "{}: its motion is at {src:.3} fps, resampled to the model's {fps:.3} (the model moves at the frame rate it was trained at; outputs are written at {fps:.3} fps)",
-            spec.skeleton
-        ));
+    // a rig given as its rest pose alone has nothing resampled
+    if let Some(w) = source_fps.filter(|_| clips.iter().any(|c| c.dim().0 >= 2)).and_then(|src| resampling_warning(&spec.skeleton, src, fps)) {
+        warnings.push(w);
     }
     let nj = cond.num_joints();
     let static_stats = cond.std.iter().take(nj * crate::motion::FEATURE_LEN).enumerate().filter(|(i, _)| i % crate::motion::FEATURE_LEN != 12).all(|(_, &s)| s < 1e-6);
@@ -462,7 +460,8 @@ impl Drop for TempDir {
 /// A glTF rig: imported (`anytop import`'s defaults), its clips processed as the BVH files `import` writes
 /// would be, and the file's joints kept for writing clips back into it.
 fn process_gltf(path: &Path, spec: &SkeletonSpec, d_max: usize, fps: f64) -> Result<(crate::dataset::preprocess::Processed, crate::import::export::GltfRig)> {
-    let im = crate::import::import_gltf(path, &crate::import::ImportOptions::default())?;
+    // keyframes sampled at the model's frame rate directly (not at the file's, then resampled)
+    let im = crate::import::import_gltf(path, &crate::import::ImportOptions { fps: Some(fps), ..Default::default() })?;
     let name = im.name.split("__").next().unwrap_or(&im.name).to_string();
     let tmp = TempDir::new("gltf")?;
     let mut files = Vec::new();
@@ -525,6 +524,13 @@ fn infer_skeleton(ck: &Checkpoint, file: &Path, data: Option<&Path>) -> Option<S
     ck.config.skeletons.iter().filter(|s| fname.starts_with(&format!("{s}_"))).max_by_key(|s| s.len()).cloned()
 }
 
+/// The warning for motion read at another frame rate than its file's, None when the two agree.
+fn resampling_warning(file: &str, source_fps: f64, fps: f64) -> Option<String> {
+    ((source_fps - fps).abs() > 1e-3 * fps).then(|| {
+        format!("{file}: its motion is at {source_fps:.3} fps, resampled to the model's {fps:.3} (the model moves at the frame rate it was trained at; outputs are written at {fps:.3} fps)")
+    })
+}
+
 /// Load one or more clips of one skeleton (`.npy` features or BVH files), concatenated in time.
 /// `spec.skeleton` may be empty: BVH inputs are then their own rig, `.npy` inputs are looked up by name.
 pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Result<ClipInput> {
@@ -540,7 +546,7 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
             })?
         };
     }
-    let (target, own) = resolve_skeleton(ck, &spec)?;
+    let (mut target, own) = resolve_skeleton(ck, &spec)?;
     let nj = target.cond.num_joints();
     // a glTF rig's BVH clips are relative to its rest pose (the imported rest clip)
     let gltf_rest = match &target.gltf {
@@ -568,6 +574,9 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
                 own.iter().cloned().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).expect("non-empty")
             } else {
                 let mut po = PreprocessOptions::new(vec![], PathBuf::new());
+                po.d_max = ck.config.model.d_max;
+                // at the frame rate of the rig's motion the model makes (resolve_skeleton's)
+                po.fps = Some(target.fps);
                 po.face_joints = spec.face_joints.clone();
                 // the rest pose the target was built with
                 (po.rest_pose, po.bind_rest) = match (&spec.rest_pose, &gltf_rest, &target.origin) {
@@ -577,6 +586,9 @@ pub fn load_clip(ck: &Checkpoint, inputs: &[PathBuf], spec: &SkeletonSpec) -> Re
                     (None, None, None) => (None, false),
                 };
                 let pr = crate::dataset::preprocess::process_files(&target.cond.name, std::slice::from_ref(p), &po)?;
+                if let Some(w) = resampling_warning(&p.display().to_string(), pr.entry.source_fps, target.fps) {
+                    target.warnings.push(w);
+                }
                 pr.clips.into_iter().reduce(|a, b| ndarray::concatenate![ndarray::Axis(0), a, b]).ok_or_else(|| Error::file(p, "no motion frames"))?
             }
         } else {

@@ -159,6 +159,12 @@ fn inpaint_windows(ck: &Checkpoint, clip: &ClipInput, keep: &Array2<bool>, g: &G
                 }
             }
         }
+        if wkeep.iter().all(|&v| v) {
+            // the input's kept part and the previous window's output cover it: nothing left to generate
+            prev_end = end;
+            bar.inc(1);
+            continue;
+        }
         let continues = carried.iter().any(|&v| v);
         let wseed = if k == 0 { g.seed } else { crate::train::mix(g.seed, k as u64) };
         // one call for all edits while they share the known motion, one per edit once each continues its own
@@ -252,8 +258,15 @@ pub struct InpaintRequest {
     pub guide: Option<(std::path::PathBuf, f32)>,
 }
 
-/// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit; returns the written files.
-pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
+/// What `anytop inpaint` wrote, and what the caller should hear about its input (e.g. resampled to the
+/// model's frame rate).
+pub struct InpaintReport {
+    pub files: Vec<std::path::PathBuf>,
+    pub warnings: Vec<String>,
+}
+
+/// `anytop inpaint`: `<stem>_inpaintNN.npy` + `.bvh` per edit.
+pub fn run(req: &InpaintRequest) -> Result<InpaintReport> {
     crate::error::check_count("--num", req.num as u64, crate::sample::MAX_SAMPLES as u64)?;
     if let Some(s) = req.steps {
         crate::error::check_count("--steps", s as u64, 100_000)?;
@@ -275,5 +288,5 @@ pub fn run(req: &InpaintRequest) -> Result<Vec<std::path::PathBuf>> {
         let o = posed_edit(&clip, o, &req.mode)?;
         files.extend(crate::sample::write_clip(&clip.target, &o, staging.path(), &format!("{stem}_inpaint{k:02}"))?);
     }
-    staging.commit(&files)
+    Ok(InpaintReport { files: staging.commit(&files)?, warnings: clip.target.warnings.clone() })
 }

@@ -221,6 +221,8 @@ pub struct SegmentReport {
     pub segmentation: Segmentation,
     /// Frame where each input starts (several inputs are concatenated).
     pub starts: Vec<usize>,
+    /// What the caller should hear about the inputs (e.g. resampled to the model's frame rate).
+    pub warnings: Vec<String>,
 }
 
 /// `anytop segment`: `<stem>_segments.json` (labels, segments, settings) and `<stem>_labels.npy` (i64).
@@ -247,7 +249,7 @@ pub fn run(req: &SegmentRequest) -> Result<SegmentReport> {
     });
     let js = req.out.join(format!("{stem}_segments.json"));
     crate::io::write_atomic(&js, serde_json::to_string_pretty(&json).expect("json").as_bytes())?;
-    Ok(SegmentReport { files: vec![js, npy], segmentation: seg, starts: clip.starts })
+    Ok(SegmentReport { files: vec![js, npy], segmentation: seg, starts: clip.starts, warnings: clip.target.warnings })
 }
 
 #[cfg(test)]
