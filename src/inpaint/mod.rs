@@ -11,9 +11,9 @@
 
 use crate::error::{Error, Result};
 use crate::inference::{normalise, Checkpoint, ClipInput};
-use crate::sample::{ease_seams, generate_with, windows, Generation, Inpainting, SEAM_BLEND, SEAM_EASE, WINDOW_FRAMES};
+use crate::sample::{generate_windows, generate_with, Constraint, Inpainting, WINDOW_FRAMES};
 use candle_core::Device;
-use ndarray::{s, Array2, Array3};
+use ndarray::{Array2, Array3};
 
 /// What is generated.
 #[derive(Clone, Debug)]
@@ -102,7 +102,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
     };
     let mut outs = match nf <= WINDOW_FRAMES {
         true => generate_with(ck, &clip.target, &g, Some(&Inpainting { known: normalise(c, &clip.motion), keep: keep.clone(), blend: None }), device)?,
-        false => inpaint_windows(ck, clip, &keep, &g, device)?,
+        false => generate_windows(ck, &clip.target, &g, Some(Constraint { motion: &clip.motion, keep: &keep }), device)?,
     };
     let generated: Vec<usize> = (0..nf).filter(|&f| !keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
@@ -122,71 +122,6 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
             anchor_end(out, &clip.motion, a, last + 1)?;
         }
     }
-    Ok(outs)
-}
-
-/// An edit longer than one window, window by window as `sample` makes long clips
-/// ([`crate::sample::generate_long`]), so that every frame is generated at the frame positions the model was
-/// trained on and memory stays that of one window: each window keeps the input's kept entries and, on its
-/// overlap with the window before, that window's output (exactly, then faded out over the overlap's last
-/// [`SEAM_BLEND`] frames); its new frames are then eased onto the overlap over [`SEAM_EASE`] frames. A window
-/// the input keeps whole is the input. De-normalised `(F, J, 13)` per edit, the input's kept entries as they
-/// came out of the denoiser (the caller copies them).
-fn inpaint_windows(ck: &Checkpoint, clip: &ClipInput, keep: &Array2<bool>, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let c = &clip.target.cond;
-    let (nf, nj, _) = clip.motion.dim();
-    let spans = windows(nf);
-    let mut outs = vec![clip.motion.clone(); g.num];
-    let bar = g.progress.begin("windows", spans.len() as u64);
-    let mut prev_end = 0;
-    for (k, &(start, end)) in spans.iter().enumerate() {
-        let len = end - start;
-        let mut wkeep = keep.slice(s![start..end, ..]).to_owned();
-        if wkeep.iter().all(|&v| v) {
-            prev_end = end;
-            bar.inc(1);
-            continue;
-        }
-        // the overlap's entries the input does not keep: the previous window's, faded out at its end
-        let overlap = prev_end.saturating_sub(start);
-        let fade = SEAM_BLEND.min(overlap);
-        let (mut carried, mut blend) = (Array2::from_elem((len, nj), false), Array2::<f32>::ones((len, nj)));
-        for f in 0..overlap {
-            let w = if f + fade < overlap { 1.0 } else { (overlap - f) as f32 / (fade + 1) as f32 };
-            for j in 0..nj {
-                if !wkeep[[f, j]] {
-                    (carried[[f, j]], blend[[f, j]], wkeep[[f, j]]) = (true, w, true);
-                }
-            }
-        }
-        if wkeep.iter().all(|&v| v) {
-            // the input's kept part and the previous window's output cover it: nothing left to generate
-            prev_end = end;
-            bar.inc(1);
-            continue;
-        }
-        let continues = carried.iter().any(|&v| v);
-        let wseed = if k == 0 { g.seed } else { crate::train::mix(g.seed, k as u64) };
-        // one call for all edits while they share the known motion, one per edit once each continues its own
-        let calls: Vec<Vec<usize>> = if continues { (0..g.num).map(|i| vec![i]).collect() } else { vec![(0..g.num).collect()] };
-        for (ci, edits) in calls.iter().enumerate() {
-            let known = outs[edits[0]].slice(s![start..end, .., ..]).to_owned();
-            let ip = Inpainting { known: normalise(c, &known), keep: wkeep.clone(), blend: continues.then(|| blend.clone()) };
-            let seed = if continues { crate::train::mix(wseed, ci as u64) } else { wseed };
-            let one = Generation { frames: len, num: edits.len(), seed, progress: crate::progress::Progress::none(), ..g.clone() };
-            for (&i, mut w) in edits.iter().zip(generate_with(ck, &clip.target, &one, Some(&ip), device)?) {
-                // the carried entries exactly as the previous window left them, the new frames eased onto them
-                for ((f, j), _) in carried.indexed_iter().filter(|(_, &v)| v) {
-                    w.slice_mut(s![f, j, ..]).assign(&known.slice(s![f, j, ..]));
-                }
-                ease_seams(&mut w, &carried, SEAM_EASE)?;
-                outs[i].slice_mut(s![start..end, .., ..]).assign(&w);
-            }
-        }
-        prev_end = end;
-        bar.inc(1);
-    }
-    bar.finish();
     Ok(outs)
 }
 

@@ -243,51 +243,77 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// before positions are recovered, so the root trajectory (integrated from the root's velocity and
 /// heading) runs on continuously across the seams.
 pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
-    let (frames, num, seed, progress) = (g.frames, g.num, g.seed, &g.progress);
-    let spans = windows(frames);
-    if spans.len() == 1 {
-        return generate(ck, target, g, device);
+    match windows(g.frames).len() {
+        1 => generate(ck, target, g, device),
+        _ => generate_windows(ck, target, g, None, device),
     }
+}
+
+/// Motion a windowed generation keeps ([`generate_windows`]): de-normalised `(F, J, 13)` and where `(F, J)`.
+pub struct Constraint<'a> {
+    pub motion: &'a Array3<f32>,
+    pub keep: &'a Array2<bool>,
+}
+
+/// [`generate_long`]'s windows, and `inpaint`'s for an edit longer than one window: each window keeps the
+/// constraint's kept entries and, on its overlap with the window before, that window's output where the
+/// constraint keeps nothing (exactly, then faded out over the overlap's last [`SEAM_BLEND`] frames); its new
+/// frames are eased onto the overlap over [`SEAM_EASE`] frames. A window the constraint and the previous
+/// window cover whole is skipped (its frames are the constraint's). De-normalised `(F, J, 13)` per clip;
+/// the constraint's kept entries as they came out of the denoiser (the caller copies them if it must).
+pub fn generate_windows(ck: &Checkpoint, target: &Target, g: &Generation, constraint: Option<Constraint<'_>>, device: &Device) -> Result<Vec<Array3<f32>>> {
     let c = &target.cond;
-    let nj = c.num_joints();
-    let fl = crate::motion::FEATURE_LEN;
-    let mut outs: Vec<Array3<f32>> = (0..num).map(|_| Array3::zeros((frames, nj, fl))).collect();
-    let bar = progress.begin("windows", spans.len() as u64);
-    let mut prev_end = 0;
+    let (nf, nj, fl) = (g.frames, c.num_joints(), crate::motion::FEATURE_LEN);
+    let none = Array2::from_elem((nf, nj), false);
+    let (start_motion, keep) = match &constraint {
+        Some(k) if k.motion.dim() != (nf, nj, fl) || k.keep.dim() != (nf, nj) => {
+            return Err(Error::invalid(format!("windowed generation of {nf} frames x {nj} joints: constraint of shape {:?} / {:?}", k.motion.shape(), k.keep.shape())))
+        }
+        Some(k) => (k.motion.clone(), k.keep),
+        None => (Array3::zeros((nf, nj, fl)), &none),
+    };
+    let spans = windows(nf);
+    let mut outs = vec![start_motion; g.num];
+    let bar = g.progress.begin("windows", spans.len() as u64);
+    let mut prev_end = 0usize;
     for (k, &(start, end)) in spans.iter().enumerate() {
         let len = end - start;
-        let wseed = if k == 0 { seed } else { crate::train::mix(seed, k as u64) };
-        let clips = if k == 0 {
-            generate(ck, target, &Generation { frames: len, seed: wseed, progress: Progress::none(), ..g.clone() }, device)?
-        } else {
-            // each sample continues its own clip: one call per sample (the known motion differs)
-            let overlap = prev_end - start;
-            let fade = SEAM_BLEND.min(overlap);
-            let mut blend = Array2::<f32>::zeros((len, nj));
-            let mut keep = Array2::from_elem((len, nj), false);
-            for f in 0..overlap {
-                let w = if f + fade < overlap { 1.0 } else { (overlap - f) as f32 / (fade + 1) as f32 };
-                blend.row_mut(f).fill(w);
-                keep.row_mut(f).fill(true);
-            }
-            let mut res = Vec::with_capacity(num);
-            for out in &outs {
-                let seen = out.slice(ndarray::s![start..prev_end, .., ..]);
-                let mut known = Array3::<f32>::zeros((len, nj, fl));
-                known.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
-                let ip = Inpainting { known: normalise(c, &known), keep: keep.clone(), blend: Some(blend.clone()) };
-                let one = Generation { frames: len, num: 1, seed: crate::train::mix(wseed, res.len() as u64), progress: Progress::none(), ..g.clone() };
-                for mut clip in generate_with(ck, target, &one, Some(&ip), device)? {
-                    // the overlap exactly as it was, the new frames eased onto it
-                    clip.slice_mut(ndarray::s![..overlap, .., ..]).assign(&seen);
-                    ease_seams(&mut clip, &keep, SEAM_EASE)?;
-                    res.push(clip);
+        let mut wkeep = keep.slice(ndarray::s![start..end, ..]).to_owned();
+        // the overlap's entries the constraint does not keep: the previous window's, faded out at its end
+        let overlap = prev_end.saturating_sub(start);
+        let fade = SEAM_BLEND.min(overlap);
+        let (mut carried, mut blend) = (Array2::from_elem((len, nj), false), Array2::<f32>::ones((len, nj)));
+        for f in 0..overlap {
+            let w = if f + fade < overlap { 1.0 } else { (overlap - f) as f32 / (fade + 1) as f32 };
+            for j in 0..nj {
+                if !wkeep[[f, j]] {
+                    (carried[[f, j]], blend[[f, j]], wkeep[[f, j]]) = (true, w, true);
                 }
             }
-            res
-        };
-        for (out, clip) in outs.iter_mut().zip(&clips) {
-            out.slice_mut(ndarray::s![start..end, .., ..]).assign(clip);
+        }
+        if wkeep.iter().all(|&v| v) {
+            // nothing left to generate here
+            prev_end = end;
+            bar.inc(1);
+            continue;
+        }
+        let continues = carried.iter().any(|&v| v);
+        let wseed = if k == 0 { g.seed } else { crate::train::mix(g.seed, k as u64) };
+        // one call for all clips while they share the known motion, one per clip once each continues its own
+        let calls: Vec<Vec<usize>> = if continues { (0..g.num).map(|i| vec![i]).collect() } else { vec![(0..g.num).collect()] };
+        for (ci, clips) in calls.iter().enumerate() {
+            let known = outs[clips[0]].slice(ndarray::s![start..end, .., ..]).to_owned();
+            let ip = wkeep.iter().any(|&v| v).then(|| Inpainting { known: normalise(c, &known), keep: wkeep.clone(), blend: continues.then(|| blend.clone()) });
+            let seed = if continues { crate::train::mix(wseed, ci as u64) } else { wseed };
+            let one = Generation { frames: len, num: clips.len(), seed, progress: Progress::none(), ..g.clone() };
+            for (&i, mut w) in clips.iter().zip(generate_with(ck, target, &one, ip.as_ref(), device)?) {
+                // the carried entries exactly as the previous window left them, the new frames eased onto them
+                for ((f, j), _) in carried.indexed_iter().filter(|(_, &v)| v) {
+                    w.slice_mut(ndarray::s![f, j, ..]).assign(&known.slice(ndarray::s![f, j, ..]));
+                }
+                ease_seams(&mut w, &carried, SEAM_EASE)?;
+                outs[i].slice_mut(ndarray::s![start..end, .., ..]).assign(&w);
+            }
         }
         prev_end = end;
         bar.inc(1);
