@@ -193,6 +193,12 @@ fn cpu_small_loss_falls_and_sampling_works() {
     ck.config.train.clip_sampling = train::ClipSampling::Frames;
     ck.config.train.frame_positions = train::FramePositions::Random;
     assert_eq!(train::skeleton_losses(&ck, &ds, 3, 1, &Device::Cpu, &anytop::progress::Progress::none()).unwrap(), rows);
+    // ... unless asked for the run's own crops: those of a reference-recipe run are the reference's, those of
+    // one that samples its crops otherwise are not
+    let own = |ck: &anytop::inference::Checkpoint| train::skeleton_losses_with(ck, &ds, 3, 1, train::LossCrops::Run, &Device::Cpu, &anytop::progress::Progress::none()).unwrap();
+    assert_ne!(own(&ck), rows);
+    (ck.config.train.clip_sampling, ck.config.train.frame_positions) = (train::ClipSampling::Uniform, train::FramePositions::Crop);
+    assert_eq!(own(&ck), rows);
     let table = train::format_skeleton_losses(&rows);
     assert!(table.contains(&format!("{:<24} held out", names[1])) && table.contains("seen: mean loss") && table.contains("vs mean"), "{table}");
     // a rig that never leaves its mean pose has no ratio: printed as "-", left out of the mean, never NaN

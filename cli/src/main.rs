@@ -512,6 +512,12 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LossCropsArg {
+    Reference,
+    Run,
+}
+
 #[derive(clap::Args)]
 struct LossArgs {
     /// Processed dataset: its skeletons' conditions and clips (the run's own, or one with held-out rigs).
@@ -524,6 +530,11 @@ struct LossArgs {
     /// Also write the figures as JSON (docs/formats.md).
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Which crops: `reference` (clips uniform, crops at their clip positions, no wrapping or chaining,
+    /// whatever the run trained with: any two checkpoints scored alike) or `run` (the run's own crop
+    /// sampling: e.g. the blind figure of a --chain-clips run on what it trains on).
+    #[arg(long, value_enum, default_value = "reference")]
+    crops: LossCropsArg,
     #[command(flatten)]
     run: InferenceArgs,
     /// Hide the progress bar.
@@ -1028,11 +1039,15 @@ fn loss(a: LossArgs) -> Result<()> {
     let model = anytop::inference::model_dir(a.run.model)?;
     let device = a.run.compute.device()?;
     let ck = anytop::inference::Checkpoint::load_with(&model, &device, a.run.compute.inference()).context("loss failed")?;
-    let rows = anytop::train::skeleton_losses(&ck, &a.data, a.batches, a.run.seed, &device, &bars::progress(a.quiet)).context("loss failed")?;
+    let crops = match a.crops {
+        LossCropsArg::Reference => anytop::train::LossCrops::Reference,
+        LossCropsArg::Run => anytop::train::LossCrops::Run,
+    };
+    let rows = anytop::train::skeleton_losses_with(&ck, &a.data, a.batches, a.run.seed, crops, &device, &bars::progress(a.quiet)).context("loss failed")?;
     print!("{}", anytop::train::format_skeleton_losses(&rows));
     if let Some(j) = a.json {
         let doc = serde_json::json!({
-            "model": model, "weights": ck.weights, "data": a.data, "batches": a.batches, "seed": a.run.seed, "skeletons": rows,
+            "model": model, "weights": ck.weights, "data": a.data, "batches": a.batches, "seed": a.run.seed, "crops": crops, "skeletons": rows,
         });
         anytop::io::write_atomic(&j, serde_json::to_string_pretty(&doc)?.as_bytes())?;
         println!("figures written to {}", j.display());

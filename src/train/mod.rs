@@ -983,11 +983,41 @@ pub fn skeleton_losses(
     device: &Device,
     progress: &crate::progress::Progress,
 ) -> Result<Vec<SkeletonLoss>> {
+    skeleton_losses_with(ck, data, batches, seed, LossCrops::Reference, device, progress)
+}
+
+/// Which crops [`skeleton_losses_with`] scores a run on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LossCrops {
+    /// [`loss_protocol`]'s, whatever the run trained with: any two checkpoints are scored on the same crops.
+    #[default]
+    Reference,
+    /// The run's own crop sampling (its clip sampling, frame positions, `--loop-crops`, `--chain-clips`), in
+    /// batches of [`LOSS_BATCH`]: what the run trains on, e.g. its *blind* figure with the giveaway of a
+    /// clip's length removed by `--chain-clips`.
+    Run,
+}
+
+/// [`skeleton_losses`] on the reference's crops or on the run's own ([`LossCrops`]).
+#[allow(clippy::too_many_arguments)]
+pub fn skeleton_losses_with(
+    ck: &crate::inference::Checkpoint,
+    data: &Path,
+    batches: usize,
+    seed: u64,
+    crops: LossCrops,
+    device: &Device,
+    progress: &crate::progress::Progress,
+) -> Result<Vec<SkeletonLoss>> {
     if batches == 0 {
         return Err(Error::invalid("the loss needs at least one batch per skeleton"));
     }
     let (_, skeletons) = load_training_data_except(data, &ck.config.text_encoder, &[], ck.config.train.root_std)?;
-    let cfg = &loss_protocol(&ck.config.train);
+    let cfg = &match crops {
+        LossCrops::Reference => loss_protocol(&ck.config.train),
+        LossCrops::Run => TrainConfig { batch_size: LOSS_BATCH, ..ck.config.train.clone() },
+    };
     let model_cfg = &ck.config.model;
     let bar = progress.begin("skeletons", skeletons.len() as u64);
     let mut out = Vec::with_capacity(skeletons.len());
