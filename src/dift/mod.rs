@@ -79,6 +79,8 @@ pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &D
     let noise: Vec<f32> = (0..nf * nj * fl).map(|_| StandardNormal.sample(&mut rng)).collect();
     let diff = Diffusion::cosine(steps);
     let spans = crate::sample::windows(nf);
+    // every window has the same length (the last one is moved back to end at the clip's end)
+    let cond = conditions(ck, target, 1, spans[0].1 - spans[0].0, device)?;
     let (mut sum, mut weight) = (None::<Array3<f32>>, vec![0f32; nf]);
     for &(start, end) in &spans {
         let len = end - start;
@@ -86,7 +88,6 @@ pub fn features(ck: &Checkpoint, target: &Target, motion: &Array3<f32>, opts: &D
         let x0w = Tensor::from_vec(x0[rows.clone()].to_vec(), (1, len, nj, fl), device).map_err(ce)?;
         let noise_w = Tensor::from_vec(noise[rows].to_vec(), (1, len, nj, fl), device).map_err(ce)?;
         let x_t = diff.q_sample(&x0w, &[opts.t], &noise_w).map_err(ce)?;
-        let cond = conditions(ck, target, 1, len, device)?;
         let h = layer_features(&ck.model, &x_t, &[opts.t as u32], &cond, opts.layer)?;
         let d = h.dim(3).map_err(ce)?;
         let v: Vec<f32> = h.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?;

@@ -10,8 +10,8 @@
 //! mean pose after de-normalisation) instead of the input clip; here the real, normalised input is used.
 
 use crate::error::{Error, Result};
-use crate::inference::{normalise, Checkpoint, ClipInput};
-use crate::sample::{generate_windows, generate_with, Constraint, Inpainting, WINDOW_FRAMES};
+use crate::inference::{Checkpoint, ClipInput};
+use crate::sample::{generate_long, Constraint};
 use candle_core::Device;
 use ndarray::{Array2, Array3};
 
@@ -100,10 +100,7 @@ pub fn inpaint(ck: &Checkpoint, clip: &ClipInput, mode: &Mode, draws: &Draws, de
         progress: draws.progress.clone(),
         guide: draws.guide.clone(),
     };
-    let mut outs = match nf <= WINDOW_FRAMES {
-        true => generate_with(ck, &clip.target, &g, Some(&Inpainting { known: normalise(c, &clip.motion), keep: keep.clone(), blend: None }), device)?,
-        false => generate_windows(ck, &clip.target, &g, Some(Constraint { motion: &clip.motion, keep: &keep }), device)?,
-    };
+    let mut outs = generate_long(ck, &clip.target, &g, Some(Constraint { motion: &clip.motion, keep: &keep }), device)?;
     let generated: Vec<usize> = (0..nf).filter(|&f| !keep[[f, 0]]).collect();
     for out in outs.iter_mut() {
         if let Mode::Inbetween { ease_frames, .. } = mode {

@@ -234,6 +234,12 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
     out
 }
 
+/// Motion a windowed generation keeps ([`generate_long`]): de-normalised `(F, J, 13)` and where `(F, J)`.
+pub struct Constraint<'a> {
+    pub motion: &'a Array3<f32>,
+    pub keep: &'a Array2<bool>,
+}
+
 /// Clips of any length: one window of at most [`WINDOW_FRAMES`] frames at a time, each new window inpainted
 /// on its overlap with the previous one (kept exactly, then faded out over the last [`SEAM_BLEND`] frames
 /// of the overlap), so memory stays that of one window whatever the length. Its overlap then takes the
@@ -242,26 +248,13 @@ pub fn windows(frames: usize) -> Vec<(usize, usize)> {
 /// clip's median per-frame displacement with the shipped model, 0.6–1.3× now). The features are stitched
 /// before positions are recovered, so the root trajectory (integrated from the root's velocity and
 /// heading) runs on continuously across the seams.
-pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, device: &Device) -> Result<Vec<Array3<f32>>> {
-    match windows(g.frames).len() {
-        1 => generate(ck, target, g, device),
-        _ => generate_windows(ck, target, g, None, device),
-    }
-}
-
-/// Motion a windowed generation keeps ([`generate_windows`]): de-normalised `(F, J, 13)` and where `(F, J)`.
-pub struct Constraint<'a> {
-    pub motion: &'a Array3<f32>,
-    pub keep: &'a Array2<bool>,
-}
-
-/// [`generate_long`]'s windows, and `inpaint`'s for an edit longer than one window: each window keeps the
-/// constraint's kept entries and, on its overlap with the window before, that window's output where the
-/// constraint keeps nothing (exactly, then faded out over the overlap's last [`SEAM_BLEND`] frames); its new
-/// frames are eased onto the overlap over [`SEAM_EASE`] frames. A window the constraint and the previous
-/// window cover whole is skipped (its frames are the constraint's). De-normalised `(F, J, 13)` per clip;
-/// the constraint's kept entries as they came out of the denoiser (the caller copies them if it must).
-pub fn generate_windows(ck: &Checkpoint, target: &Target, g: &Generation, constraint: Option<Constraint<'_>>, device: &Device) -> Result<Vec<Array3<f32>>> {
+///
+/// With a constraint (`inpaint`), each window also keeps the constraint's kept entries, the overlap carries
+/// the previous window's output only where the constraint keeps nothing, and a window the two cover whole is
+/// skipped (its frames are the constraint's). A clip of one window is one denoising pass (its steps reported
+/// to `g.progress`; longer ones report windows). De-normalised `(F, J, 13)` per clip, the constraint's kept
+/// entries as they came out of the denoiser (the caller copies them if it must).
+pub fn generate_long(ck: &Checkpoint, target: &Target, g: &Generation, constraint: Option<Constraint<'_>>, device: &Device) -> Result<Vec<Array3<f32>>> {
     let c = &target.cond;
     let (nf, nj, fl) = (g.frames, c.num_joints(), crate::motion::FEATURE_LEN);
     let none = Array2::from_elem((nf, nj), false);
@@ -274,7 +267,11 @@ pub fn generate_windows(ck: &Checkpoint, target: &Target, g: &Generation, constr
     };
     let spans = windows(nf);
     let mut outs = vec![start_motion; g.num];
-    let bar = g.progress.begin("windows", spans.len() as u64);
+    // one window: its denoising steps are the progress; several: the windows are
+    let (bar, step_progress) = match spans.len() {
+        1 => (Progress::none().begin("windows", 1), g.progress.clone()),
+        n => (g.progress.begin("windows", n as u64), Progress::none()),
+    };
     let mut prev_end = 0usize;
     for (k, &(start, end)) in spans.iter().enumerate() {
         let len = end - start;
@@ -305,7 +302,7 @@ pub fn generate_windows(ck: &Checkpoint, target: &Target, g: &Generation, constr
             let known = outs[clips[0]].slice(ndarray::s![start..end, .., ..]).to_owned();
             let ip = wkeep.iter().any(|&v| v).then(|| Inpainting { known: normalise(c, &known), keep: wkeep.clone(), blend: continues.then(|| blend.clone()) });
             let seed = if continues { crate::train::mix(wseed, ci as u64) } else { wseed };
-            let one = Generation { frames: len, num: clips.len(), seed, progress: Progress::none(), ..g.clone() };
+            let one = Generation { frames: len, num: clips.len(), seed, progress: step_progress.clone(), ..g.clone() };
             for (&i, mut w) in clips.iter().zip(generate_with(ck, target, &one, ip.as_ref(), device)?) {
                 // the carried entries exactly as the previous window left them, the new frames eased onto them
                 for ((f, j), _) in carried.indexed_iter().filter(|(_, &v)| v) {
@@ -583,7 +580,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleReport> {
     let guide = load_guide(opts.guide.as_ref(), &opts.device, opts.inference)?;
     let g =
         Generation { frames: opts.frames, num: opts.num, seed: opts.seed, steps: opts.steps, sampler: opts.sampler, spacing: opts.spacing, progress: opts.progress.clone(), guide };
-    let mut clips = generate_long(&ck, &target, &g, &opts.device)?;
+    let mut clips = generate_long(&ck, &target, &g, None, &opts.device)?;
     if clips.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
         // the rig's own file when it was given as one (absurd values there are the likely cause), else the weights
         let weights = opts.model.join("model.safetensors");
