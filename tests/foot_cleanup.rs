@@ -386,3 +386,52 @@ fn a_shared_slide_moves_the_root_not_the_legs() {
     );
     assert!(rep0.root_shift < 0.2 * rep.root_shift, "standing feet moved the root's path by {} rig heights", rep0.root_shift / h);
 }
+
+/// A body that bobs a little while its feet are planted: the pins hold the feet horizontally, and vertically
+/// each foot keeps the model's own height within `vertical_give` of its pin's (held flat with a give of 0).
+#[test]
+fn a_planted_foot_keeps_its_own_small_vertical_motion() {
+    let mut r = rig("biped__Idle.bvh");
+    let nf = r.clip.shape()[0];
+    let h = rest_height(&r.parents, &r.offsets);
+    // the root rises and falls by 0.3 % of the rig height, the feet with it (`skate` recomputes the channels),
+    // 5 % above the ground so that no pin is raised by the ground rule
+    for f in 0..nf {
+        r.clip[[f, 0, 1]] += (h * (0.05 + 0.003 * (0.6 * f as f64).sin())) as f32;
+    }
+    skate(&mut r, 0.0015, &[vec![(5, 25), (40, nf - 20)], vec![(0, 20), (30, nf - 20)]]);
+    let (before, after, rep, out) = check(&r, &FootCleanup::default(), 0.5);
+    assert!(after < 0.5 * before, "skating {before} -> {after}");
+    let flat_opts = FootCleanup { vertical_give: 0.0, ..FootCleanup::default() };
+    let (flat, rep_flat) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &flat_opts).unwrap();
+    let spans = |rep: &FootReport| rep.segments.iter().map(|s| (s.joint, s.start, s.end)).collect::<Vec<_>>();
+    assert_eq!(spans(&rep), spans(&rep_flat), "the give changed the plants");
+    let nj = r.names.len();
+    let give = FootCleanup::default().vertical_give * h;
+    let [raw, own, held] = [&r.clip, &out, &flat].map(|c| fk_positions(c.view(), &r.names, &r.parents, &r.offsets).unwrap());
+    let (mut kept, mut frames, mut own_range, mut flat_range) = (0, 0, 0.0f64, 0.0f64);
+    for s in &rep.segments {
+        let range = |p: &[[f64; 3]]| {
+            let ys = (s.start..s.end).map(|f| p[f * nj + s.joint][1]);
+            ys.clone().fold(f64::NEG_INFINITY, f64::max) - ys.fold(f64::INFINITY, f64::min)
+        };
+        own_range = own_range.max(range(&own) / h);
+        flat_range = flat_range.max(range(&held) / h);
+        for f in s.start..s.end {
+            let i = f * nj + s.joint;
+            // held flat the foot sits at the pin's height; with the give it keeps its own within `give` of it
+            let (flat_change, own_change) = ((held[i][1] - raw[i][1]).abs(), (own[i][1] - raw[i][1]).abs());
+            assert!(
+                own_change <= (flat_change - give).max(0.0) + 1e-4 * h,
+                "{} frame {f}: height changed by {own_change}, held flat by {flat_change} (give {give})",
+                r.names[s.joint]
+            );
+            kept += (own_change < 1e-4 * h && flat_change > 0.2 * give) as usize;
+            frames += 1;
+        }
+    }
+    eprintln!("bobbing body: {kept} of {frames} planted frames keep their own height where held flat they would not; height range over a plant {own_range:.4} vs {flat_range:.4} rig heights");
+    assert!(flat_range < 0.0005, "held flat, a planted foot's height still ranges over {flat_range} rig heights");
+    assert!(own_range > 0.004, "with the give the planted feet's height ranges over {own_range} rig heights only");
+    assert!(kept * 4 >= frames, "only {kept} of {frames} planted frames keep the foot's own height");
+}

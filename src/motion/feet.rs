@@ -14,7 +14,10 @@
 //!   absolute contact rule still passing it on a small rig), one within [`FootCleanup::loose_wander`] is
 //!   tried. A plant holds the foot at its mean position and its mean orientation (so the joints below it, a
 //!   toe or a hoof tip, stay put too), raised to the lowest height the foot may have in every frame of the
-//!   plant (see the ground rule).
+//!   plant (see the ground rule). Vertically the foot keeps the model's own height where that stays within
+//!   [`FootCleanup::vertical_give`] × the rig height of the pin's (clamped to that band elsewhere): skating
+//!   is horizontal, and holding the small vertical motion flat bent the legs away from the model's pose
+//!   for nothing the feet gained.
 //! - **Root.** Where the model slides the whole body (the feet "in contact" drift with it), pinning the feet
 //!   alone would bend the legs against the drift. So first ([`FootCleanup::slide_root`]) the plants are
 //!   found on the clip as it is, and per frame the mean of the planted feet's steady slide (the slope of a
@@ -80,11 +83,19 @@ pub struct FootCleanup {
     pub ik_iterations: usize,
     /// Take the slide the planted feet share off the root's path before pinning them (see the module doc).
     pub slide_root: bool,
+    /// How far (a fraction of the rig's rest height, either way) a planted foot may follow the model's own
+    /// height around its pin's; 0 holds it at the pin's height. At 0.5 % a pinned foot stays within 1 % of
+    /// the rig height of its mean position, and over the shipped model's 38 seen rigs (DDIM 25, 10 × 120
+    /// frames, seeds 10 / 1) the clean-up lowers the mean coverage @ 4 % by 0.05 / 0.38 points instead of
+    /// 0.10 / 0.58 (coverage up on 9 / 8 rigs, down on 3 / 1; the rhino of seed 1, whose feet bob while
+    /// marked planted, 19.4 → 9.0 % instead of 3.8 %), its skating within 1 % of the flat pins' on most
+    /// rigs (at most 5 %), at or below the real clips' on 32 of 33 either way.
+    pub vertical_give: f64,
 }
 
 impl Default for FootCleanup {
     fn default() -> Self {
-        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, loose_wander: 0.15, ik_iterations: 4, slide_root: true }
+        FootCleanup { blend: 4, chain_bones: 3, bridge_gap: 1, min_frames: 3, wander: 0.05, loose_wander: 0.15, ik_iterations: 4, slide_root: true, vertical_give: 0.005 }
     }
 }
 
@@ -444,7 +455,7 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
         let b = f * nj;
         let mut raise = vec![0.0f64; nj];
         for pass in 0..4 {
-            let fs = solve_frame(b, &feet, &near, &subtrees, &orig, &orig_grot, &raise);
+            let fs = solve_frame(b, &feet, &near, &subtrees, &orig, &orig_grot, &raise, opts.vertical_give * height);
             let mut again = false;
             for (k, ft) in feet.iter().enumerate() {
                 let Some((_, _, _, moved)) = &fs.pins[k] else { continue };
@@ -575,7 +586,9 @@ struct FrameSolve {
     pins: Vec<Option<(f64, Vec3, f64, Vec<usize>)>>,
 }
 
-fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize>], orig: &[Vec3], orig_grot: &[Quat], raise: &[f64]) -> FrameSolve {
+/// `give`: how far (in the clip's units) a pinned foot may keep its own height around its pin's.
+#[allow(clippy::too_many_arguments)]
+fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize>], orig: &[Vec3], orig_grot: &[Quat], raise: &[f64], give: f64) -> FrameSolve {
     let nj = subtrees.len();
     let mut fs = FrameSolve { targets: orig[b..b + nj].to_vec(), pins: vec![None; feet.len()] };
     for (k, ft) in feet.iter().enumerate() {
@@ -585,14 +598,16 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
             continue;
         }
         let (p, q) = (orig[b + j], orig_grot[b + j]);
+        // the pin, at the foot's own height where that is within `give` of the pin's
+        let held = |pin: &Vec3| [pin[0], p[1].clamp(pin[1] - give, pin[1] + give), pin[2]];
         let (w, mut target, orient) = match pins.iter().find(|(w, _, _)| *w >= 1.0) {
-            Some((_, pin, o)) => (1.0, *pin, *o),
+            Some((_, pin, o)) => (1.0, held(pin), *o),
             None => {
                 let total: f64 = pins.iter().map(|(w, _, _)| w).sum();
                 let k = if total > 1.0 { 1.0 / total } else { 1.0 };
                 let (mut t, mut o) = (p, qscale(q, 1.0 - total.min(1.0)));
                 for (w, pin, r) in pins {
-                    t = add(t, scale(sub(*pin, p), w * k));
+                    t = add(t, scale(sub(held(pin), p), w * k));
                     o = o + qscale(aligned(*r, q), w * k);
                 }
                 if in_transit(pins) {
