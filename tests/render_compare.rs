@@ -1,4 +1,5 @@
-//! `render --compare`: several clips side by side in one GIF, one camera scale, labelled.
+//! `render --compare`: several clips side by side in one GIF, one camera scale (each its own when their units
+//! differ), labelled.
 
 use anytop::render::{render_frames, render_panels, write_gif_panels, RenderOptions, StickClip, BACKGROUND, GRID, JOINT};
 
@@ -39,6 +40,24 @@ fn one_clip_renders_as_before_and_panels_share_the_scale() {
     let (own, _) = render_frames(&b, &opts).unwrap();
     let (t2, b2) = drawn_rows(&own[0], 160, 0, 160);
     assert!((b2 - t2) as f64 > 1.5 * hb);
+    assert!(anytop::render::shares_scale(&[&a, &b]));
+}
+
+/// A generated clip in the model's units beside the user's centimetre BVH: one shared scale would draw the
+/// small one as a dot, so each panel is framed on its own clip (and the CLI warns).
+#[test]
+fn clips_in_different_units_are_each_framed_on_their_own() {
+    let opts = RenderOptions { width: 160, height: 120, ..Default::default() };
+    let (small, large) = (pole(20, 1.8, 30.0), pole(20, 180.0, 30.0));
+    assert!(!anytop::render::shares_scale(&[&small, &large]));
+    let (frames, _) = render_panels(&[&small, &large], &[], &opts).unwrap();
+    let (t0, b0) = drawn_rows(&frames[0], 320, 0, 160);
+    let (t1, b1) = drawn_rows(&frames[0], 320, 160, 320);
+    let (hs, hl) = ((b0 - t0) as f64, (b1 - t1) as f64);
+    assert!(hs > 0.8 * hl && hs < 1.25 * hl, "heights {hs} and {hl} px: the small clip is not framed on its own");
+    let (own, _) = render_frames(&small, &opts).unwrap();
+    let (t2, b2) = drawn_rows(&own[0], 160, 0, 160);
+    assert!(((b2 - t2) as f64 - hs).abs() <= 2.0, "alone {} px, beside the large clip {hs} px", b2 - t2);
 }
 
 #[test]

@@ -227,10 +227,30 @@ pub fn render_frames(clip: &StickClip, opts: &RenderOptions) -> Result<(Vec<Vec<
     render_panels(&[clip], &[], opts)
 }
 
+/// Clips whose heights differ by more than this factor are taken to be in different units (a generated clip
+/// in the model's units beside the user's centimetre BVH): [`render_panels`] then frames each panel on its
+/// own, where one shared scale would draw the smaller clip as a dot.
+pub const SHARED_SCALE_MAX_RATIO: f64 = 4.0;
+
+/// The clip's height (its vertical extent over all frames).
+fn clip_height(clip: &StickClip) -> f64 {
+    let (lo, hi) = clip.extent();
+    (hi[1] - lo[1]).max(1e-12)
+}
+
+/// Whether [`render_panels`] draws these clips at one scale: their heights are within
+/// [`SHARED_SCALE_MAX_RATIO`] of each other.
+pub fn shares_scale(clips: &[&StickClip]) -> bool {
+    let sizes: Vec<f64> = clips.iter().map(|c| clip_height(c)).collect();
+    let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
+    smax <= SHARED_SCALE_MAX_RATIO * smin
+}
+
 /// Several clips side by side, one `width x height` panel each (the frames are `n·width` wide), all drawn
-/// at the same camera scale (pixels per unit: the largest that fits every clip), each panel centred on its
-/// own clip and labelled with `labels[i]` (if given). They play in step at the first clip's frame rate; a
-/// shorter clip holds its last frame. One clip gives the same frames as [`render_frames`].
+/// at the same camera scale (pixels per unit: the largest that fits every clip) unless their sizes say they
+/// are in different units ([`shares_scale`]; then each panel is framed on its own clip), each panel centred
+/// on its own clip and labelled with `labels[i]` (if given). They play in step at the first clip's frame
+/// rate; a shorter clip holds its last frame. One clip gives the same frames as [`render_frames`].
 pub fn render_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptions) -> Result<(Vec<Vec<u8>>, u16)> {
     if clips.is_empty() {
         return Err(Error::invalid("nothing to render: no clips"));
@@ -254,7 +274,9 @@ pub fn render_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptio
     }
     let (a, e) = (opts.azimuth.to_radians(), opts.elevation.to_radians());
     let extents: Vec<([f64; 3], [f64; 3])> = clips.iter().map(|c| c.extent()).collect();
-    // one grid step for all panels (the largest clip's), one scale (the smallest that frames each clip)
+    // one grid step for all panels (the largest clip's), one scale (the smallest that frames each clip);
+    // clips in different units each get their own
+    let shared = shares_scale(clips);
     let step = extents.iter().map(|(lo, hi)| grid_step(*lo, *hi)).fold(0.0, f64::max);
     let mut cams = Vec::new();
     for (clip, (lo, hi)) in clips.iter().zip(&extents) {
@@ -273,8 +295,10 @@ pub fn render_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptio
         cam.cv = (vlo + vhi) / 2.0;
         cams.push(cam);
     }
-    let scale = cams.iter().map(|c| c.scale).fold(f64::INFINITY, f64::min);
-    cams.iter_mut().for_each(|c| c.scale = scale);
+    if shared {
+        let scale = cams.iter().map(|c| c.scale).fold(f64::INFINITY, f64::min);
+        cams.iter_mut().for_each(|c| c.scale = scale);
+    }
     let fps0 = clips[0].fps;
     let stride = (fps0 / opts.max_fps).ceil().max(1.0) as usize;
     let delay = ((100.0 * stride as f64 / fps0.max(1e-3)).round() as u16).max(2);
@@ -282,7 +306,7 @@ pub fn render_panels(clips: &[&StickClip], labels: &[String], opts: &RenderOptio
     let mut bg = Canvas { w: total_w, h, px: vec![BACKGROUND; total_w * h] };
     for (i, (cam, (lo, hi))) in cams.iter().zip(&extents).enumerate() {
         let mut panel = Canvas { w, h, px: vec![BACKGROUND; w * h] };
-        let step = if clips.len() == 1 { grid_step(*lo, *hi) } else { step };
+        let step = if clips.len() == 1 || !shared { grid_step(*lo, *hi) } else { step };
         for (p, q) in &grid_lines(*lo, *hi, step) {
             let (a, b) = (cam.project(*p), cam.project(*q));
             panel.line((a.0, a.1), (b.0, b.1), 0.5, GRID);
@@ -502,18 +526,12 @@ pub fn render_files(inputs: &[std::path::PathBuf], skeleton: Option<&Path>, fps:
         names = inputs.iter().map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()).collect();
     }
     let mut warnings = Vec::new();
-    let sizes: Vec<f64> = clips
-        .iter()
-        .map(|c| {
-            let (lo, hi) = c.extent();
-            (hi[1] - lo[1]).max(1e-12)
-        })
-        .collect();
-    let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
-    if smax > 4.0 * smin {
-        warnings.push(format!("the clips' heights differ {:.1}x (different units?); the panels share one scale", smax / smin));
-    }
     let refs: Vec<&StickClip> = clips.iter().collect();
+    if !shares_scale(&refs) {
+        let sizes: Vec<f64> = clips.iter().map(clip_height).collect();
+        let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
+        warnings.push(format!("the clips' heights differ {:.0}x (different units?): each panel is drawn at its own scale", smax / smin));
+    }
     write_gif_panels(&refs, &names, opts, out).map_err(|e| e.in_file(&inputs[0]))?;
     Ok(warnings)
 }
