@@ -404,6 +404,11 @@ fn a_planted_foot_keeps_its_own_small_vertical_motion() {
     assert!(after < 0.5 * before, "skating {before} -> {after}");
     let flat_opts = FootCleanup { vertical_give: 0.0, ..FootCleanup::default() };
     let (flat, rep_flat) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &flat_opts).unwrap();
+    // a negative or NaN give holds the feet flat, as 0 does (no panic)
+    for give in [-1.0, f64::NAN] {
+        let (out_g, _) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &FootCleanup { vertical_give: give, ..FootCleanup::default() }).unwrap();
+        assert_eq!(out_g, flat, "give {give}");
+    }
     let spans = |rep: &FootReport| rep.segments.iter().map(|s| (s.joint, s.start, s.end)).collect::<Vec<_>>();
     assert_eq!(spans(&rep), spans(&rep_flat), "the give changed the plants");
     let nj = r.names.len();

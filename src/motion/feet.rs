@@ -88,8 +88,8 @@ pub struct FootCleanup {
     /// the rig height of its mean position, and over the shipped model's 38 seen rigs (DDIM 25, 10 × 120
     /// frames, seeds 10 / 1) the clean-up lowers the mean coverage @ 4 % by 0.05 / 0.38 points instead of
     /// 0.10 / 0.58 (coverage up on 9 / 8 rigs, down on 3 / 1; the rhino of seed 1, whose feet bob while
-    /// marked planted, 19.4 → 9.0 % instead of 3.8 %), its skating within 1 % of the flat pins' on most
-    /// rigs (at most 5 %), at or below the real clips' on 32 of 33 either way.
+    /// marked planted, 19.4 → 9.0 % instead of 3.8 %), its skating 0.90–1.05× the flat pins' (within 1 % on
+    /// 45 of 74 rig-seed pairs), at or below the real clips' on 32 of 33 either way. Negative or NaN: 0.
     pub vertical_give: f64,
 }
 
@@ -599,6 +599,7 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
         }
         let (p, q) = (orig[b + j], orig_grot[b + j]);
         // the pin, at the foot's own height where that is within `give` of the pin's
+        let give = give.max(0.0);
         let held = |pin: &Vec3| [pin[0], p[1].clamp(pin[1] - give, pin[1] + give), pin[2]];
         let (w, mut target, orient) = match pins.iter().find(|(w, _, _)| *w >= 1.0) {
             Some((_, pin, o)) => (1.0, held(pin), *o),
