@@ -414,7 +414,7 @@ fn a_planted_foot_keeps_its_own_small_vertical_motion() {
     let nj = r.names.len();
     let give = FootCleanup::default().vertical_give * h;
     let [raw, own, held] = [&r.clip, &out, &flat].map(|c| fk_positions(c.view(), &r.names, &r.parents, &r.offsets).unwrap());
-    let (mut kept, mut frames, mut own_range, mut flat_range) = (0, 0, 0.0f64, 0.0f64);
+    let (mut kept, mut clamped, mut frames, mut own_range, mut flat_range) = (0, 0, 0, 0.0f64, 0.0f64);
     for s in &rep.segments {
         let range = |p: &[[f64; 3]]| {
             let ys = (s.start..s.end).map(|f| p[f * nj + s.joint][1]);
@@ -431,12 +431,16 @@ fn a_planted_foot_keeps_its_own_small_vertical_motion() {
                 "{} frame {f}: height changed by {own_change}, held flat by {flat_change} (give {give})",
                 r.names[s.joint]
             );
+            // and never further than the give from the pin's height (the flat pin's)
+            assert!((own[i][1] - held[i][1]).abs() <= give + 1e-4 * h, "{} frame {f}: {} from the pin's height (give {give})", r.names[s.joint], own[i][1] - held[i][1]);
             kept += (own_change < 1e-4 * h && flat_change > 0.2 * give) as usize;
+            clamped += (flat_change > give + 1e-3 * h && own_change > 0.5 * (flat_change - give)) as usize;
             frames += 1;
         }
     }
-    eprintln!("bobbing body: {kept} of {frames} planted frames keep their own height where held flat they would not; height range over a plant {own_range:.4} vs {flat_range:.4} rig heights");
+    eprintln!("bobbing body: {kept} of {frames} planted frames keep their own height where held flat they would not, {clamped} clamped to the band; height range over a plant {own_range:.4} vs {flat_range:.4} rig heights");
     assert!(flat_range < 0.0005, "held flat, a planted foot's height still ranges over {flat_range} rig heights");
     assert!(own_range > 0.004, "with the give the planted feet's height ranges over {own_range} rig heights only");
     assert!(kept * 4 >= frames, "only {kept} of {frames} planted frames keep the foot's own height");
+    assert!(clamped > 0, "no planted frame was clamped to the band: the test does not reach the give's edge");
 }

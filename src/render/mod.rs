@@ -530,7 +530,7 @@ pub fn render_files(inputs: &[std::path::PathBuf], skeleton: Option<&Path>, fps:
     if !shares_scale(&refs) {
         let sizes: Vec<f64> = clips.iter().map(clip_height).collect();
         let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
-        warnings.push(format!("the clips' heights differ {:.0}x (different units?): each panel is drawn at its own scale", smax / smin));
+        warnings.push(format!("the clips' heights differ {:.1}x (different units?): each panel is drawn at its own scale", smax / smin));
     }
     write_gif_panels(&refs, &names, opts, out).map_err(|e| e.in_file(&inputs[0]))?;
     Ok(warnings)
