@@ -95,9 +95,23 @@ fn render_files_finds_a_dataset_clips_skeleton() {
     let opts = RenderOptions::default();
     let warnings = anytop::render::render_files(&[clip.clone(), bvh.join("biped__Walk.bvh")], None, None, &[], &opts, &out).unwrap();
     assert!(out.exists());
-    // a processed clip (normalised units) beside its source BVH (its own units): a warning only if they
-    // differ a lot in size
-    let _ = warnings;
+    // a processed clip (normalised units) beside its source BVH (its own units, within 4x): no warning
+    assert!(warnings.is_empty(), "{warnings:?}");
+    // the same BVH in units 100x larger: each panel at its own scale, and the warning says so
+    let mut big = anytop::bvh::read_bvh(bvh.join("biped__Walk.bvh")).unwrap();
+    let nc = big.num_channels();
+    for j in big.joints.clone() {
+        big.joints.iter_mut().find(|k| k.name == j.name).unwrap().offset = anytop::math::scale(j.offset, 100.0);
+        for (c, ch) in j.channels.iter().enumerate() {
+            if matches!(ch, anytop::bvh::Channel::Position(_)) {
+                big.motion.iter_mut().skip(j.first_channel + c).step_by(nc).for_each(|v| *v *= 100.0);
+            }
+        }
+    }
+    let big_path = tmp.path().join("biped_cm.bvh");
+    anytop::bvh::write_bvh(&big, &big_path).unwrap();
+    let warnings = anytop::render::render_files(&[clip.clone(), big_path], None, None, &[], &opts, &out).unwrap();
+    assert!(warnings.len() == 1 && warnings[0].contains("own scale"), "{warnings:?}");
     // a .npy outside a dataset needs --skeleton
     let lone = tmp.path().join("lone.npy");
     std::fs::copy(&clip, &lone).unwrap();

@@ -451,11 +451,13 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
     let mut rot_changed = vec![false; nf * nj];
     let mut inside = vec![None; nf * nj];
     let eps = 1e-9 * height;
+    // a negative or NaN give holds the feet at the pin's height
+    let give = (opts.vertical_give * height).max(0.0);
     for f in 0..nf {
         let b = f * nj;
         let mut raise = vec![0.0f64; nj];
         for pass in 0..4 {
-            let fs = solve_frame(b, &feet, &near, &subtrees, &orig, &orig_grot, &raise, opts.vertical_give * height);
+            let fs = solve_frame(b, &feet, &near, &subtrees, &orig, &orig_grot, &raise, give);
             let mut again = false;
             for (k, ft) in feet.iter().enumerate() {
                 let Some((_, _, _, moved)) = &fs.pins[k] else { continue };
@@ -586,7 +588,7 @@ struct FrameSolve {
     pins: Vec<Option<(f64, Vec3, f64, Vec<usize>)>>,
 }
 
-/// `give`: how far (in the clip's units) a pinned foot may keep its own height around its pin's.
+/// `give`: how far (in the clip's units, ≥ 0) a pinned foot may keep its own height around its pin's.
 #[allow(clippy::too_many_arguments)]
 fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize>], orig: &[Vec3], orig_grot: &[Quat], raise: &[f64], give: f64) -> FrameSolve {
     let nj = subtrees.len();
@@ -599,7 +601,6 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
         }
         let (p, q) = (orig[b + j], orig_grot[b + j]);
         // the pin, at the foot's own height where that is within `give` of the pin's
-        let give = give.max(0.0);
         let held = |pin: &Vec3| [pin[0], p[1].clamp(pin[1] - give, pin[1] + give), pin[2]];
         let (w, mut target, orient) = match pins.iter().find(|(w, _, _)| *w >= 1.0) {
             Some((_, pin, o)) => (1.0, held(pin), *o),

@@ -238,12 +238,16 @@ fn clip_height(clip: &StickClip) -> f64 {
     (hi[1] - lo[1]).max(1e-12)
 }
 
+/// The tallest clip's height over the shortest's.
+pub fn height_ratio(clips: &[&StickClip]) -> f64 {
+    let sizes = clips.iter().map(|c| clip_height(c));
+    sizes.clone().fold(0.0, f64::max) / sizes.fold(f64::INFINITY, f64::min)
+}
+
 /// Whether [`render_panels`] draws these clips at one scale: their heights are within
 /// [`SHARED_SCALE_MAX_RATIO`] of each other.
 pub fn shares_scale(clips: &[&StickClip]) -> bool {
-    let sizes: Vec<f64> = clips.iter().map(|c| clip_height(c)).collect();
-    let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
-    smax <= SHARED_SCALE_MAX_RATIO * smin
+    height_ratio(clips) <= SHARED_SCALE_MAX_RATIO
 }
 
 /// Several clips side by side, one `width x height` panel each (the frames are `n·width` wide), all drawn
@@ -528,9 +532,7 @@ pub fn render_files(inputs: &[std::path::PathBuf], skeleton: Option<&Path>, fps:
     let mut warnings = Vec::new();
     let refs: Vec<&StickClip> = clips.iter().collect();
     if !shares_scale(&refs) {
-        let sizes: Vec<f64> = clips.iter().map(clip_height).collect();
-        let (smin, smax) = (sizes.iter().cloned().fold(f64::INFINITY, f64::min), sizes.iter().cloned().fold(0.0, f64::max));
-        warnings.push(format!("the clips' heights differ {:.1}x (different units?): each panel is drawn at its own scale", smax / smin));
+        warnings.push(format!("the clips' heights differ {:.1}x (different units?): each panel is drawn at its own scale", height_ratio(&refs)));
     }
     write_gif_panels(&refs, &names, opts, out).map_err(|e| e.in_file(&inputs[0]))?;
     Ok(warnings)
