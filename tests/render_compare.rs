@@ -60,6 +60,25 @@ fn clips_in_different_units_are_each_framed_on_their_own() {
     assert!(((b2 - t2) as f64 - hs).abs() <= 2.0, "alone {} px, beside the large clip {hs} px", b2 - t2);
 }
 
+/// The units are judged by the body's size, not by the clip's vertical extent: a pole lying on the ground
+/// and crawling 20 of its lengths away shares the scale of a standing one of the same length (by their
+/// vertical extents they differ ~1000x), and not of one 100x longer.
+#[test]
+fn a_lying_travelling_clip_shares_the_scale_of_a_standing_one() {
+    let frames = 40;
+    let mut positions = Vec::new();
+    for f in 0..frames {
+        let x = f as f64 * 0.5 * 1.8;
+        positions.push([x, 0.0, 0.0]);
+        positions.push([x + 1.8, 0.001, 0.0]);
+    }
+    let lying = StickClip { parents: vec![-1, 0], positions, num_frames: frames, fps: 30.0, contacts: None, bone_colour: vec![0, 0] };
+    let standing = pole(frames, 1.8, 30.0);
+    assert!(anytop::render::shares_scale(&[&lying, &standing]));
+    assert!((anytop::render::size_ratio(&[&lying, &standing]) - 1.0).abs() < 0.01);
+    assert!(!anytop::render::shares_scale(&[&lying, &pole(frames, 180.0, 30.0)]));
+}
+
 #[test]
 fn clips_of_different_lengths_and_rates_play_in_step_and_get_labels() {
     let opts = RenderOptions { width: 160, height: 120, ..Default::default() };

@@ -7,7 +7,8 @@
 //!   (channel 12 > 0.5); runs of contact frames with gaps of at most [`FootCleanup::bridge_gap`] frames
 //!   bridged.
 //! - **Plants.** A run is pinned as one *plant* while the foot stays within [`FootCleanup::wander`] × the
-//!   rig's rest height of its mean position and the pin stays within the leg's reach; a run over which the
+//!   rig's rest height of its mean position and the pin, and where it holds the foot, stay within the leg's
+//!   reach; a run over which the
 //!   foot travels further (the model says "contact" while the foot moves) is split into plants with a
 //!   [`FootCleanup::blend`]-frame step from one pin to the next. Where no plant of
 //!   [`FootCleanup::min_frames`] frames can start within that bound (the foot travels faster, the data's
@@ -277,6 +278,7 @@ fn find_plants(feats: &Array3<f32>, p: &Pose, opts: &FootCleanup) -> (Vec<Plant>
     let nj = p.is_foot.len();
     let (orig, orig_grot, subtrees, height) = (&p.pos, &p.grot, &p.subtrees, p.height);
     let (mut plants, mut contact_frames) = (Vec::new(), 0);
+    let give = vertical_give(opts, height);
     for (k, ft) in p.feet.iter().enumerate() {
         let j = ft.joint;
         let members: Vec<usize> = subtrees[j].iter().copied().filter(|&d| p.is_foot[d]).collect();
@@ -304,7 +306,11 @@ fn find_plants(feats: &Array3<f32>, p: &Pose, opts: &FootCleanup) -> (Vec<Plant>
                 return false;
             }
             let (pin, _) = pin_of(a, b);
-            (a..b).all(|f| norm(sub(orig[f * nj + ft.chain[0]], pin)) <= 0.999 * ft.reach)
+            // both the pin and where it holds the foot (its own height within the give): the first alone
+            // would let FABRIK miss a held target past the reach, the second alone plants more often
+            // where the model's feet fly (measured: coverage down on the rhino)
+            let within = |x: Vec3, f: usize| norm(sub(orig[f * nj + ft.chain[0]], x)) <= 0.999 * ft.reach;
+            (a..b).all(|f| within(pin, f) && within(held_at(&pin, orig[f * nj + j][1], give), f))
         };
         for (s, e) in runs {
             let mut a = s;
@@ -451,8 +457,7 @@ pub fn clean_feet(feats: &Array3<f32>, names: &[String], parents: &[i64], offset
     let mut rot_changed = vec![false; nf * nj];
     let mut inside = vec![None; nf * nj];
     let eps = 1e-9 * height;
-    // a negative or NaN give holds the feet at the pin's height
-    let give = (opts.vertical_give * height).max(0.0);
+    let give = vertical_give(opts, height);
     for f in 0..nf {
         let b = f * nj;
         let mut raise = vec![0.0f64; nj];
@@ -588,6 +593,18 @@ struct FrameSolve {
     pins: Vec<Option<(f64, Vec3, f64, Vec<usize>)>>,
 }
 
+/// How far a planted foot may keep its own height from its pin's, in the clip's units: a negative or NaN
+/// [`FootCleanup::vertical_give`] holds the feet at the pin's height.
+fn vertical_give(opts: &FootCleanup, height: f64) -> f64 {
+    (opts.vertical_give * height).max(0.0)
+}
+
+/// Where a foot at height `own` is held by `pin`: the pin, at the foot's own height where that is within
+/// `give` of the pin's (clamped to that band elsewhere).
+fn held_at(pin: &Vec3, own: f64, give: f64) -> Vec3 {
+    [pin[0], own.clamp(pin[1] - give, pin[1] + give), pin[2]]
+}
+
 /// `give`: how far (in the clip's units, ≥ 0) a pinned foot may keep its own height around its pin's.
 #[allow(clippy::too_many_arguments)]
 fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize>], orig: &[Vec3], orig_grot: &[Quat], raise: &[f64], give: f64) -> FrameSolve {
@@ -600,8 +617,7 @@ fn solve_frame(b: usize, feet: &[Foot], near: &[Vec<Pin>], subtrees: &[Vec<usize
             continue;
         }
         let (p, q) = (orig[b + j], orig_grot[b + j]);
-        // the pin, at the foot's own height where that is within `give` of the pin's
-        let held = |pin: &Vec3| [pin[0], p[1].clamp(pin[1] - give, pin[1] + give), pin[2]];
+        let held = |pin: &Vec3| held_at(pin, p[1], give);
         let (w, mut target, orient) = match pins.iter().find(|(w, _, _)| *w >= 1.0) {
             Some((_, pin, o)) => (1.0, held(pin), *o),
             None => {

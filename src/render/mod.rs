@@ -227,27 +227,45 @@ pub fn render_frames(clip: &StickClip, opts: &RenderOptions) -> Result<(Vec<Vec<
     render_panels(&[clip], &[], opts)
 }
 
-/// Clips whose heights differ by more than this factor are taken to be in different units (a generated clip
+/// Clips whose body sizes ([`size_ratio`]) differ by more than this factor are taken to be in different units (a generated clip
 /// in the model's units beside the user's centimetre BVH): [`render_panels`] then frames each panel on its
 /// own, where one shared scale would draw the smaller clip as a dot.
 pub const SHARED_SCALE_MAX_RATIO: f64 = 4.0;
 
-/// The clip's height (its vertical extent over all frames).
-fn clip_height(clip: &StickClip) -> f64 {
-    let (lo, hi) = clip.extent();
-    (hi[1] - lo[1]).max(1e-12)
+/// The clip's body size: the median over its frames of the diagonal of the frame's bounding box (neither
+/// the distance a clip travels nor whether the body stands or lies changes it by more than the body's
+/// proportions do).
+fn clip_size(clip: &StickClip) -> f64 {
+    let nj = clip.parents.len().max(1);
+    let mut diagonals: Vec<f64> = clip
+        .positions
+        .chunks(nj)
+        .map(|frame| {
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for p in frame {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+            }
+            (0..3).map(|a| (hi[a] - lo[a]).powi(2)).sum::<f64>().sqrt()
+        })
+        .filter(|d| d.is_finite())
+        .collect();
+    diagonals.sort_by(f64::total_cmp);
+    diagonals.get(diagonals.len() / 2).copied().unwrap_or(0.0).max(1e-12)
 }
 
-/// The tallest clip's height over the shortest's.
-pub fn height_ratio(clips: &[&StickClip]) -> f64 {
-    let sizes = clips.iter().map(|c| clip_height(c));
+/// The largest clip's body size over the smallest's ([`clip_size`]).
+pub fn size_ratio(clips: &[&StickClip]) -> f64 {
+    let sizes = clips.iter().map(|c| clip_size(c));
     sizes.clone().fold(0.0, f64::max) / sizes.fold(f64::INFINITY, f64::min)
 }
 
-/// Whether [`render_panels`] draws these clips at one scale: their heights are within
+/// Whether [`render_panels`] draws these clips at one scale: their body sizes are within
 /// [`SHARED_SCALE_MAX_RATIO`] of each other.
 pub fn shares_scale(clips: &[&StickClip]) -> bool {
-    height_ratio(clips) <= SHARED_SCALE_MAX_RATIO
+    size_ratio(clips) <= SHARED_SCALE_MAX_RATIO
 }
 
 /// Several clips side by side, one `width x height` panel each (the frames are `n·width` wide), all drawn
@@ -532,7 +550,7 @@ pub fn render_files(inputs: &[std::path::PathBuf], skeleton: Option<&Path>, fps:
     let mut warnings = Vec::new();
     let refs: Vec<&StickClip> = clips.iter().collect();
     if !shares_scale(&refs) {
-        warnings.push(format!("the clips' heights differ {:.1}x (different units?): each panel is drawn at its own scale", height_ratio(&refs)));
+        warnings.push(format!("the clips' sizes differ {:.1}x (different units?): each panel is drawn at its own scale", size_ratio(&refs)));
     }
     write_gif_panels(&refs, &names, opts, out).map_err(|e| e.in_file(&inputs[0]))?;
     Ok(warnings)
