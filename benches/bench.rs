@@ -248,6 +248,7 @@ fn bench_batch_on(b: usize, f: usize, j: usize, text_dim: usize, dev: &anytop::c
         n_joints: vec![j; b],
         lengths: vec![f; b],
         crop_start: vec![0; b],
+        x_self: None,
     };
     anytop::train::Batch {
         x0: Tensor::randn(0f32, 1f32, (b, f, j, 13), dev).unwrap(),

@@ -53,6 +53,7 @@ fn official_case(shared: &Path, case: &str) -> (Tensor, Vec<u32>, Conditions) {
         n_joints: ints("y_n_joints.npy").iter().map(|&v| v as usize).collect(),
         lengths: ints("y_lengths.npy").iter().map(|&v| v as usize).collect(),
         crop_start: ints("y_crop_start_ind.npy").iter().map(|&v| v as usize).collect(),
+        x_self: None,
     };
     (x, ints("timesteps.npy").iter().map(|&v| v as u32).collect(), c)
 }
@@ -143,6 +144,7 @@ fn random_case(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usi
         n_joints: joints.to_vec(),
         lengths: lengths.to_vec(),
         crop_start: (0..b).map(|s| s * 3).collect(),
+        x_self: None,
     };
     let batch = Batch {
         x0: Tensor::from_vec(x0, (b, crop, nj, fl), &dev).unwrap(),
@@ -180,7 +182,15 @@ fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
 fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usize) {
     let (model, vm) = candle_model(cfg, 3);
     let fm = FastModel::from_varmap(cfg, &vm).unwrap();
-    let case = random_case(cfg, joints, lengths, crop, 5);
+    let mut case = random_case(cfg, joints, lengths, crop, 5);
+    if cfg.self_condition {
+        // a previous estimate: random on the valid entries, zero in the padding (as the sampler's)
+        let (b, nf, nj) = (joints.len(), crop, *joints.iter().max().unwrap());
+        let valid = anytop::diffusion::valid_mask(b, nf, nj, &case.batch.cond.lengths, &case.batch.cond.n_joints, &Device::Cpu).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let v: Vec<f32> = (0..case.x_t.elem_count()).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        case.batch.cond.x_self = Some(Tensor::from_vec(v, case.x_t.shape(), &Device::Cpu).unwrap().broadcast_mul(&valid).unwrap());
+    }
     let c = &case.batch.cond;
     let fb = fast::Batch::from_padded(&case.x_t, &case.t, c, cfg.d_max, cfg.num_relations).unwrap();
     let mut ws = Workspace::new();
@@ -261,6 +271,39 @@ fn fast_gradients_match_candle_with_temporal_relative_bias() {
     let (mut small, _) = train::preset("cpu-small", 32).unwrap();
     small.temporal_relative_bias = true;
     check_against_candle(&small, &[9, 14], &[40, 25], 40);
+}
+
+/// Self-conditioned (a random previous estimate): forward and every gradient, the self-conditioning maps'
+/// included; and the estimate changes the prediction.
+#[test]
+fn fast_gradients_match_candle_with_self_condition() {
+    let _k = kernels_lock();
+    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    tiny.self_condition = true;
+    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
+    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
+    small.self_condition = true;
+    small.temporal_relative_bias = true;
+    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+
+    let (model, vm) = candle_model(&small, 3);
+    let fm = FastModel::from_varmap(&small, &vm).unwrap();
+    let mut case = random_case(&small, &[9, 14], &[40, 25], 40, 5);
+    let zeros = flat(&model.forward(&case.x_t, &case.t, &case.batch.cond, None, false).unwrap().x0);
+    case.batch.cond.x_self = Some(case.x_t.zeros_like().unwrap());
+    let explicit_zeros = flat(&model.forward(&case.x_t, &case.t, &case.batch.cond, None, false).unwrap().x0);
+    assert!(rel_err(&explicit_zeros, &zeros) < 1e-6, "no estimate reads as zeros");
+    case.batch.cond.x_self = Some(case.batch.x0.clone());
+    let with = flat(&model.forward(&case.x_t, &case.t, &case.batch.cond, None, false).unwrap().x0);
+    assert!(rel_err(&with, &zeros) > 1e-2, "the previous estimate does not change the prediction");
+    // the fast path without an estimate (empty rows) computes the zeros' prediction
+    case.batch.cond.x_self = None;
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, small.d_max, small.num_relations).unwrap();
+    let mut ws = Workspace::new();
+    fm.forward(&mut ws, &fb, Pass::default()).unwrap();
+    let valid = anytop::diffusion::valid_mask(2, 40, 14, &case.batch.cond.lengths, &case.batch.cond.n_joints, &Device::Cpu).unwrap();
+    let gold = flat(&Tensor::from_vec(zeros, (2, 40, 14, 13), &Device::Cpu).unwrap().broadcast_mul(&valid).unwrap());
+    assert!(rel_err(&flat(&fb.frames_to_padded(ws.x0(), 40, 14, &Device::Cpu).unwrap()), &gold) < 1e-4);
 }
 
 /// With the noisy input's skip (`x0 = sqrt(ᾱ_t) x_t + sqrt(1 − ᾱ_t) F`): the fast forward and every
@@ -356,6 +399,50 @@ fn weights_without_relative_bias_load_at_zero() {
     let Err(err) = FastModel::load(&with, &damaged) else { panic!("the fast loader took a damaged checkpoint") };
     let err = err.to_string();
     assert!(err.contains(&rel_names[1]), "{err}");
+}
+
+/// A checkpoint without self-conditioning (one with temporal relative biases: the groups are independent)
+/// loads into a model that has it, at zero, on both engines: any previous estimate then leaves the output
+/// as it was. A checkpoint with one of the two maps and not the other is damaged.
+#[test]
+fn weights_without_self_condition_load_at_zero() {
+    let _k = kernels_lock();
+    let (mut cfg, _) = train::preset("cpu-small", 32).unwrap();
+    cfg.temporal_relative_bias = true;
+    let with = ModelConfig { self_condition: true, ..cfg.clone() };
+    let (plain, vm) = candle_model(&cfg, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("model.safetensors");
+    vm.save(&file).unwrap();
+    let mut case = random_case(&cfg, &[9, 14], &[40, 25], 40, 5);
+    let gold = flat(&plain.forward(&case.x_t, &case.t, &case.batch.cond, None, false).unwrap().x0);
+    case.batch.cond.x_self = Some(case.batch.x0.clone());
+    let c = &case.batch.cond;
+    let mut vm2 = VarMap::new();
+    let m2 = AnyTop::new(&with, VarBuilder::from_varmap(&vm2, DType::F32, &Device::Cpu)).unwrap();
+    train::seeded_init(&vm2, 99).unwrap(); // the self-conditioning maps random until the load
+    AnyTop::load_weights(&mut vm2, &file).unwrap();
+    let out = flat(&m2.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    assert!(rel_err(&out, &gold) < 1e-6, "candle: zero self-conditioning maps change the output");
+    let fm = FastModel::load(&with, &file).unwrap();
+    let fb = fast::Batch::from_padded(&case.x_t, &case.t, c, cfg.d_max, cfg.num_relations).unwrap();
+    assert!(!fb.x_self.is_empty());
+    let mut ws = Workspace::new();
+    fm.forward(&mut ws, &fb, Pass::default()).unwrap();
+    let valid = anytop::diffusion::valid_mask(2, 40, 14, &c.lengths, &c.n_joints, &Device::Cpu).unwrap();
+    let gold_valid = flat(&Tensor::from_vec(gold, (2, 40, 14, 13), &Device::Cpu).unwrap().broadcast_mul(&valid).unwrap());
+    assert!(rel_err(&flat(&fb.frames_to_padded(ws.x0(), 40, 14, &Device::Cpu).unwrap()), &gold_valid) < 1e-4, "fast: zero maps change the output");
+    // one map without the other
+    let names: Vec<String> = vm2.data().lock().unwrap().keys().filter(|k| k.contains(anytop::model::SELF_COND)).cloned().collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    let mut partial = candle_core::safetensors::load(&file, &Device::Cpu).unwrap();
+    partial.insert(names[0].clone(), Tensor::zeros((cfg.latent_dim, cfg.feature_len), DType::F32, &Device::Cpu).unwrap());
+    let damaged = dir.path().join("damaged.safetensors");
+    candle_core::safetensors::save(&partial, &damaged).unwrap();
+    let err = AnyTop::load_weights(&mut vm2, &damaged).unwrap_err().to_string();
+    assert!(err.contains("damaged.safetensors"), "{err}");
+    let Err(err) = FastModel::load(&with, &damaged) else { panic!("the fast loader took a damaged checkpoint") };
+    assert!(err.to_string().contains(&names[1]), "{err}");
 }
 
 #[test]

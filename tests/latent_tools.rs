@@ -34,6 +34,7 @@ fn dift_layers_match_the_official_layer_outputs() {
         n_joints: ints("y_n_joints.npy").iter().map(|&v| v as usize).collect(),
         lengths: ints("y_lengths.npy").iter().map(|&v| v as usize).collect(),
         crop_start: ints("y_crop_start_ind.npy").iter().map(|&v| v as usize).collect(),
+        x_self: None,
     };
     let t: Vec<u32> = ints("timesteps.npy").iter().map(|&v| v as u32).collect();
     let fast = anytop::model::fast::FastModel::from_varmap(&ModelConfig::default(), &vm).unwrap();

@@ -40,6 +40,7 @@ fn case(dir: &Path, a: &Path, nj: usize) -> Case {
         n_joints: ints(&pick("y_n_joints.npy")).iter().map(|&v| v as usize).collect(),
         lengths: ints(&pick("y_lengths.npy")).iter().map(|&v| v as usize).collect(),
         crop_start: ints(&pick("y_crop_start_ind.npy")).iter().map(|&v| v as usize).collect(),
+        x_self: None,
     };
     Case { x, t, c }
 }

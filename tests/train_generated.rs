@@ -41,6 +41,7 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
         diffusion_steps: None,
         augment: None,
         temporal_relative_bias: false,
+        self_condition: false,
         x0_skip: false,
         loss_weighting: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },
@@ -668,6 +669,63 @@ fn resume_turns_on_the_temporal_relative_bias() {
     let mut o = opts(&ds, &with, "tiny", 5);
     o.resume = true;
     assert_eq!(train::train(&o).unwrap().step, 5);
+}
+
+/// Self-conditioning: `--resume --self-condition` turns it on for a run that has none (its maps start at
+/// zero, so the next step's loss is the run's without it, bit for bit), the maps then train and the run
+/// records the switch; a new self-conditioned run samples alike on both engines (the previous step's
+/// estimate fed on each), and the estimate changes the samples (the same weights read as a model without it).
+#[test]
+fn self_conditioning_resumes_trains_and_samples() {
+    use anytop::sample::{generate, resolve_target, Generation, SampleOptions};
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let (plain, with) = (tmp.path().join("plain"), tmp.path().join("with"));
+    train::train(&opts(&ds, &plain, "tiny", 3)).unwrap();
+    common::copy_dir(&plain, &with);
+    let resume = |run: &Path, on: bool, steps: u64| train::train(&TrainOptions { resume: true, self_condition: on, ..opts(&ds, run, "tiny", steps) }).unwrap();
+    let (a, b) = (resume(&plain, false, 4), resume(&with, true, 4));
+    assert_eq!(a.last_loss, b.last_loss, "zero self-conditioning maps change the loss");
+    assert!(!train::RunConfig::read(&plain).unwrap().model.self_condition);
+    assert!(train::RunConfig::read(&with).unwrap().model.self_condition);
+    resume(&with, false, 12); // the run keeps it
+    let w = anytop::candle_core::safetensors::load(with.join("model.safetensors"), &Device::Cpu).unwrap();
+    let maps: Vec<&String> = w.keys().filter(|k| k.contains(anytop::model::SELF_COND)).collect();
+    assert_eq!(maps.len(), 2);
+    for k in maps {
+        let v: Vec<f32> = w[k].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(v.iter().any(|x| *x != 0.0), "{k} did not train");
+    }
+
+    let fresh = tmp.path().join("fresh");
+    train::train(&TrainOptions { self_condition: true, ..opts(&ds, &fresh, "tiny", 6) }).unwrap();
+    let without = tmp.path().join("without");
+    common::copy_dir(&fresh, &without);
+    let cfg = std::fs::read_to_string(without.join("config.json")).unwrap();
+    assert!(cfg.contains("\"self_condition\": true"), "{cfg}");
+    std::fs::write(without.join("config.json"), cfg.replace("\"self_condition\": true", "\"self_condition\": false")).unwrap();
+    let g = Generation {
+        frames: 24,
+        num: 2,
+        seed: 7,
+        steps: Some(5),
+        sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+        spacing: Default::default(),
+        progress: anytop::progress::Progress::none(),
+        guide: None,
+    };
+    let run = |dir: &Path, engine: anytop::model::Engine| -> Vec<f32> {
+        let ck = anytop::inference::Checkpoint::load_with(dir, &Device::Cpu, engine).unwrap();
+        let name = ck.config.skeletons[0].clone();
+        let target = resolve_target(&ck, &SampleOptions::new(dir, name.as_str(), tmp.path().join("unused"))).unwrap();
+        generate(&ck, &target, &g, &Device::Cpu).unwrap().iter().flat_map(|c| c.iter().copied()).collect()
+    };
+    let max_diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    let scale = |a: &[f32]| a.iter().fold(0f32, |m, x| m.max(x.abs()));
+    let (fast, candle) = (run(&fresh, anytop::model::Engine::Fast), run(&fresh, anytop::model::Engine::Candle));
+    assert!(max_diff(&fast, &candle) < 1e-3 * scale(&fast).max(1.0), "the engines disagree: {}", max_diff(&fast, &candle));
+    let ignored = run(&without, anytop::model::Engine::Fast);
+    assert!(max_diff(&fast, &ignored) > 1e-3 * scale(&fast), "the previous estimate does not reach the samples");
 }
 
 /// A tensor whose optimizer moments start on a resume (the temporal relative bias turned on at step 5,000)

@@ -48,6 +48,7 @@ fn cpu_small_overfits_two_clips_and_samples_them_back() {
         diffusion_steps: None,
         augment: None,
         temporal_relative_bias: false,
+        self_condition: false,
         x0_skip: false,
         loss_weighting: None,
         text_encoder: TextEncoder::HashNgram { dim: 32 },

@@ -123,6 +123,10 @@ struct TrainArgs {
     /// zero). With --resume, turns it on for a run that has none: the run continues from the same function.
     #[arg(long)]
     temporal_relative_bias: bool,
+    /// Self-conditioning: the network also sees its previous estimate of the motion (not in the paper;
+    /// docs/deviations.md). With --resume, turns it on for a run that has none (it starts at zero).
+    #[arg(long)]
+    self_condition: bool,
     /// Predict x0 as sqrt(ᾱ_t)·x_t + sqrt(1−ᾱ_t)·F (the network learns the rest of the noisy input; not in
     /// the paper, see docs/deviations.md). Chosen when a run starts.
     #[arg(long)]
@@ -885,6 +889,7 @@ fn train(a: TrainArgs) -> Result<()> {
             FramePositionsArg::Crop => anytop::train::FramePositions::Crop,
         }),
         temporal_relative_bias: a.temporal_relative_bias,
+        self_condition: a.self_condition,
         x0_skip: a.x0_skip,
         loss_weighting: a.loss_weighting.map(|w| match w {
             LossWeightingArg::Uniform => anytop::train::LossWeighting::Uniform,

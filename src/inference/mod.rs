@@ -679,5 +679,6 @@ pub fn conditions(ck: &Checkpoint, target: &Target, num: usize, frames: usize, d
         n_joints: vec![nj; num],
         lengths: vec![frames; num],
         crop_start: vec![0; num],
+        x_self: None,
     })
 }

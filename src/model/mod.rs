@@ -22,6 +22,22 @@ use serde::{Deserialize, Serialize};
 /// official key.
 pub const RELATIVE_BIAS: &str = "relative_position_bias";
 
+/// Prefix of the self-conditioning embeddings (`input_process.<this>root_embedding.weight`, `…joint…`); not
+/// official keys.
+pub const SELF_COND: &str = "self_cond_";
+
+/// The group of tensors a checkpoint may lack as a whole (an older run that a resume turns them on for):
+/// read as zeros then.
+fn late_group(name: &str) -> Option<&'static str> {
+    if name.ends_with(RELATIVE_BIAS) {
+        Some(RELATIVE_BIAS)
+    } else if name.contains(&format!("input_process.{SELF_COND}")) {
+        Some(SELF_COND)
+    } else {
+        None
+    }
+}
+
 /// Hyper-parameters of the denoiser.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -55,6 +71,15 @@ pub struct ModelConfig {
     /// where the reference's network has to learn to copy its input through every layer.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x0_skip_schedule: Option<usize>,
+    /// Self-conditioning (Chen, Zhang & Hinton 2022, "Analog Bits"; not in the paper or the official code,
+    /// so off for their sizes and in older runs): the network also sees its own previous estimate of x0,
+    /// `tokens += W_self · x0_prev` per frame token (`W_self` one `(D, 13)` map for the root, one for the
+    /// other joints; initialised as any linear weight in a new run, at zero when a resume turns it on for an
+    /// older run), so that each denoising step can refine the decision of the last
+    /// instead of making it again from the noise. Training feeds zeros, or (every other batch, drawn) the
+    /// network's own no-gradient estimate from the same noisy input; sampling feeds the previous step's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub self_condition: bool,
 }
 
 impl ModelConfig {
@@ -96,6 +121,7 @@ impl Default for ModelConfig {
             num_relations: 6,
             temporal_relative_bias: false,
             x0_skip_schedule: None,
+            self_condition: false,
         }
     }
 }
@@ -118,6 +144,9 @@ pub struct Conditions {
     /// Frame offset of each sample's first frame in the positional encoding (a training crop's start in its
     /// clip, or a random one: `train::FramePositions`; 0 when sampling), per sample.
     pub crop_start: Vec<usize>,
+    /// `(B, F, J, 13)` the previous estimate of x0 for a self-conditioned model
+    /// ([`ModelConfig::self_condition`]); `None` reads as zeros (the first step). Ignored by other models.
+    pub x_self: Option<Tensor>,
 }
 
 /// Output of one forward pass.
@@ -145,6 +174,8 @@ pub struct AnyTop {
     layers: Vec<SttLayer>,
     root_out: Linear,
     joint_out: Linear,
+    /// The self-conditioning embeddings (root, joints), when the model has them.
+    self_cond: Option<(Linear, Linear)>,
 }
 
 fn linear(i: usize, o: usize, vb: VarBuilder) -> Result<Linear> {
@@ -160,6 +191,16 @@ impl AnyTop {
         let emb = |name: &str, n: usize| dec.pp(name).get_with_hints((n, d), "weight", candle_nn::init::Init::Randn { mean: 0.0, stdev: 1.0 });
         let layers = (0..config.num_layers).map(|l| SttLayer::new(config, l, dec.pp(format!("layers.{l}")))).collect::<Result<Vec<_>>>()?;
         let op = vb.pp("output_process");
+        let self_cond = match config.self_condition {
+            true => {
+                let w = |part: &str| -> Result<Linear> {
+                    let w = ip.get_with_hints((d, f), &format!("{SELF_COND}{part}_embedding.weight"), candle_nn::init::Init::Const(0.0))?;
+                    Ok(Linear::new(w, None))
+                };
+                Some((w("root")?, w("joint")?))
+            }
+            false => None,
+        };
         Ok(AnyTop {
             config: config.clone(),
             root_embedding: linear(f, d, ip.pp("root_embedding"))?,
@@ -174,6 +215,7 @@ impl AnyTop {
             layers,
             root_out: linear(d, f, op.pp("root_dembedding"))?,
             joint_out: linear(d, f, op.pp("joint_dembedding"))?,
+            self_cond,
         })
     }
 
@@ -192,7 +234,10 @@ impl AnyTop {
     pub fn input_tokens(&self, x: &Tensor, c: &Conditions, drop: Option<&Dropper>) -> Result<Tensor> {
         let (b, nf, nj, _) = x.dims4()?;
         let d = self.config.latent_dim;
-        let motion = Self::split_linear(x, &self.root_embedding, &self.joint_embedding)?;
+        let mut motion = Self::split_linear(x, &self.root_embedding, &self.joint_embedding)?;
+        if let (Some((root, joint)), Some(prev)) = (&self.self_cond, &c.x_self) {
+            motion = (motion + Self::split_linear(&prev.contiguous()?, root, joint)?)?;
+        }
         let rest = Self::split_linear(&c.tpos.unsqueeze(1)?, &self.tpos_root_embedding, &self.tpos_joint_embedding)?;
         let tokens = Tensor::cat(&[rest, motion], 1)?; // (B, T, J, D)
         let names = layers::dropout(&c.names, self.config.dropout, drop, fast::Site::Names, 0)?;
@@ -293,17 +338,18 @@ impl AnyTop {
     }
 
     /// Load weights (official key names) into a model built on `varmap`.
-    /// A checkpoint written before the model had temporal relative biases (it has none of them) loads with
-    /// them at zero; one that has some layers' biases and lacks others is damaged, an error.
+    /// A checkpoint written before the model had temporal relative biases or self-conditioning (it has
+    /// none of that group's tensors) loads with them at zero; one that has some of a group and lacks others
+    /// is damaged, an error.
     pub fn load_weights(varmap: &mut candle_nn::VarMap, path: &std::path::Path) -> AResult<()> {
         let ce = |e| Error::codec(path, "cannot load model weights", e);
         // SAFETY: the file is only read, while this function runs (candle's `VarMap::load` does the same).
         let file = unsafe { candle_core::safetensors::MmapedSafetensors::new(path) }.map_err(ce)?;
         let names: std::collections::HashSet<String> = file.tensors().into_iter().map(|(n, _)| n).collect();
-        let older = !names.iter().any(|n| n.ends_with(RELATIVE_BIAS));
+        let present: std::collections::HashSet<&str> = names.iter().filter_map(|n| late_group(n)).collect();
         let data = varmap.data().lock().map_err(|_| Error::invalid("variable map poisoned"))?;
         for (name, var) in data.iter() {
-            let value = match names.contains(name) || !(older && name.ends_with(RELATIVE_BIAS)) {
+            let value = match names.contains(name) || late_group(name).is_none_or(|g| present.contains(g)) {
                 true => file.load(name, var.device()).map_err(ce)?,
                 false => var.zeros_like().map_err(ce)?,
             };

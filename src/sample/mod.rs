@@ -449,18 +449,27 @@ fn denoiser<'a>(ck: &'a Checkpoint, target: &Target, num: usize, frames: usize, 
             let mut batch = fast::Batch::new(&inputs, fl, cfg.text_dim, cfg.d_max, cfg.num_relations)?;
             let mut ws = fast::Workspace::new();
             let mut first = true;
+            let self_condition = cfg.self_condition;
             Box::new(move |x: &[f32], t: u32| {
                 batch.set_motion(x, &vec![t; num]);
                 fm.forward(&mut ws, &batch, fast::Pass { reuse_constants: !first, ..Default::default() })?;
                 first = false;
-                Ok(ws.x0().to_vec())
+                let x0 = ws.x0().to_vec();
+                if self_condition {
+                    // the next step sees this estimate (ModelConfig::self_condition)
+                    batch.set_self_condition(Some(&x0));
+                }
+                Ok(x0)
             })
         }
         Denoiser::Candle(m) => {
-            let cond = conditions(ck, target, num, frames, device)?;
+            let mut cond = conditions(ck, target, num, frames, device)?;
             Box::new(move |x: &[f32], t: u32| {
                 let xt = Tensor::from_slice(x, (num, frames, nj, fl), device).map_err(ce)?;
                 let out = m.forward(&xt, &vec![t; num], &cond, None, false).map_err(ce)?;
+                if m.config.self_condition {
+                    cond.x_self = Some(out.x0.clone());
+                }
                 out.x0.flatten_all().and_then(|v| v.to_vec1::<f32>()).map_err(ce)
             })
         }

@@ -250,6 +250,7 @@ pub fn collate(samples: &[Drawn], crop: usize, d_max: usize, device: &Device) ->
         n_joints,
         lengths,
         crop_start,
+        x_self: None,
     };
     Ok(Batch {
         x0: Tensor::from_vec(x0, (b, crop, nj, FL), device)?,

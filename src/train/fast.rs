@@ -283,6 +283,13 @@ impl FastTrainer {
             let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
             fast::Batch::from_padded(&x_t, &ts, &batch.cond, cfg.d_max, cfg.num_relations)
         })?;
+        let mut fb = fb;
+        if cfg.self_condition && super::self_conditioned_step(drop_seed) {
+            // the network's own estimate from the same input, without gradient, becomes its condition
+            self.model.forward(&mut self.ws, &fb, fast::Pass::default())?;
+            let prev = self.ws.x0().to_vec();
+            fb.set_self_condition(Some(&prev));
+        }
         let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
         self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;
         let (losses, dx0) = fast::profile::timed(15, || loss_grad_direct(&fb, self.ws.x0(), batch, lambda_geo, mse_weights))?;

@@ -299,6 +299,9 @@ pub struct TrainOptions {
     /// Turn on the temporal relative biases ([`ModelConfig::temporal_relative_bias`]); with `resume`, for a
     /// run that has none (they start at zero, so the run's function is unchanged; recorded in `config.json`).
     pub temporal_relative_bias: bool,
+    /// Turn on self-conditioning ([`ModelConfig::self_condition`]); with `resume`, for a run that has none
+    /// (its embeddings start at zero, so the run's function is unchanged; recorded in `config.json`).
+    pub self_condition: bool,
     /// A new run's network predicts through the noisy input's skip ([`ModelConfig::x0_skip_schedule`],
     /// over the run's diffusion steps). Fixed for the life of a run: with `resume` it must match the run.
     pub x0_skip: bool,
@@ -521,7 +524,12 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
     let ce = |e: candle_core::Error| Error::compute("training step failed", e);
     let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
     let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
-    let out = model.forward(&x_t, &ts, &batch.cond, Some(drop), false).map_err(ce)?;
+    let mut cond = std::borrow::Cow::Borrowed(&batch.cond);
+    if model.config.self_condition && self_conditioned_step(drop.seed()) {
+        let prev = model.forward(&x_t, &ts, &batch.cond, None, false).map_err(ce)?.x0.detach();
+        cond.to_mut().x_self = Some(prev);
+    }
+    let out = model.forward(&x_t, &ts, &cond, Some(drop), false).map_err(ce)?;
     let (b, nf, nj, _) = batch.x0.dims4().map_err(ce)?;
     let c = &batch.cond;
     let mask = valid_mask(b, nf, nj, &c.lengths, &c.n_joints, batch.x0.device()).map_err(ce)?;
@@ -533,6 +541,13 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
     opt.step(vars, &grads).map_err(ce)?;
     let s = |t: &Tensor| -> Result<f64> { Ok(t.mean_all().and_then(|v| v.to_scalar::<f32>()).map_err(ce)? as f64) };
     Ok((s(&loss)?, s(&mse)?, s(&geo)?))
+}
+
+/// Whether the training step whose dropout seed is `drop_seed` conditions a self-conditioned model on its
+/// own estimate (half of the steps, as Chen et al. 2022) rather than on zeros: drawn from the seed, so that
+/// both engines and a resumed run make the same choice.
+pub fn self_conditioned_step(drop_seed: u64) -> bool {
+    mix(drop_seed, 0x5e1f_c0d1) & 1 == 1
 }
 
 /// Draw the batch, timesteps and noise of `step`.
@@ -614,6 +629,7 @@ fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions
     t.loop_crops |= opts.loop_crops;
     t.chain_clips |= opts.chain_clips;
     m.temporal_relative_bias |= opts.temporal_relative_bias;
+    m.self_condition |= opts.self_condition;
     if let Some(p) = opts.dropout {
         m.dropout = p;
     }

@@ -65,6 +65,8 @@ pub struct Batch {
     pub text_dim: usize,
     /// `(frame_rows, 13)` noisy motion.
     pub x: Vec<f32>,
+    /// `(frame_rows, 13)` the previous x0 estimate of a self-conditioned model; empty reads as zeros.
+    pub x_self: Vec<f32>,
     pub timesteps: Vec<u32>,
     /// `(joint_rows, 13)`, `(joint_rows, E)`.
     pub tpos: Vec<f32>,
@@ -161,7 +163,25 @@ impl Batch {
             .iter()
             .map(|(j, f, cs, t, xs, tps, nms, ds, rs)| SampleInput { joints: *j, frames: *f, crop_start: *cs, timestep: *t, x: xs, tpos: tps, names: nms, dist: ds, rel: rs })
             .collect();
-        Batch::new(&inputs, fl, e, d_max, num_relations)
+        let mut b = Batch::new(&inputs, fl, e, d_max, num_relations)?;
+        if let Some(prev) = &c.x_self {
+            if prev.dims() != x.dims() {
+                return Err(crate::Error::invalid(format!("the previous x0 estimate has shape {:?}, the motion {:?}", prev.dims(), x.dims())));
+            }
+            let rows = b.padded_to_frames(&prev.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?, nf, nj);
+            b.set_self_condition(Some(&rows));
+        }
+        Ok(b)
+    }
+
+    /// Set (or, with `None`, clear to zeros) the previous x0 estimate a self-conditioned model sees,
+    /// `(frame_rows, 13)` rows.
+    pub fn set_self_condition(&mut self, rows: Option<&[f32]>) {
+        self.x_self.clear();
+        if let Some(r) = rows {
+            assert_eq!(r.len(), self.x.len(), "self-conditioning rows must match the motion rows");
+            self.x_self.extend_from_slice(r);
+        }
     }
 
     /// Replace the noisy motion (same shapes), e.g. at every denoising step.

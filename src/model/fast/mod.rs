@@ -442,6 +442,9 @@ impl FastModel {
         if b.samples.is_empty() {
             return Err(Error::invalid("empty batch"));
         }
+        if !b.x_self.is_empty() && b.x_self.len() != b.x.len() {
+            return Err(Error::invalid(format!("the previous x0 estimate has {} values, the motion {}", b.x_self.len(), b.x.len())));
+        }
         if let (Some(n), Some(&t)) = (c.x0_skip_schedule, b.timesteps.iter().max()) {
             if t as usize >= n {
                 return Err(Error::invalid(format!("timestep {t} outside the skip's {n}-step schedule")));
@@ -561,6 +564,11 @@ impl FastModel {
         let base = &ws.base;
         let wt = |w: usize| transpose(self.p(w, d * fl), d, fl);
         let (r_w, j_w) = (wt(l.root_emb_w), wt(l.joint_emb_w));
+        // self-conditioning: the previous x0 estimate through its own maps (none when it reads as zeros)
+        let self_w = match (l.self_root_w, l.self_joint_w, batch.x_self.is_empty()) {
+            (Some(r), Some(j), false) => Some((wt(r), wt(j))),
+            _ => None,
+        };
         (0..nchunks).into_par_iter().for_each(|ci| {
             let rows = chunk(batch.tokens, nchunks, ci);
             // SAFETY: chunks are disjoint row ranges.
@@ -574,6 +582,9 @@ impl FastModel {
                 let s = &batch.samples[b as usize];
                 let fr = s.frow0 + (t as usize - 1) * s.joints + j as usize;
                 embed_row(&mut out[k * d..(k + 1) * d], if j == 0 { &r_w } else { &j_w }, &batch.x[fr * fl..(fr + 1) * fl]);
+                if let Some((sr, sj)) = &self_w {
+                    embed_row(&mut out[k * d..(k + 1) * d], if j == 0 { sr } else { sj }, &batch.x_self[fr * fl..(fr + 1) * fl]);
+                }
             }
         });
         Ok(())
@@ -1201,6 +1212,14 @@ impl FastModel {
                     kernels::axpy(&mut acc[w + o * fl..w + (o + 1) * fl], g[o], x);
                 }
                 kernels::add_to(&mut acc[bb..bb + d], g);
+                if let (true, Some(sr), Some(sj), false) = (t > 0, l.self_root_w, l.self_joint_w, batch.x_self.is_empty()) {
+                    let sw = if j == 0 { sr } else { sj };
+                    let fr = s.frow0 + (t - 1) * s.joints + j;
+                    let xs = &batch.x_self[fr * fl..(fr + 1) * fl];
+                    for o in 0..d {
+                        kernels::axpy(&mut acc[sw + o * fl..sw + (o + 1) * fl], g[o], xs);
+                    }
+                }
             }
         });
         // joint-name tokens: summed over tokens, then through text_embedding

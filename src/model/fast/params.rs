@@ -13,9 +13,9 @@ pub struct Entry {
     pub shape: Vec<usize>,
     pub offset: usize,
     pub len: usize,
-    /// Read as zeros when a checkpoint lacks it: a tensor that starts at zero and that an older run can
-    /// turn on (the temporal relative bias).
-    pub zero_if_missing: bool,
+    /// Read as zeros when a checkpoint lacks every tensor of this group: tensors that start at zero and
+    /// that an older run can turn on (the temporal relative biases, the self-conditioning embeddings).
+    pub late_group: Option<&'static str>,
 }
 
 /// Offsets of one STT layer's tensors.
@@ -65,6 +65,10 @@ pub struct Layout {
     pub tpos_joint_b: usize,
     pub text_w: usize,
     pub text_b: usize,
+    /// The self-conditioning embeddings of the previous x0 estimate `(D, 13)` (root, other joints; no
+    /// bias: the motion embedding has one), when the model has them.
+    pub self_root_w: Option<usize>,
+    pub self_joint_w: Option<usize>,
     /// Distance embeddings `(d_max + 1, D)` for queries and keys, relation embeddings `(R, D)`.
     pub topo_q: usize,
     pub topo_k: usize,
@@ -84,7 +88,7 @@ impl Layout {
         let add = |l: &mut Layout, name: String, shape: Vec<usize>| -> usize {
             let len = shape.iter().product();
             let offset = l.len;
-            l.entries.push(Entry { name, shape, offset, len, zero_if_missing: false });
+            l.entries.push(Entry { name, shape, offset, len, late_group: None });
             l.len += len;
             offset
         };
@@ -99,6 +103,15 @@ impl Layout {
         l.tpos_joint_b = add(&mut l, format!("{ip}.tpos_joint_embedding.bias"), vec![d]);
         l.text_w = add(&mut l, format!("{ip}.text_embedding.weight"), vec![d, e]);
         l.text_b = add(&mut l, format!("{ip}.text_embedding.bias"), vec![d]);
+        if c.self_condition {
+            let w = |l: &mut Layout, part: &str| {
+                let o = add(l, format!("{ip}.{}{part}_embedding.weight", crate::model::SELF_COND), vec![d, f]);
+                l.entries.last_mut().expect("just added").late_group = Some(crate::model::SELF_COND);
+                o
+            };
+            l.self_root_w = Some(w(&mut l, "root"));
+            l.self_joint_w = Some(w(&mut l, "joint"));
+        }
         let dec = "seqTransDecoder";
         l.topo_q = add(&mut l, format!("{dec}.topology_query_emb.weight"), vec![c.d_max + 1, d]);
         l.topo_k = add(&mut l, format!("{dec}.topology_key_emb.weight"), vec![c.d_max + 1, d]);
@@ -132,7 +145,7 @@ impl Layout {
             lp.n3_b = add(&mut l, format!("{p}.norm3.bias"), vec![d]);
             if c.temporal_relative_bias {
                 lp.trel = Some(add(&mut l, format!("{p}.temporal_attn.{}", crate::model::RELATIVE_BIAS), vec![c.num_heads, c.temporal_band()]));
-                l.entries.last_mut().expect("just added").zero_if_missing = true;
+                l.entries.last_mut().expect("just added").late_group = Some(crate::model::RELATIVE_BIAS);
             }
             l.layers.push(lp);
         }
@@ -146,14 +159,19 @@ impl Layout {
 
     /// Fill a flat buffer from named tensors (extra names are ignored, e.g. the reference's unused
     /// `self_attn` modules); every entry must be present with its shape, except those read as zeros when
-    /// missing (all of them missing: a checkpoint older than the tensors).
+    /// missing (all of their group missing: a checkpoint older than the tensors).
     pub fn gather(&self, get: &mut NamedSource<'_>, what: &str) -> Result<Vec<f32>> {
         let mut out = vec![0f32; self.len];
-        // an older checkpoint lacks all of them; one that has some and lacks others is damaged
-        let older = !self.entries.iter().any(|e| e.zero_if_missing && get(&e.name).is_some());
+        // an older checkpoint lacks all of a group; one that has some and lacks others is damaged
+        let mut present = std::collections::HashSet::new();
+        for e in &self.entries {
+            if let Some(g) = e.late_group.filter(|_| get(&e.name).is_some()) {
+                present.insert(g);
+            }
+        }
         for e in &self.entries {
             let Some((shape, data)) = get(&e.name) else {
-                if e.zero_if_missing && older {
+                if e.late_group.is_some_and(|g| !present.contains(g)) {
                     continue;
                 }
                 return Err(Error::invalid(format!("{what}: missing tensor {}", e.name)));
