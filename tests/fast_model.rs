@@ -440,9 +440,18 @@ fn weights_without_self_condition_load_at_zero() {
     let damaged = dir.path().join("damaged.safetensors");
     candle_core::safetensors::save(&partial, &damaged).unwrap();
     let err = AnyTop::load_weights(&mut vm2, &damaged).unwrap_err().to_string();
-    assert!(err.contains("damaged.safetensors"), "{err}");
+    assert!(err.contains("damaged.safetensors") && err.contains(&names[1]), "{err}");
     let Err(err) = FastModel::load(&with, &damaged) else { panic!("the fast loader took a damaged checkpoint") };
     assert!(err.to_string().contains(&names[1]), "{err}");
+    // an estimate of another shape is refused, not read out of bounds
+    case.batch.cond.x_self = Some(Tensor::zeros((2, 39, 14, 13), DType::F32, &Device::Cpu).unwrap());
+    let err = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, cfg.d_max, cfg.num_relations).unwrap_err().to_string();
+    assert!(err.contains("previous x0 estimate"), "{err}");
+    let without = Conditions { x_self: None, ..case.batch.cond.clone() };
+    let mut short = fast::Batch::from_padded(&case.x_t, &case.t, &without, cfg.d_max, cfg.num_relations).unwrap();
+    short.set_self_condition(vec![0.0; 13]);
+    let Err(err) = fm.forward(&mut ws, &short, Pass::default()) else { panic!("a short estimate was taken") };
+    assert!(err.to_string().contains("previous x0 estimate"), "{err}");
 }
 
 #[test]

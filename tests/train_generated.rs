@@ -672,29 +672,42 @@ fn resume_turns_on_the_temporal_relative_bias() {
 }
 
 /// Self-conditioning: `--resume --self-condition` turns it on for a run that has none (its maps start at
-/// zero, so the next step's loss is the run's without it, bit for bit), the maps then train and the run
-/// records the switch; a new self-conditioned run samples alike on both engines (the previous step's
-/// estimate fed on each), and the estimate changes the samples (the same weights read as a model without it).
+/// zero, so the next step's loss is the run's without it, bit for bit) on either engine: a step that feeds
+/// zeros leaves the maps at zero, a step that feeds the network's own estimate trains them; the run records
+/// the switch. A new self-conditioned run samples alike on both engines (the previous step's estimate fed
+/// on each), and the estimate changes the samples (the same weights read as a model without it).
 #[test]
 fn self_conditioning_resumes_trains_and_samples() {
     use anytop::sample::{generate, resolve_target, Generation, SampleOptions};
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
-    let (plain, with) = (tmp.path().join("plain"), tmp.path().join("with"));
-    train::train(&opts(&ds, &plain, "tiny", 3)).unwrap();
-    common::copy_dir(&plain, &with);
-    let resume = |run: &Path, on: bool, steps: u64| train::train(&TrainOptions { resume: true, self_condition: on, ..opts(&ds, run, "tiny", steps) }).unwrap();
-    let (a, b) = (resume(&plain, false, 4), resume(&with, true, 4));
-    assert_eq!(a.last_loss, b.last_loss, "zero self-conditioning maps change the loss");
-    assert!(!train::RunConfig::read(&plain).unwrap().model.self_condition);
-    assert!(train::RunConfig::read(&with).unwrap().model.self_condition);
-    resume(&with, false, 12); // the run keeps it
-    let w = anytop::candle_core::safetensors::load(with.join("model.safetensors"), &Device::Cpu).unwrap();
-    let maps: Vec<&String> = w.keys().filter(|k| k.contains(anytop::model::SELF_COND)).collect();
-    assert_eq!(maps.len(), 2);
-    for k in maps {
-        let v: Vec<f32> = w[k].flatten_all().unwrap().to_vec1().unwrap();
-        assert!(v.iter().any(|x| *x != 0.0), "{k} did not train");
+    // the steps whose coin feeds the own estimate, as the run draws them
+    let (_, data) = train::load_training_data(&ds, &TextEncoder::HashNgram { dim: 32 }).unwrap();
+    let (mcfg, tcfg) = train::preset("tiny", 32).unwrap();
+    let tcfg = train::TrainConfig { seed: 3, ..tcfg };
+    let diff = anytop::diffusion::Diffusion::cosine(tcfg.diffusion_steps);
+    let own_estimate = |step: u64| train::self_conditioned_step(train::step_inputs(&data, &tcfg, &mcfg, &diff, step, &Device::Cpu).unwrap().3);
+    let zeros_step = (2..64).find(|&s| !own_estimate(s)).unwrap();
+    let own_step = (2..64).find(|&s| own_estimate(s)).unwrap();
+    let maps = |run: &Path| -> Vec<f32> {
+        let w = anytop::candle_core::safetensors::load(run.join("model.safetensors"), &Device::Cpu).unwrap();
+        let names: Vec<&String> = w.keys().filter(|k| k.contains(anytop::model::SELF_COND)).collect();
+        assert_eq!(names.len(), 2, "{names:?}");
+        names.iter().flat_map(|k| w[*k].flatten_all().unwrap().to_vec1::<f32>().unwrap()).collect()
+    };
+    for engine in [anytop::model::Engine::Fast, anytop::model::Engine::Candle] {
+        for (step, trains) in [(zeros_step, false), (own_step, true)] {
+            let (plain, with) = (tmp.path().join(format!("plain-{engine:?}-{step}")), tmp.path().join(format!("with-{engine:?}-{step}")));
+            train::train(&TrainOptions { engine, ..opts(&ds, &plain, "tiny", step) }).unwrap();
+            common::copy_dir(&plain, &with);
+            let resume = |run: &Path, on: bool| train::train(&TrainOptions { engine, resume: true, self_condition: on, ..opts(&ds, run, "tiny", step + 1) }).unwrap();
+            let (a, b) = (resume(&plain, false), resume(&with, true));
+            assert_eq!(a.last_loss, b.last_loss, "{engine:?}, step {step}: zero self-conditioning maps change the loss");
+            assert!(!train::RunConfig::read(&plain).unwrap().model.self_condition);
+            assert!(train::RunConfig::read(&with).unwrap().model.self_condition);
+            let trained = maps(&with).iter().any(|x| *x != 0.0);
+            assert_eq!(trained, trains, "{engine:?}, step {step}: the maps trained: {trained}");
+        }
     }
 
     let fresh = tmp.path().join("fresh");

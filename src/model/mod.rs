@@ -28,7 +28,7 @@ pub const SELF_COND: &str = "self_cond_";
 
 /// The group of tensors a checkpoint may lack as a whole (an older run that a resume turns them on for):
 /// read as zeros then.
-fn late_group(name: &str) -> Option<&'static str> {
+pub fn late_group(name: &str) -> Option<&'static str> {
     if name.ends_with(RELATIVE_BIAS) {
         Some(RELATIVE_BIAS)
     } else if name.contains(&format!("input_process.{SELF_COND}")) {
@@ -76,8 +76,9 @@ pub struct ModelConfig {
     /// `tokens += W_self · x0_prev` per frame token (`W_self` one `(D, 13)` map for the root, one for the
     /// other joints; initialised as any linear weight in a new run, at zero when a resume turns it on for an
     /// older run), so that each denoising step can refine the decision of the last
-    /// instead of making it again from the noise. Training feeds zeros, or (every other batch, drawn) the
-    /// network's own no-gradient estimate from the same noisy input; sampling feeds the previous step's.
+    /// instead of making it again from the noise. Training feeds zeros or, on half of the steps (drawn from
+    /// the step's dropout seed), the network's own no-gradient estimate from the same noisy input; sampling
+    /// feeds the previous step's.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub self_condition: bool,
 }

@@ -8,9 +8,8 @@
 //!   bridged.
 //! - **Plants.** A run is pinned as one *plant* while the foot stays within [`FootCleanup::wander`] × the
 //!   rig's rest height of its mean position and the pin, and where it holds the foot, stay within the leg's
-//!   reach; a run over which the
-//!   foot travels further (the model says "contact" while the foot moves) is split into plants with a
-//!   [`FootCleanup::blend`]-frame step from one pin to the next. Where no plant of
+//!   reach; a run over which the foot travels further (the model says "contact" while the foot moves) is
+//!   split into plants with a [`FootCleanup::blend`]-frame step from one pin to the next. Where no plant of
 //!   [`FootCleanup::min_frames`] frames can start within that bound (the foot travels faster, the data's
 //!   absolute contact rule still passing it on a small rig), one within [`FootCleanup::loose_wander`] is
 //!   tried. A plant holds the foot at its mean position and its mean orientation (so the joints below it, a

@@ -96,15 +96,7 @@ impl StickClip {
     }
 
     fn extent(&self) -> ([f64; 3], [f64; 3]) {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &self.positions {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        (lo, hi)
+        bounds(&self.positions)
     }
 
     /// Contact = a candidate joint within 6 % of the clip's height above its lowest point, moving slower
@@ -227,10 +219,22 @@ pub fn render_frames(clip: &StickClip, opts: &RenderOptions) -> Result<(Vec<Vec<
     render_panels(&[clip], &[], opts)
 }
 
-/// Clips whose body sizes ([`size_ratio`]) differ by more than this factor are taken to be in different units (a generated clip
-/// in the model's units beside the user's centimetre BVH): [`render_panels`] then frames each panel on its
-/// own, where one shared scale would draw the smaller clip as a dot.
+/// Clips whose body sizes ([`size_ratio`]) differ by more than this factor are taken to be in different
+/// units (a generated clip in the model's units beside the user's centimetre BVH): [`render_panels`] then
+/// frames each panel on its own, where one shared scale would draw the smaller clip as a dot.
 pub const SHARED_SCALE_MAX_RATIO: f64 = 4.0;
+
+/// The axis-aligned bounds (lowest, highest corner) of some points.
+fn bounds(points: &[Vec3]) -> ([f64; 3], [f64; 3]) {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
 
 /// The clip's body size: the median over its frames of the diagonal of the frame's bounding box (neither
 /// the distance a clip travels nor whether the body stands or lies changes it by more than the body's
@@ -241,13 +245,7 @@ fn clip_size(clip: &StickClip) -> f64 {
         .positions
         .chunks(nj)
         .map(|frame| {
-            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            for p in frame {
-                for a in 0..3 {
-                    lo[a] = lo[a].min(p[a]);
-                    hi[a] = hi[a].max(p[a]);
-                }
-            }
+            let (lo, hi) = bounds(frame);
             (0..3).map(|a| (hi[a] - lo[a]).powi(2)).sum::<f64>().sqrt()
         })
         .filter(|d| d.is_finite())

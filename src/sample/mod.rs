@@ -457,7 +457,7 @@ fn denoiser<'a>(ck: &'a Checkpoint, target: &Target, num: usize, frames: usize, 
                 let x0 = ws.x0().to_vec();
                 if self_condition {
                     // the next step sees this estimate (ModelConfig::self_condition)
-                    batch.set_self_condition(Some(&x0));
+                    batch.set_self_condition(x0.clone());
                 }
                 Ok(x0)
             })

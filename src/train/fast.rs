@@ -278,17 +278,15 @@ impl FastTrainer {
         let super::StepInputs { diff, batch, t, noise, lambda_geo, mse_weights } = *step;
         let ce = |e: candle_core::Error| Error::compute("training step failed", e);
         let cfg = &self.model.config;
-        let fb = fast::profile::timed(14, || {
+        let mut fb = fast::profile::timed(14, || {
             let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
             let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
             fast::Batch::from_padded(&x_t, &ts, &batch.cond, cfg.d_max, cfg.num_relations)
         })?;
-        let mut fb = fb;
         if cfg.self_condition && super::self_conditioned_step(drop_seed) {
             // the network's own estimate from the same input, without gradient, becomes its condition
             self.model.forward(&mut self.ws, &fb, fast::Pass::default())?;
-            let prev = self.ws.x0().to_vec();
-            fb.set_self_condition(Some(&prev));
+            fb.set_self_condition(self.ws.x0().to_vec());
         }
         let drop = (cfg.dropout > 0.0).then_some(fast::DropSpec { p: cfg.dropout, seed: drop_seed });
         self.model.forward(&mut self.ws, &fb, fast::Pass { drop, store: true, ..Default::default() })?;

@@ -525,8 +525,13 @@ pub fn train_step(model: &AnyTop, vars: &[(String, candle_core::Var)], opt: &mut
     let x_t = diff.q_sample(&batch.x0, t, noise).map_err(ce)?;
     let ts: Vec<u32> = t.iter().map(|&i| diff.timestep_map[i]).collect();
     let mut cond = std::borrow::Cow::Borrowed(&batch.cond);
-    if model.config.self_condition && self_conditioned_step(drop.seed()) {
-        let prev = model.forward(&x_t, &ts, &batch.cond, None, false).map_err(ce)?.x0.detach();
+    if model.config.self_condition {
+        // explicit zeros on the other steps, so that the maps get their (zero) gradient and the optimizer
+        // decays their moments as the fast path's does
+        let prev = match self_conditioned_step(drop.seed()) {
+            true => model.forward(&x_t, &ts, &batch.cond, None, false).map_err(ce)?.x0.detach(),
+            false => x_t.zeros_like().map_err(ce)?,
+        };
         cond.to_mut().x_self = Some(prev);
     }
     let out = model.forward(&x_t, &ts, &cond, Some(drop), false).map_err(ce)?;

@@ -168,20 +168,15 @@ impl Batch {
             if prev.dims() != x.dims() {
                 return Err(crate::Error::invalid(format!("the previous x0 estimate has shape {:?}, the motion {:?}", prev.dims(), x.dims())));
             }
-            let rows = b.padded_to_frames(&prev.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?, nf, nj);
-            b.set_self_condition(Some(&rows));
+            b.x_self = b.padded_to_frames(&prev.flatten_all().and_then(|t| t.to_vec1()).map_err(ce)?, nf, nj);
         }
         Ok(b)
     }
 
-    /// Set (or, with `None`, clear to zeros) the previous x0 estimate a self-conditioned model sees,
-    /// `(frame_rows, 13)` rows.
-    pub fn set_self_condition(&mut self, rows: Option<&[f32]>) {
-        self.x_self.clear();
-        if let Some(r) = rows {
-            assert_eq!(r.len(), self.x.len(), "self-conditioning rows must match the motion rows");
-            self.x_self.extend_from_slice(r);
-        }
+    /// Set the previous x0 estimate a self-conditioned model sees, `(frame_rows, 13)` rows (an empty vector
+    /// reads as zeros); the forward pass refuses rows that do not match the motion's.
+    pub fn set_self_condition(&mut self, rows: Vec<f32>) {
+        self.x_self = rows;
     }
 
     /// Replace the noisy motion (same shapes), e.g. at every denoising step.

@@ -565,10 +565,7 @@ impl FastModel {
         let wt = |w: usize| transpose(self.p(w, d * fl), d, fl);
         let (r_w, j_w) = (wt(l.root_emb_w), wt(l.joint_emb_w));
         // self-conditioning: the previous x0 estimate through its own maps (none when it reads as zeros)
-        let self_w = match (l.self_root_w, l.self_joint_w, batch.x_self.is_empty()) {
-            (Some(r), Some(j), false) => Some((wt(r), wt(j))),
-            _ => None,
-        };
+        let self_w = self.self_condition_maps(batch).map(|(r, j)| (wt(r), wt(j)));
         (0..nchunks).into_par_iter().for_each(|ci| {
             let rows = chunk(batch.tokens, nchunks, ci);
             // SAFETY: chunks are disjoint row ranges.
@@ -588,6 +585,16 @@ impl FastModel {
             }
         });
         Ok(())
+    }
+
+    /// Offsets of the self-conditioning maps (root, joints) when the model has them and the batch carries
+    /// an estimate (empty rows read as zeros: nothing to add, no gradient).
+    fn self_condition_maps(&self, batch: &Batch) -> Option<(usize, usize)> {
+        let l = &self.layout;
+        match (l.self_root_w, l.self_joint_w, batch.x_self.is_empty()) {
+            (Some(r), Some(j), false) => Some((r, j)),
+            _ => None,
+        }
     }
 
     fn layer_forward(&self, ws: &mut Workspace, batch: &Batch, l: usize, slot: usize, pass: Pass, nchunks: usize) {
@@ -1191,6 +1198,7 @@ impl FastModel {
         let (d, fl, e) = (c.latent_dim, c.feature_len, c.text_dim);
         let l = &self.layout;
         let dtok = &ws.dy; // after the final swap, the gradient of the input tokens
+        let self_maps = self.self_condition_maps(batch);
         let chunks = share_chunks(&mut ws.chunks);
         (0..nchunks).into_par_iter().for_each(|ci| {
             // SAFETY: one chunk accumulator per task.
@@ -1199,27 +1207,26 @@ impl FastModel {
                 let [b, t, j] = batch.coords[row];
                 let (t, j) = (t as usize, j as usize);
                 let s = &batch.samples[b as usize];
-                let (w, bb, x) = if t == 0 {
+                let g = &dtok[row * d..(row + 1) * d];
+                let weight_grad = |acc: &mut [f32], w: usize, x: &[f32]| {
+                    for o in 0..d {
+                        kernels::axpy(&mut acc[w + o * fl..w + (o + 1) * fl], g[o], x);
+                    }
+                };
+                let bb = if t == 0 {
                     let (w, bb) = if j == 0 { (l.tpos_root_w, l.tpos_root_b) } else { (l.tpos_joint_w, l.tpos_joint_b) };
-                    (w, bb, &batch.tpos[(s.jrow0 + j) * fl..(s.jrow0 + j + 1) * fl])
+                    weight_grad(acc, w, &batch.tpos[(s.jrow0 + j) * fl..(s.jrow0 + j + 1) * fl]);
+                    bb
                 } else {
                     let (w, bb) = if j == 0 { (l.root_emb_w, l.root_emb_b) } else { (l.joint_emb_w, l.joint_emb_b) };
                     let fr = s.frow0 + (t - 1) * s.joints + j;
-                    (w, bb, &batch.x[fr * fl..(fr + 1) * fl])
-                };
-                let g = &dtok[row * d..(row + 1) * d];
-                for o in 0..d {
-                    kernels::axpy(&mut acc[w + o * fl..w + (o + 1) * fl], g[o], x);
-                }
-                kernels::add_to(&mut acc[bb..bb + d], g);
-                if let (true, Some(sr), Some(sj), false) = (t > 0, l.self_root_w, l.self_joint_w, batch.x_self.is_empty()) {
-                    let sw = if j == 0 { sr } else { sj };
-                    let fr = s.frow0 + (t - 1) * s.joints + j;
-                    let xs = &batch.x_self[fr * fl..(fr + 1) * fl];
-                    for o in 0..d {
-                        kernels::axpy(&mut acc[sw + o * fl..sw + (o + 1) * fl], g[o], xs);
+                    weight_grad(acc, w, &batch.x[fr * fl..(fr + 1) * fl]);
+                    if let Some((sr, sj)) = self_maps {
+                        weight_grad(acc, if j == 0 { sr } else { sj }, &batch.x_self[fr * fl..(fr + 1) * fl]);
                     }
-                }
+                    bb
+                };
+                kernels::add_to(&mut acc[bb..bb + d], g);
             }
         });
         // joint-name tokens: summed over tokens, then through text_embedding

@@ -88,7 +88,8 @@ impl Layout {
         let add = |l: &mut Layout, name: String, shape: Vec<usize>| -> usize {
             let len = shape.iter().product();
             let offset = l.len;
-            l.entries.push(Entry { name, shape, offset, len, late_group: None });
+            let late_group = crate::model::late_group(&name);
+            l.entries.push(Entry { name, shape, offset, len, late_group });
             l.len += len;
             offset
         };
@@ -104,13 +105,9 @@ impl Layout {
         l.text_w = add(&mut l, format!("{ip}.text_embedding.weight"), vec![d, e]);
         l.text_b = add(&mut l, format!("{ip}.text_embedding.bias"), vec![d]);
         if c.self_condition {
-            let w = |l: &mut Layout, part: &str| {
-                let o = add(l, format!("{ip}.{}{part}_embedding.weight", crate::model::SELF_COND), vec![d, f]);
-                l.entries.last_mut().expect("just added").late_group = Some(crate::model::SELF_COND);
-                o
-            };
-            l.self_root_w = Some(w(&mut l, "root"));
-            l.self_joint_w = Some(w(&mut l, "joint"));
+            let sc = crate::model::SELF_COND;
+            l.self_root_w = Some(add(&mut l, format!("{ip}.{sc}root_embedding.weight"), vec![d, f]));
+            l.self_joint_w = Some(add(&mut l, format!("{ip}.{sc}joint_embedding.weight"), vec![d, f]));
         }
         let dec = "seqTransDecoder";
         l.topo_q = add(&mut l, format!("{dec}.topology_query_emb.weight"), vec![c.d_max + 1, d]);
@@ -145,7 +142,6 @@ impl Layout {
             lp.n3_b = add(&mut l, format!("{p}.norm3.bias"), vec![d]);
             if c.temporal_relative_bias {
                 lp.trel = Some(add(&mut l, format!("{p}.temporal_attn.{}", crate::model::RELATIVE_BIAS), vec![c.num_heads, c.temporal_band()]));
-                l.entries.last_mut().expect("just added").late_group = Some(crate::model::RELATIVE_BIAS);
             }
             l.layers.push(lp);
         }
