@@ -54,6 +54,20 @@ fn opts(data: &Path, out: &Path, preset: &str, steps: u64) -> TrainOptions {
     }
 }
 
+/// Two 24-frame samples in 5 deterministic DDIM steps, seed 7.
+fn two_short_ddim_samples() -> anytop::sample::Generation {
+    anytop::sample::Generation {
+        frames: 24,
+        num: 2,
+        seed: 7,
+        steps: Some(5),
+        sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
+        spacing: Default::default(),
+        progress: anytop::progress::Progress::none(),
+        guide: None,
+    }
+}
+
 /// Loss without dropout for a fixed batch (for gradient checks).
 fn fixed_loss(model: &anytop::model::AnyTop, batch: &train::Batch, t: &[usize], noise: &Tensor) -> Tensor {
     let diff = Diffusion::cosine(100);
@@ -678,7 +692,7 @@ fn resume_turns_on_the_temporal_relative_bias() {
 /// on each), and the estimate changes the samples (the same weights read as a model without it).
 #[test]
 fn self_conditioning_resumes_trains_and_samples() {
-    use anytop::sample::{generate, resolve_target, Generation, SampleOptions};
+    use anytop::sample::{generate, resolve_target, SampleOptions};
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path());
     // the steps whose coin feeds the own estimate, as the run draws them
@@ -717,16 +731,7 @@ fn self_conditioning_resumes_trains_and_samples() {
     let cfg = std::fs::read_to_string(without.join("config.json")).unwrap();
     assert!(cfg.contains("\"self_condition\": true"), "{cfg}");
     std::fs::write(without.join("config.json"), cfg.replace("\"self_condition\": true", "\"self_condition\": false")).unwrap();
-    let g = Generation {
-        frames: 24,
-        num: 2,
-        seed: 7,
-        steps: Some(5),
-        sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
-        spacing: Default::default(),
-        progress: anytop::progress::Progress::none(),
-        guide: None,
-    };
+    let g = two_short_ddim_samples();
     let run = |dir: &Path, engine: anytop::model::Engine| -> Vec<f32> {
         let ck = anytop::inference::Checkpoint::load_with(dir, &Device::Cpu, engine).unwrap();
         let name = ck.config.skeletons[0].clone();
@@ -897,16 +902,7 @@ fn autoguidance_steps_from_the_weak_model_towards_the_strong_one() {
     let (s, w) = (load(&strong), load(&weak));
     let name = s.config.skeletons[0].clone();
     let target = resolve_target(&s, &SampleOptions::new(&strong, name.as_str(), tmp.path().join("unused"))).unwrap();
-    let g = Generation {
-        frames: 24,
-        num: 2,
-        seed: 7,
-        steps: Some(5),
-        sampler: anytop::diffusion::Sampler::Ddim { eta: 0.0 },
-        spacing: Default::default(),
-        progress: anytop::progress::Progress::none(),
-        guide: None,
-    };
+    let g = two_short_ddim_samples();
     let run = |ck: &anytop::inference::Checkpoint, guide: Option<(Arc<anytop::inference::Checkpoint>, f32)>| -> Vec<f32> {
         let g = Generation { guide: guide.map(|(model, weight)| Guidance { model, weight }), ..g.clone() };
         generate(ck, &target, &g, &Device::Cpu).unwrap().iter().flat_map(|c| c.iter().copied()).collect()
