@@ -31,7 +31,7 @@ pub const SELF_COND: &str = "self_cond_";
 pub fn late_group(name: &str) -> Option<&'static str> {
     if name.ends_with(RELATIVE_BIAS) {
         Some(RELATIVE_BIAS)
-    } else if name.contains(&format!("input_process.{SELF_COND}")) {
+    } else if name.strip_prefix("input_process.").is_some_and(|rest| rest.starts_with(SELF_COND)) {
         Some(SELF_COND)
     } else {
         None
