@@ -304,6 +304,12 @@ fn fast_gradients_match_candle_with_self_condition() {
     let valid = anytop::diffusion::valid_mask(2, 40, 14, &case.batch.cond.lengths, &case.batch.cond.n_joints, &Device::Cpu).unwrap();
     let gold = flat(&Tensor::from_vec(zeros, (2, 40, 14, 13), &Device::Cpu).unwrap().broadcast_mul(&valid).unwrap());
     assert!(rel_err(&flat(&fb.frames_to_padded(ws.x0(), 40, 14, &Device::Cpu).unwrap()), &gold) < 1e-4);
+    // the FLOP count includes the maps' products (2 · D · 13 per frame token) only when an estimate is fed
+    case.batch.cond.x_self = Some(case.batch.x0.clone());
+    let fb_self = fast::Batch::from_padded(&case.x_t, &case.t, &case.batch.cond, small.d_max, small.num_relations).unwrap();
+    let frame_tokens = (9 * 40 + 14 * 25) as f64;
+    let extra = fm.forward_flops(&fb_self) - fm.forward_flops(&fb);
+    assert_eq!(extra, frame_tokens * 2.0 * small.latent_dim as f64 * 13.0, "the self-conditioning maps' FLOPs");
 }
 
 /// With the noisy input's skip (`x0 = sqrt(ᾱ_t) x_t + sqrt(1 − ᾱ_t) F`): the fast forward and every

@@ -65,6 +65,11 @@ fn tops(r: &Rig) -> Vec<usize> {
 /// and velocity channels from the resulting pose (the clip is self-consistent), and set the contacts: foot
 /// group `g` in contact on the windows `windows[g % len]`, nowhere else.
 fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
+    skate_bent(r, drift, windows, 1.0)
+}
+
+/// [`skate`] with the legs' bend scaled by `bend` (0: as straight as the clip has them).
+fn skate_bent(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>], bend: f64) {
     use anytop::math::Quat;
     let nf = r.clip.shape()[0];
     let nj = r.names.len();
@@ -82,7 +87,7 @@ fn skate(r: &mut Rig, drift: f32, windows: &[Vec<(usize, usize)>]) {
             if j <= 0 {
                 continue;
             }
-            let bend = Quat::from_angle_axis(deg.to_radians(), [1.0, 0.0, 0.0]);
+            let bend = Quat::from_angle_axis((bend * deg).to_radians(), [1.0, 0.0, 0.0]);
             for &c in &children[j as usize] {
                 for f in 0..nf {
                     let d: Vec<f64> = (3..9).map(|k| r.clip[[f, c, k]] as f64).collect();
@@ -443,4 +448,32 @@ fn a_planted_foot_keeps_its_own_small_vertical_motion() {
     assert!(own_range > 0.004, "with the give the planted feet's height ranges over {own_range} rig heights only");
     assert!(kept * 4 >= frames, "only {kept} of {frames} planted frames keep the foot's own height");
     assert!(clamped > 0, "no planted frame was clamped to the band: the test does not reach the give's edge");
+}
+
+/// Legs almost straight while the body carries the feet along (no root slide taken off) and bobs: a plant
+/// whose pin is past the leg's reach on one of its frames would leave the foot short of its target there
+/// (0.0038 rig heights with the reach rule taken out). The plant rule keeps every plant within reach, so
+/// every planted foot meets its target, and the stretched legs plant for fewer frames than bent ones. (Its
+/// second half, where the pin holds the foot, differs from the pin by at most the vertical give and does
+/// not bind here: with the foot moving rigidly with the hip the pin is the farther of the two.)
+#[test]
+fn plants_of_stretched_legs_stay_within_reach() {
+    let opts = FootCleanup { slide_root: false, ..FootCleanup::default() };
+    let planted = |bend: f64| {
+        let mut r = rig("biped__Idle.bvh");
+        let nf = r.clip.shape()[0];
+        let h = rest_height(&r.parents, &r.offsets);
+        for f in 0..nf {
+            r.clip[[f, 0, 1]] += (h * (0.05 + 0.004 * (0.6 * f as f64).sin())) as f32;
+        }
+        skate_bent(&mut r, 0.004, &[vec![(5, nf - 5)], vec![(8, nf - 8)]], bend);
+        let (_, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &opts).unwrap();
+        eprintln!("bend {bend}: planted {} of {} contact frames, largest miss {:.6} rig heights", rep.planted_frames, rep.contact_frames, rep.max_pin_error / h);
+        assert!(rep.planted_frames > 0, "bend {bend}: nothing planted");
+        assert!(rep.max_pin_error <= 1e-3 * h, "bend {bend}: a planted foot is {:.4} rig heights short of its target", rep.max_pin_error / h);
+        rep.planted_frames
+    };
+    let (stretched, bent) = (planted(0.15), planted(1.0));
+    eprintln!("planted frames: stretched legs {stretched}, bent {bent}");
+    assert!(stretched < bent, "stretched legs planted {stretched} frames, bent ones {bent}: the reach rule did not act");
 }

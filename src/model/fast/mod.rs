@@ -1248,8 +1248,8 @@ impl FastModel {
         matmul(&mut acc[l.text_w..l.text_w + d * e], e, true, View::transposed(&ws.dtext, d, jr, d), View::rows(&ws.names_drop, jr, e, e), rayon::current_num_threads());
     }
 
-    /// FLOPs of one forward pass on `batch` (matrix products and attention cores; element-wise work is
-    /// not counted). A backward pass costs about twice this.
+    /// FLOPs of one forward pass on `batch` (matrix products and attention cores, the self-conditioning
+    /// maps' when the batch carries an estimate; element-wise work is not counted). A backward pass costs about twice this.
     pub fn forward_flops(&self, batch: &Batch) -> f64 {
         let c = &self.config;
         let a = self.dims();
@@ -1264,7 +1264,12 @@ impl FastModel {
             let band = attention::band_len(&a, s.tokens()) as f64;
             cores += j * 2.0 * 2.0 * band * d;
         }
-        let io = n * 2.0 * d * c.feature_len as f64 * 2.0 + batch.joint_rows as f64 * 2.0 * d * c.text_dim as f64;
+        let mut io = n * 2.0 * d * c.feature_len as f64 * 2.0 + batch.joint_rows as f64 * 2.0 * d * c.text_dim as f64;
+        if self.self_condition_maps(batch).is_some() {
+            // W_self · x̂0 on every frame token (not the rest-pose token)
+            let frame_tokens: usize = batch.samples.iter().map(|s| s.frames * s.joints).sum();
+            io += frame_tokens as f64 * 2.0 * d * c.feature_len as f64;
+        }
         c.num_layers as f64 * (n * per_token + cores) + io
     }
 }
