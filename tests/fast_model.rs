@@ -178,6 +178,19 @@ fn candle_model(cfg: &ModelConfig, seed: u64) -> (AnyTop, VarMap) {
     (m, vm)
 }
 
+/// The tiny and cpu-small presets, as [`check_tiny_and_small`] takes them.
+fn tiny_and_small() -> (ModelConfig, ModelConfig) {
+    (train::preset("tiny", 24).unwrap().0, train::preset("cpu-small", 32).unwrap().0)
+}
+
+/// [`check_against_candle`] on a tiny config (three skeletons, a short clip with padding frames and a long
+/// one: several temporal query blocks, the band temporal backward at 71 tokens) and a cpu-small one (the
+/// dense temporal backward at 41 tokens).
+fn check_tiny_and_small(tiny: &ModelConfig, small: &ModelConfig) {
+    check_against_candle(tiny, &[7, 12, 5], &[70, 31, 9], 70);
+    check_against_candle(small, &[9, 14], &[40, 25], 40);
+}
+
 /// Forward and every gradient of the fast path equal the candle model's, with and without dropout.
 fn check_against_candle(cfg: &ModelConfig, joints: &[usize], lengths: &[usize], crop: usize) {
     let (model, vm) = candle_model(cfg, 3);
@@ -265,12 +278,10 @@ fn fast_gradients_match_candle_cpu_small() {
 #[test]
 fn fast_gradients_match_candle_with_temporal_relative_bias() {
     let _k = kernels_lock();
-    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    let (mut tiny, mut small) = tiny_and_small();
     tiny.temporal_relative_bias = true;
-    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
-    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
     small.temporal_relative_bias = true;
-    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+    check_tiny_and_small(&tiny, &small);
 }
 
 /// Self-conditioned (a random previous estimate): forward and every gradient, the self-conditioning maps'
@@ -278,13 +289,11 @@ fn fast_gradients_match_candle_with_temporal_relative_bias() {
 #[test]
 fn fast_gradients_match_candle_with_self_condition() {
     let _k = kernels_lock();
-    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    let (mut tiny, mut small) = tiny_and_small();
     tiny.self_condition = true;
-    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
-    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
     small.self_condition = true;
     small.temporal_relative_bias = true;
-    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+    check_tiny_and_small(&tiny, &small);
 
     let (model, vm) = candle_model(&small, 3);
     let fm = FastModel::from_varmap(&small, &vm).unwrap();
@@ -318,13 +327,11 @@ fn fast_gradients_match_candle_with_self_condition() {
 #[test]
 fn fast_gradients_match_candle_with_the_input_skip() {
     let _k = kernels_lock();
-    let (mut tiny, _) = train::preset("tiny", 24).unwrap();
+    let (mut tiny, mut small) = tiny_and_small();
     tiny.x0_skip_schedule = Some(100);
-    check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
-    let (mut small, _) = train::preset("cpu-small", 32).unwrap();
     small.x0_skip_schedule = Some(100);
     small.temporal_relative_bias = true;
-    check_against_candle(&small, &[9, 14], &[40, 25], 40);
+    check_tiny_and_small(&tiny, &small);
 
     let plain = ModelConfig { x0_skip_schedule: None, ..tiny.clone() };
     let (with, _) = candle_model(&tiny, 3);
@@ -550,10 +557,8 @@ fn fallback_kernels_match_candle() {
     for level in [KernelLevel::Avx2, KernelLevel::Baseline] {
         limit_kernels(level);
         let run = std::panic::catch_unwind(|| {
-            let (tiny, _) = train::preset("tiny", 24).unwrap();
-            check_against_candle(&tiny, &[7, 12, 5], &[70, 31, 9], 70);
-            let (small, _) = train::preset("cpu-small", 32).unwrap();
-            check_against_candle(&small, &[9, 14], &[40, 25], 40);
+            let (tiny, small) = tiny_and_small();
+            check_tiny_and_small(&tiny, &small);
         });
         limit_kernels(KernelLevel::Avx512);
         if let Err(e) = run {
