@@ -26,21 +26,22 @@ def thirds(row):
     return "-" if t is None else "/".join(f"{e:.2f}" for e in t)
 
 
-print("| skeleton | | paper coverage % | inter div | cov @ 4 % (floor / ceiling) | per-clip % | energy (by thirds) | peak step (ceiling) | root speed | skating gen / real | jitter gen / real |")
+print("| skeleton | | paper coverage % | inter div | cov @ 4 % (floor / drawn / ceiling) | per-clip % (drawn) | energy (by thirds) | peak step (ceiling) | root speed | skating gen / real | jitter gen / real |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
 rows = sorted(q, key=lambda n: (kind.get(n) != "held-out", n))
 for name in rows:
     s = q[name]
     g, fl, ce, re = s["generated"], s["floor"], s["ceiling"], s["real"]
+    dr = s.get("drawn", {})
     paper = ev.get(name, {})
     cov = paper.get("coverage", {}).get("mean")
     inter = paper.get("inter_diversity_dist", {}).get("mean")
     print(
         f"| {name} | {kind.get(name, '?')} | {f(cov, '{:.2f}')} | {f(inter, '{:.3f}')} | "
-        f"**{f(g['coverage_rel'])}** ({f(fl['coverage_rel'])} / {f(ce['coverage_rel'])}) | {f(g['per_clip_coverage'])} | "
+        f"**{f(g['coverage_rel'])}** ({f(fl['coverage_rel'])} / {f(dr.get('coverage_rel'))} / {f(ce['coverage_rel'])}) | {f(g['per_clip_coverage'])} ({f(dr.get('per_clip_coverage'))}) | "
         f"{f(g['energy'], '{:.2f}')} ({thirds(g)}) | {f(g.get('peak_step'))} ({f(ce.get('peak_step'))}) | {f(g['root_speed_ratio'], '{:.2f}')} | {f(g['skating'], '{:.4f}')} / {f(re['skating'], '{:.4f}')} | "
         f"{f(g.get('jitter'), '{:.2f}')} / {f(re.get('jitter'), '{:.2f}')} |"
     )
 fin = ev["quality"]["FINAL"]
-g, fl, ce = fin["generated"], fin["floor"], fin["ceiling"]
-print(f"| **all** | | {f(ev.get('FINAL', {}).get('coverage', {}).get('mean'), '{:.2f}')} | | **{f(g['coverage_rel'])}** ({f(fl['coverage_rel'])} / {f(ce['coverage_rel'])}) | {f(g['per_clip_coverage'])} | {f(g['energy'], '{:.2f}')} ({thirds(g)}) | {f(g.get('peak_step'))} ({f(ce.get('peak_step'))}) | {f(g['root_speed_ratio'], '{:.2f}')} | | {f(g.get('jitter'), '{:.2f}')} |")
+g, fl, ce, dr = fin["generated"], fin["floor"], fin["ceiling"], fin.get("drawn", {})
+print(f"| **all** | | {f(ev.get('FINAL', {}).get('coverage', {}).get('mean'), '{:.2f}')} | | **{f(g['coverage_rel'])}** ({f(fl['coverage_rel'])} / {f(dr.get('coverage_rel'))} / {f(ce['coverage_rel'])}) | {f(g['per_clip_coverage'])} ({f(dr.get('per_clip_coverage'))}) | {f(g['energy'], '{:.2f}')} ({thirds(g)}) | {f(g.get('peak_step'))} ({f(ce.get('peak_step'))}) | {f(g['root_speed_ratio'], '{:.2f}')} | | {f(g.get('jitter'), '{:.2f}')} |")

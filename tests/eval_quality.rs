@@ -149,6 +149,46 @@ fn the_ceiling_row_equals_the_tiled_real_clips_given_as_generated_clips() {
     }
 }
 
+#[test]
+fn the_drawn_row_is_real_clips_drawn_one_per_generated_clip() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ds, clips) = biped_dataset(tmp.path());
+    // the drawn row depends on the generated clips' number and lengths only: a held pose and real motion of
+    // the same lengths get the same row
+    let (held, moving) = (tmp.path().join("held"), tmp.path().join("moving"));
+    for k in 0..4 {
+        let first = clips[0].slice(s![0..1, .., ..]).to_owned();
+        write(&held, &format!("biped_{k}.npy"), &ndarray::concatenate(ndarray::Axis(0), &vec![first.view(); 120]).unwrap());
+        write(&moving, &format!("biped_{k}.npy"), &clips[3].slice(s![k..k + 120, .., ..]).to_owned());
+    }
+    let (a, b) = (evaluate(&opts(&ds, &held)).unwrap(), evaluate(&opts(&ds, &moving)).unwrap());
+    let (qa, qb) = (&a.quality["biped"], &b.quality["biped"]);
+    assert_eq!(qa.drawn, qb.drawn);
+    assert_ne!(qa.generated, qb.generated);
+    // and the same again: the draws are seeded
+    assert_eq!(evaluate(&opts(&ds, &held)).unwrap().quality["biped"].drawn, qa.drawn);
+    let d = &qa.drawn;
+    assert_eq!((d.clips, d.frames), (4, 480));
+    assert_eq!((d.windows, d.real_clips), (qa.generated.windows, 4));
+    assert_eq!(d.clip_coverage.len(), 4);
+    // real motion looped: it covers far more than the held pose, moves like the real clips (their speeds
+    // weighted by clip, not by frame), and its foot contacts slide as little as theirs
+    assert!(d.coverage_rel.unwrap() > qa.floor.coverage_rel.unwrap() + 20.0, "{:?} vs {:?}", d.coverage_rel, qa.floor.coverage_rel);
+    assert!((0.5..2.0).contains(&d.energy.unwrap()), "{:?}", d.energy);
+    assert!(d.skating.unwrap() < 1.5 * qa.real.skating.unwrap() + 1e-6, "{:?} vs {:?}", d.skating, qa.real.skating);
+    // one generated clip: each draw loops one real clip, which reaches its own windows and few of the others'
+    let one = tmp.path().join("one");
+    write(&one, "biped_0.npy", &clips[0]);
+    let q1 = &evaluate(&opts(&ds, &one)).unwrap().quality["biped"];
+    let p = q1.drawn.per_clip_coverage.unwrap();
+    assert!((25.0..100.0).contains(&p), "per-clip {p}");
+    assert!(q1.drawn.coverage_rel.unwrap() < d.coverage_rel.unwrap());
+    assert_eq!((q1.drawn.clips, q1.drawn.frames), (1, clips[0].shape()[0]));
+    // the tables name the row
+    assert!(anytop::eval::format_quality_table(&a).contains("drawn"));
+    assert!(anytop::eval::to_json(&a)["quality"]["skeletons"]["biped"]["drawn"]["coverage_rel"].is_number());
+}
+
 /// A 3-joint rig (root, two joints) as `(F, 3, 13)` features: `pos(t, j)` gives non-root positions (x, y, z)
 /// (y absolute, root at height 1), `vel(t, j)` the velocity channels, `contact(t, j)` the contact channel.
 fn rig_clip(frames: usize, pos: impl Fn(usize, usize) -> [f32; 3], vel: impl Fn(usize, usize) -> [f32; 3], contact: impl Fn(usize, usize) -> f32) -> Array3<f32> {
@@ -248,6 +288,12 @@ fn known_speeds_and_a_sliding_foot() {
     close(q.ceiling.skating.unwrap(), 0.05, 1e-7, "ceiling skating");
     close(q.ceiling.energy.unwrap(), 1.0, 1e-12, "ceiling energy");
     assert_eq!(q.ceiling.coverage_rel, Some(100.0));
+    // the drawn row loops the one real clip from a random frame: the jump where it wraps is not motion, so
+    // its speeds are the real clip's; its foot drifts in contact as the real one does
+    close(q.drawn.energy.unwrap(), 1.0, 1e-6, "drawn energy");
+    close(q.drawn.skating.unwrap(), 0.05, 1e-7, "drawn skating");
+    assert_eq!((q.drawn.coverage_rel, q.drawn.per_clip_coverage), (Some(100.0), Some(100.0)));
+    assert_eq!((q.drawn.clips, q.drawn.frames, q.drawn.contacts), (1, 60, 60));
 
     // a clip that moves as fast as the generated one for its first 40 frames, then holds its pose: its
     // energy stays above the real clip's, its last third (transitions 40..59 of 59) does not move

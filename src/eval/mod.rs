@@ -10,7 +10,7 @@
 //!
 //! Beside them, [`quality`] computes figures that separate real motion from a held pose (coverage at a
 //! threshold relative to the rig's height, per-clip coverage, energy, root-speed ratio, foot skating) for the
-//! generated clips and for two baselines built from the real clips (`docs/eval.md`).
+//! generated clips and for three baselines built from the real clips (`docs/eval.md`).
 
 pub mod metrics;
 pub mod quality;

@@ -16,7 +16,10 @@
 //!   clips 0.04–0.07);
 //! - **skating**: mean horizontal speed of joints marked in contact, in rig heights per frame;
 //! - the same figures for two baselines built from the real clips: the first real frame held (floor) and the
-//!   real clips tiled end to end, cut to the generated lengths (ceiling).
+//!   real clips tiled end to end, cut to the generated lengths (ceiling);
+//! - and for a third, what a perfect sampler of single actions reaches with as many clips as were generated
+//!   (drawn): each generated clip replaced by a real clip drawn at random (every clip alike), looped from a
+//!   random frame to the generated length; the coverage figures averaged over [`DRAWN_DRAWS`] draws.
 //!
 //! When the skeleton is known, every clip's positions and speeds are those of the pose its BVH shows (the
 //! forward kinematics of its rotation channels, `motion::recover::posed_features`): a generated clip's
@@ -34,6 +37,10 @@ pub const DEFAULT_THRESHOLD_REL: f64 = 0.04;
 pub const CONTACT_THRESHOLD: f32 = 0.5;
 /// A real clip counts as reached when at least this share of its windows is covered.
 pub const CLIP_COVERED_SHARE: f64 = 0.5;
+/// Draws of the drawn row, whose coverage figures are their mean.
+pub const DRAWN_DRAWS: usize = 4;
+/// Seed of the drawn row's draws (the same for every skeleton and run: `eval` is deterministic).
+const DRAWN_SEED: u64 = 11;
 
 /// Options of the quality figures.
 #[derive(Clone, Debug, PartialEq)]
@@ -293,6 +300,11 @@ pub struct SkeletonQuality {
     pub floor: Row,
     /// The real clips tiled end to end, cut into clips of the generated lengths.
     pub ceiling: Row,
+    /// One real clip per generated clip, drawn at random (clips alike) and looped from a random frame to
+    /// its length: a perfect sampler of single actions. Coverage figures: the mean of [`DRAWN_DRAWS`]
+    /// draws; the others over all the draws' clips. Absent in JSON written before it existed.
+    #[serde(default)]
+    pub drawn: Row,
     /// The real clips themselves (the reference of the ratios).
     pub real: Row,
     /// The real clips' names (file stems), in the order of [`Row::clip_coverage`].
@@ -302,8 +314,8 @@ pub struct SkeletonQuality {
 
 impl SkeletonQuality {
     /// `(name, row)` in print order.
-    pub fn rows(&self) -> [(&'static str, &Row); 4] {
-        [("generated", &self.generated), ("floor", &self.floor), ("ceiling", &self.ceiling), ("real", &self.real)]
+    pub fn rows(&self) -> [(&'static str, &Row); 5] {
+        [("generated", &self.generated), ("floor", &self.floor), ("ceiling", &self.ceiling), ("drawn", &self.drawn), ("real", &self.real)]
     }
 }
 
@@ -488,16 +500,116 @@ pub fn skeleton_quality(real: &[&Kinematics], gen: &[&Kinematics], rig_height: R
     let pieces: Vec<Kinematics> = ranges.iter().map(|&(p, len)| real_cat.gather(p..p + len)).collect();
     fill_motion(&mut ceiling, &sums(&pieces.iter().collect::<Vec<_>>()), &real_sums, h);
 
+    let drawn = drawn_row(real, &real_cat, &gen.iter().map(|k| k.frames()).collect::<Vec<_>>(), &real_sums, threshold, h);
+
     let mut real_row = Row::default();
     fill_motion(&mut real_row, &real_sums, &real_sums, h);
 
-    SkeletonQuality { rig_height, threshold_rel: opts.threshold_rel, threshold, generated, floor, ceiling, real: real_row, real_clips: Vec::new() }
+    SkeletonQuality { rig_height, threshold_rel: opts.threshold_rel, threshold, generated, floor, ceiling, drawn, real: real_row, real_clips: Vec::new() }
 }
+
+/// One looped clip of the drawn row: real clip `clip`, from frame `start`, `len` frames.
+#[derive(Clone, Copy)]
+struct Pick {
+    clip: usize,
+    start: usize,
+    len: usize,
+}
+
+impl Pick {
+    /// Its frames in the real clip: from `start`, wrapping to the first frame at the end (a seam there).
+    fn frames(&self, n: usize) -> impl Iterator<Item = usize> + '_ {
+        let (s, n) = (self.start, n.max(1));
+        (0..self.len).map(move |t| (s + t) % n)
+    }
+}
+
+/// The picks of one draw: for each generated length a real clip drawn uniformly and a start frame.
+fn draw_picks(real: &[&Kinematics], gen_lengths: &[usize], rng: &mut impl rand::Rng) -> Vec<Pick> {
+    gen_lengths
+        .iter()
+        .map(|&len| {
+            let clip = rng.random_range(0..real.len());
+            Pick { clip, start: rng.random_range(0..real[clip].frames().max(1)), len }
+        })
+        .collect()
+}
+
+/// `best` (as [`best_of`]) of every draw. A looped clip's frames are real frames, so where a real clip is
+/// drawn for at least as many frames as it has, its frame costs against the real clips are computed once and
+/// gathered for each of its picks; otherwise each pick's own.
+fn drawn_best(real: &[&Kinematics], real_cat: &Clip, draws: &[Vec<Pick>]) -> Vec<Vec<f64>> {
+    let lt = real_cat.frames;
+    let mut best = vec![vec![f64::INFINITY; (lt + 1).saturating_sub(TMIN)]; draws.len()];
+    for (c, clip) in real.iter().enumerate() {
+        let uses: Vec<(usize, Pick)> = draws.iter().enumerate().flat_map(|(d, p)| p.iter().filter(|p| p.clip == c).map(move |p| (d, *p))).collect();
+        let n = clip.frames();
+        let shared = (n <= uses.iter().map(|(_, p)| p.len).sum::<usize>()).then(|| metrics::cost_matrix(&clip.loc, real_cat));
+        let found: Vec<(usize, Vec<f64>)> = uses
+            .par_iter()
+            .map(|&(d, p)| {
+                let costs = match &shared {
+                    Some(m) => p.frames(n).flat_map(|f| m[f * lt..(f + 1) * lt].iter().copied()).collect(),
+                    None => metrics::cost_matrix(&clip.gather(p.frames(n)).loc, real_cat),
+                };
+                (d, metrics::best_target_windows(&costs, p.len, lt, TMIN))
+            })
+            .collect();
+        for (d, b) in found {
+            best[d] = min_elementwise(std::mem::take(&mut best[d]), b);
+        }
+    }
+    best
+}
+
+/// The drawn row ([`SkeletonQuality::drawn`]).
+fn drawn_row(real: &[&Kinematics], real_cat: &Kinematics, gen_lengths: &[usize], real_sums: &Sums, threshold: f64, h: f64) -> Row {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(DRAWN_SEED);
+    let draws: Vec<Vec<Pick>> = (0..DRAWN_DRAWS).map(|_| draw_picks(real, gen_lengths, &mut rng)).collect();
+    let rows: Vec<Row> = drawn_best(real, &real_cat.loc, &draws)
+        .iter()
+        .map(|b| {
+            let mut r = Row::default();
+            fill_coverage(&mut r, b, real, threshold, h);
+            r
+        })
+        .collect();
+    let looped: Vec<Kinematics> = draws.iter().flatten().map(|p| real[p.clip].gather(p.frames(real[p.clip].frames()))).collect();
+    let mut row = Row::default();
+    fill_motion(&mut row, &sums(&looped.iter().collect::<Vec<_>>()), real_sums, h);
+    let n = rows.len().max(1) as f64;
+    let mean = |f: fn(&Row) -> Option<f64>| rows.iter().map(f).sum::<Option<f64>>().map(|v| v / n);
+    let count = |f: fn(&Row) -> usize| (rows.iter().map(f).sum::<usize>() as f64 / n).round() as usize;
+    row.coverage_rel = mean(|r| r.coverage_rel);
+    row.per_clip_coverage = mean(|r| r.per_clip_coverage);
+    row.covered_windows = count(|r| r.covered_windows);
+    row.windows = count(|r| r.windows);
+    row.covered_clips = count(|r| r.covered_clips);
+    row.real_clips = count(|r| r.real_clips);
+    row.clip_coverage = (0..real.len()).map(|c| rows.iter().map(|r| r.clip_coverage[c]).sum::<f64>() / n).collect();
+    // the median over the draws of each clip's distance (a mean would let one far draw dominate)
+    row.clip_distance = (0..real.len())
+        .map(|c| {
+            let mut d: Vec<f64> = rows.iter().filter_map(|r| r.clip_distance[c]).collect();
+            d.sort_by(f64::total_cmp);
+            d.get(d.len().saturating_sub(1) / 2).copied()
+        })
+        .collect();
+    // per clip and frame counts of one draw (every draw has the generated lengths)
+    row.clips /= DRAWN_DRAWS.max(1);
+    row.frames /= DRAWN_DRAWS.max(1);
+    row.contacts /= DRAWN_DRAWS.max(1);
+    row
+}
+
+/// The rows of [`SkeletonQuality::rows`] by name, in print order.
+pub const ROW_NAMES: [&str; 5] = ["generated", "floor", "ceiling", "drawn", "real"];
 
 /// FINAL: per row, each figure averaged over the skeletons where it is defined; counts summed.
 pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<String, Row> {
     let mut out = BTreeMap::new();
-    for which in ["generated", "floor", "ceiling", "real"] {
+    for which in ROW_NAMES {
         let rows: Vec<&Row> = skeletons.values().map(|q| q.rows().into_iter().find(|r| r.0 == which).map(|r| r.1).expect("row")).collect();
         let mean = |f: fn(&Row) -> Option<f64>| {
             let v: Vec<f64> = rows.iter().filter_map(|r| f(r)).collect();
@@ -602,9 +714,54 @@ pub fn format_quality(order: &[String], q: &BTreeMap<String, SkeletonQuality>, f
         }
     }
     if q.len() > 1 {
-        for (i, which) in ["generated", "floor", "ceiling", "real"].into_iter().enumerate() {
+        for (i, which) in ROW_NAMES.into_iter().enumerate() {
             s += &line(if i == 0 { "FINAL" } else { "" }, which, None, &fin[which]);
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A clip of `frames` frames of 3 joints wandering on distinct paths (`phase` tells clips apart).
+    fn wander(frames: usize, phase: f64) -> Kinematics {
+        let f: Vec<f32> = (0..frames)
+            .flat_map(|t| {
+                (0..3).flat_map(move |j| {
+                    let a = 0.2 * t as f64 + phase + j as f64;
+                    let mut v = [0f32; crate::motion::FEATURE_LEN];
+                    v[0] = a.sin() as f32;
+                    v[1] = 1.0 + 0.3 * (0.7 * a).cos() as f32;
+                    v[2] = (0.5 * a).sin() as f32;
+                    v
+                })
+            })
+            .collect();
+        Kinematics::from_features(&f, frames, 3)
+    }
+
+    #[test]
+    fn drawn_costs_shared_by_a_clips_picks_equal_each_picks_own() {
+        // clip 0 is drawn for more frames than it has (its costs computed once), clip 1 for fewer (each
+        // pick's own); both must give what the looped clips give matched on their own
+        let real = [wander(30, 0.0), wander(200, 2.0)];
+        let refs: Vec<&Kinematics> = real.iter().collect();
+        let cat = Kinematics::concat(&refs);
+        let draws =
+            vec![vec![Pick { clip: 0, start: 7, len: 40 }, Pick { clip: 1, start: 150, len: 60 }], vec![Pick { clip: 0, start: 29, len: 25 }, Pick { clip: 0, start: 0, len: 16 }]];
+        let got = drawn_best(&refs, &cat.loc, &draws);
+        for (d, picks) in draws.iter().enumerate() {
+            let looped: Vec<Kinematics> = picks.iter().map(|p| real[p.clip].gather(p.frames(real[p.clip].frames()))).collect();
+            let want = best_of(&looped.iter().collect::<Vec<_>>(), &cat.loc);
+            assert_eq!(got[d].len(), want.len());
+            for (a, b) in got[d].iter().zip(&want) {
+                assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0) || (a.is_infinite() && b.is_infinite()), "draw {d}: {a} vs {b}");
+            }
+        }
+        // the pick across clip 1's end wraps to its first frame
+        let p = draws[0][1];
+        assert_eq!(p.frames(200).take(52).last(), Some(1));
+    }
 }
