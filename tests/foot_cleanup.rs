@@ -455,7 +455,8 @@ fn a_planted_foot_keeps_its_own_small_vertical_motion() {
 /// (0.0038 rig heights with the reach rule taken out). The plant rule keeps every plant within reach, so
 /// every planted foot meets its target, and the stretched legs plant for fewer frames than bent ones. (Its
 /// second half, where the pin holds the foot, differs from the pin by at most the vertical give and does
-/// not bind here: with the foot moving rigidly with the hip the pin is the farther of the two.)
+/// not bind here: with the foot moving rigidly with the hip the pin is the farther of the two; the next test
+/// makes it bind.)
 #[test]
 fn plants_of_stretched_legs_stay_within_reach() {
     let opts = FootCleanup { slide_root: false, ..FootCleanup::default() };
@@ -476,4 +477,28 @@ fn plants_of_stretched_legs_stay_within_reach() {
     let (stretched, bent) = (planted(0.15), planted(1.0));
     eprintln!("planted frames: stretched legs {stretched}, bent {bent}");
     assert!(stretched < bent, "stretched legs planted {stretched} frames, bent ones {bent}: the reach rule did not act");
+}
+
+/// The reach rule's second half: where the pin holds the foot (the pin at the foot's own height, within the
+/// vertical give) must be within reach too. A body that sinks steadily while it carries its stretched legs
+/// along: over a plant, the last frames have the hip lowest and furthest from the pin horizontally, and the
+/// foot below the pin's height, so the held target is further from the hip than the pin itself. Every
+/// planted foot must still meet its target (with the second half taken out, the plants grow over those
+/// frames: 78 planted frames instead of 59 at the slowest sink, a foot 0.0037 rig heights short).
+#[test]
+fn plants_of_a_sinking_body_stay_within_reach_where_the_pin_holds_the_foot() {
+    let opts = FootCleanup { slide_root: false, ..FootCleanup::default() };
+    for sink in [0.0003, 0.0006, 0.001] {
+        let mut r = rig("biped__Idle.bvh");
+        let nf = r.clip.shape()[0];
+        let h = rest_height(&r.parents, &r.offsets);
+        for f in 0..nf {
+            r.clip[[f, 0, 1]] += (h * (0.05 + sink * (nf - f) as f64)) as f32;
+        }
+        skate_bent(&mut r, 0.004, &[vec![(5, nf - 5)], vec![(8, nf - 8)]], 0.15);
+        let (_, rep) = clean_feet(&r.clip, &r.names, &r.parents, &r.offsets, &r.foot, &opts).unwrap();
+        eprintln!("sink {sink}: planted {} of {} contact frames, largest miss {:.6} rig heights", rep.planted_frames, rep.contact_frames, rep.max_pin_error / h);
+        assert!(rep.planted_frames > 0, "sink {sink}: nothing planted");
+        assert!(rep.max_pin_error <= 1e-3 * h, "sink {sink}: a planted foot is {:.4} rig heights short of its target", rep.max_pin_error / h);
+    }
 }
