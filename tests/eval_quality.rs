@@ -83,6 +83,12 @@ fn real_clips_against_themselves_and_a_held_pose() {
     let t = anytop::eval::format_per_clip_table(&r);
     assert_eq!(t.lines().count(), 5, "a header and a line per real clip:\n{t}");
     assert!(q.real_clips.iter().all(|c| t.contains(c.as_str())) && t.lines().nth(1).is_some_and(|l| l.contains("100.0")), "{t}");
+    // every row's cells, the drawn row's beside floor and ceiling: its coverage of the first clip is the drawn row's own
+    let first_line: Vec<&str> = t.lines().nth(1).unwrap().split_whitespace().collect();
+    assert_eq!(first_line.len(), 10, "{t}");
+    // columns: skeleton, clip, then coverage and distance of generated, floor, drawn, ceiling
+    assert!(t.lines().next().is_some_and(|h| h.contains("floor dst drawn cov drawn dst  ceil cov")), "{t}");
+    assert_eq!(first_line[6], format!("{:.1}", q.drawn.clip_coverage[0]), "{t}");
 
     // a held pose: the first real frame for 120 frames, no velocity
     let first = &clips[0];

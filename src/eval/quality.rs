@@ -315,7 +315,8 @@ pub struct SkeletonQuality {
 impl SkeletonQuality {
     /// `(name, row)` in print order.
     pub fn rows(&self) -> [(&'static str, &Row); 5] {
-        [("generated", &self.generated), ("floor", &self.floor), ("ceiling", &self.ceiling), ("drawn", &self.drawn), ("real", &self.real)]
+        let [g, f, c, d, r] = ROW_NAMES;
+        [(g, &self.generated), (f, &self.floor), (c, &self.ceiling), (d, &self.drawn), (r, &self.real)]
     }
 }
 
@@ -332,9 +333,7 @@ fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f
         row.real_clips += 1;
         row.clip_coverage.push(100.0 * hits as f64 / n.max(1) as f64);
         // a rig height of 0 gives no finite distance: none
-        let mut d: Vec<f64> = best[o..o + n].iter().map(|b| 100.0 * b / TMIN as f64 / h).collect();
-        d.sort_by(f64::total_cmp);
-        row.clip_distance.push(d.get(n.saturating_sub(1) / 2).copied().filter(|v| v.is_finite()));
+        row.clip_distance.push(lower_median(best[o..o + n].iter().map(|b| 100.0 * b / TMIN as f64 / h).collect()).filter(|v| v.is_finite()));
         if n > 0 && hits as f64 >= CLIP_COVERED_SHARE * n as f64 {
             row.covered_clips += 1;
         }
@@ -342,6 +341,12 @@ fn fill_coverage(row: &mut Row, best: &[f64], real: &[&Kinematics], threshold: f
     }
     row.coverage_rel = Some(100.0 * row.covered_windows as f64 / row.windows.max(1) as f64);
     row.per_clip_coverage = Some(100.0 * row.covered_clips as f64 / row.real_clips.max(1) as f64);
+}
+
+/// The lower median of `v` (`None` when empty).
+fn lower_median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len().saturating_sub(1) / 2).copied()
 }
 
 fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
@@ -578,7 +583,7 @@ fn drawn_row(real: &[&Kinematics], real_cat: &Kinematics, gen_lengths: &[usize],
     let looped: Vec<Kinematics> = draws.iter().flatten().map(|p| real[p.clip].gather(p.frames(real[p.clip].frames()))).collect();
     let mut row = Row::default();
     fill_motion(&mut row, &sums(&looped.iter().collect::<Vec<_>>()), real_sums, h);
-    let n = rows.len().max(1) as f64;
+    let n = DRAWN_DRAWS as f64;
     let mean = |f: fn(&Row) -> Option<f64>| rows.iter().map(f).sum::<Option<f64>>().map(|v| v / n);
     let count = |f: fn(&Row) -> usize| (rows.iter().map(f).sum::<usize>() as f64 / n).round() as usize;
     row.coverage_rel = mean(|r| r.coverage_rel);
@@ -589,17 +594,11 @@ fn drawn_row(real: &[&Kinematics], real_cat: &Kinematics, gen_lengths: &[usize],
     row.real_clips = count(|r| r.real_clips);
     row.clip_coverage = (0..real.len()).map(|c| rows.iter().map(|r| r.clip_coverage[c]).sum::<f64>() / n).collect();
     // the median over the draws of each clip's distance (a mean would let one far draw dominate)
-    row.clip_distance = (0..real.len())
-        .map(|c| {
-            let mut d: Vec<f64> = rows.iter().filter_map(|r| r.clip_distance[c]).collect();
-            d.sort_by(f64::total_cmp);
-            d.get(d.len().saturating_sub(1) / 2).copied()
-        })
-        .collect();
+    row.clip_distance = (0..real.len()).map(|c| lower_median(rows.iter().filter_map(|r| r.clip_distance[c]).collect())).collect();
     // per clip and frame counts of one draw (every draw has the generated lengths)
-    row.clips /= DRAWN_DRAWS.max(1);
-    row.frames /= DRAWN_DRAWS.max(1);
-    row.contacts /= DRAWN_DRAWS.max(1);
+    row.clips /= DRAWN_DRAWS;
+    row.frames /= DRAWN_DRAWS;
+    row.contacts /= DRAWN_DRAWS;
     row
 }
 
@@ -653,19 +652,24 @@ pub fn final_rows(skeletons: &BTreeMap<String, SkeletonQuality>) -> BTreeMap<Str
 pub fn format_per_clip(order: &[String], q: &BTreeMap<String, SkeletonQuality>) -> String {
     let f = |v: Option<&f64>| figure(v.copied(), 1);
     let g = |v: Option<&Option<f64>>| figure(v.copied().flatten(), 1);
-    let mut s = format!("{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "skeleton", "real clip", "gen cov%", "gen dist", "floor cov", "floor dst", "ceil cov", "ceil dist");
+    let mut s = format!(
+        "{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "skeleton", "real clip", "gen cov%", "gen dist", "floor cov", "floor dst", "drawn cov", "drawn dst", "ceil cov", "ceil dist"
+    );
     for name in order {
         let Some(k) = q.get(name) else { continue };
         for (i, clip) in k.real_clips.iter().enumerate() {
-            let (gr, fl, ce) = (&k.generated, &k.floor, &k.ceiling);
+            let (gr, fl, dr, ce) = (&k.generated, &k.floor, &k.drawn, &k.ceiling);
             s += &format!(
-                "{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+                "{:<20} {:<32} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
                 name,
                 clip,
                 f(gr.clip_coverage.get(i)),
                 g(gr.clip_distance.get(i)),
                 f(fl.clip_coverage.get(i)),
                 g(fl.clip_distance.get(i)),
+                f(dr.clip_coverage.get(i)),
+                g(dr.clip_distance.get(i)),
                 f(ce.clip_coverage.get(i)),
                 g(ce.clip_distance.get(i))
             );
