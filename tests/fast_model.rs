@@ -567,3 +567,34 @@ fn fallback_kernels_match_candle() {
         }
     }
 }
+
+/// A refined schedule (`timestep_scale` 0.1: a 100-step run resumed on 1,000 steps) shows the network step
+/// `10 t + 9` as the coarse step `t`, which has the same noise level; both engines agree at the fractional
+/// timesteps in between, forward and gradients.
+#[test]
+fn a_refined_schedule_shows_the_network_the_coarse_timesteps() {
+    let _k = kernels_lock();
+    let (tiny, mut small) = tiny_and_small();
+    let refined = ModelConfig { timestep_scale: 0.1, ..tiny.clone() };
+    small.timestep_scale = 0.1;
+    // the fast path against candle at fractional network timesteps ((t + 1) 0.1 - 1 for t = 0, 37, 74)
+    check_tiny_and_small(&refined, &small);
+
+    let (coarse_model, _) = candle_model(&tiny, 3);
+    let (refined_model, _) = candle_model(&refined, 3);
+    let case = random_case(&tiny, &[7, 12, 5], &[70, 31, 9], 70, 5);
+    let c = &case.batch.cond;
+    let fine_t: Vec<u32> = case.t.iter().map(|&t| 10 * t + 9).collect();
+    let coarse = flat(&coarse_model.forward(&case.x_t, &case.t, c, None, false).unwrap().x0);
+    let fine = flat(&refined_model.forward(&case.x_t, &fine_t, c, None, false).unwrap().x0);
+    assert!(rel_err(&fine, &coarse) < 1e-6, "{}", rel_err(&fine, &coarse));
+    let unscaled = flat(&coarse_model.forward(&case.x_t, &fine_t, c, None, false).unwrap().x0);
+    assert!(rel_err(&unscaled, &coarse) > 1e-2, "the timestep changes the prediction");
+    // ... and those steps have the same noise level (below the top step, whose beta both schedules clip)
+    let (d100, d1000) = (anytop::diffusion::Diffusion::cosine(100), anytop::diffusion::Diffusion::cosine(1000));
+    for t in 0..99 {
+        let (a, b) = (d100.alphas_cumprod[t], d1000.alphas_cumprod[10 * t + 9]);
+        assert!((a - b).abs() <= 1e-9 * a, "step {t}: {a} vs {b}");
+    }
+    assert_eq!(refined.network_timestep(999), 99.0);
+}

@@ -1085,6 +1085,51 @@ fn a_run_keeps_its_own_noise_schedule() {
     assert!(e.contains("config.json") && e.contains("400 steps"), "{e}");
 }
 
+/// `train --resume --diffusion-steps N` with more steps than the run's refines its schedule: the run
+/// records the finer schedule and the timestep scale that keeps each step's noise level, trains on, samples
+/// over all of the new steps, refines again (the scales multiply), and refuses a coarser schedule.
+#[test]
+fn a_resumed_run_refines_its_noise_schedule() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let run = tmp.path().join("refined");
+    train::train(&opts(&ds, &run, "tiny", 2)).unwrap();
+    let before = std::fs::read_to_string(run.join("config.json")).unwrap();
+    assert!(!before.contains("timestep_scale"), "a run on one schedule records no scale");
+    let r = train::train(&TrainOptions { resume: true, diffusion_steps: Some(1000), ..opts(&ds, &run, "tiny", 4) }).unwrap();
+    assert_eq!((r.step, r.steps_trained), (4, 2));
+    let rc = train::RunConfig::read(&run).unwrap();
+    assert_eq!((rc.train.diffusion_steps, rc.model.timestep_scale), (1000, 0.1));
+    let r = train::train(&TrainOptions { resume: true, ..opts(&ds, &run, "tiny", 4) }).unwrap();
+    assert_eq!((r.step, r.steps_trained), (4, 0), "a run at its --steps trains nothing");
+    // sampling follows the run's schedule: DDPM without --steps runs all 1,000 steps
+    let out = tmp.path().join("s");
+    let denoising = std::sync::Arc::new(StepCount::default());
+    let so = anytop::sample::SampleOptions {
+        frames: 12,
+        num: 1,
+        seed: 1,
+        steps: None,
+        sampler: anytop::diffusion::Sampler::Ddpm,
+        clean_feet: false,
+        progress: anytop::progress::Progress::to(denoising.clone()),
+        ..anytop::sample::SampleOptions::new(&run, first_bvh(tmp.path()).display().to_string(), &out)
+    };
+    let files = anytop::sample::sample(&so).unwrap().files;
+    assert_eq!(*denoising.0.lock().unwrap(), Some(1000));
+    let npy = files.iter().find(|f| f.extension().is_some_and(|e| e == "npy")).expect("a sample .npy");
+    assert!(anytop::io::read_npy_f32(npy).unwrap().iter().all(|v| v.is_finite()));
+    // the same schedule again changes nothing; a finer one multiplies the scale; a coarser one is refused
+    train::train(&TrainOptions { resume: true, diffusion_steps: Some(1000), ..opts(&ds, &run, "tiny", 5) }).unwrap();
+    assert_eq!(train::RunConfig::read(&run).unwrap().model.timestep_scale, 0.1);
+    train::train(&TrainOptions { resume: true, diffusion_steps: Some(2000), ..opts(&ds, &run, "tiny", 6) }).unwrap();
+    let rc = train::RunConfig::read(&run).unwrap();
+    assert_eq!(rc.train.diffusion_steps, 2000);
+    assert!((rc.model.timestep_scale - 0.05).abs() < 1e-15, "{}", rc.model.timestep_scale);
+    let e = train::train(&TrainOptions { resume: true, diffusion_steps: Some(1000), ..opts(&ds, &run, "tiny", 7) }).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("2000 steps") && e.contains("refine"), "{e}");
+}
+
 /// Records how many denoising steps `sample` announces.
 #[derive(Default)]
 struct StepCount(std::sync::Mutex<Option<u64>>);

@@ -167,8 +167,10 @@ struct TrainArgs {
     root_std: Option<RootStdArg>,
     /// Steps of a new run's cosine noise schedule (default 100, as the reference). More steps train noise
     /// levels between the reference's last two (its top step jumps from log-SNR -8.3 to -15.2), where a
-    /// sample decides which motion it becomes; measured no help on its own (docs/deviations.md). Fixed for
-    /// the life of a run; `dift --t` counts steps of this schedule.
+    /// sample decides which motion it becomes; measured no help on its own (docs/deviations.md). With
+    /// --resume, more steps than the run's refine its schedule: the network is shown each new step as the
+    /// old schedule's (fractional) timestep of the same noise level, and trains on from there; fewer are
+    /// refused. `dift --t` counts steps of the run's schedule.
     #[arg(long, value_parser = count::<2, 100_000>)]
     diffusion_steps: Option<usize>,
     /// Train without the online topology augmentation (joint removal and insertion, on by default as the
@@ -921,6 +923,11 @@ fn train(a: TrainArgs) -> Result<()> {
     let stop = opts.stop.clone();
     let _ = ctrlc::set_handler(move || stop.request());
     let r = anytop::train::train(&opts).context("train failed")?;
+    if r.steps_trained == 0 && !r.interrupted {
+        // nothing left to train (a resume at or past --steps): the record is up to date
+        println!("run already at step {} (no steps trained; raise --steps to continue); run in {}", r.step, a.out.display());
+        return Ok(());
+    }
     println!(
         "{} at step {}: loss {:.4} -> {:.4}, {:.2} steps/s; run in {}",
         if r.interrupted { "interrupted (checkpoint saved; continue with --resume)" } else { "done" },

@@ -81,9 +81,34 @@ pub struct ModelConfig {
     /// feeds the previous step's.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub self_condition: bool,
+    /// The timestep the network is shown for step `t` of the run's schedule: `(t + 1) · s − 1`
+    /// ([`ModelConfig::network_timestep`]). 1 (the reference, and every run trained on one schedule) shows
+    /// `t` itself. A run whose cosine schedule was refined from `T` to `T'` steps (`train --resume
+    /// --diffusion-steps T'`) has `s = T / T'`: step `t` of the finer schedule has the noise level
+    /// `ᾱ((t + 1) / T')` of the coarser one's `(t + 1) T / T' − 1`, so the timestep embedding the network
+    /// learned keeps meaning the same noise levels, and the steps between the coarse ones are fractional.
+    #[serde(default = "unit_scale", skip_serializing_if = "is_unit_scale")]
+    pub timestep_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+fn is_unit_scale(s: &f64) -> bool {
+    *s == 1.0
 }
 
 impl ModelConfig {
+    /// The timestep the network's embedding sees for step `t` of the schedule ([`ModelConfig::timestep_scale`]).
+    pub fn network_timestep(&self, t: u32) -> f32 {
+        if self.timestep_scale == 1.0 {
+            t as f32
+        } else {
+            ((t as f64 + 1.0) * self.timestep_scale - 1.0) as f32
+        }
+    }
+
     /// The skip's weights `(sqrt(ᾱ_t), sqrt(1 − ᾱ_t))` per timestep ([`ModelConfig::x0_skip_schedule`]),
     /// `None` without it.
     pub fn skip_weights(&self) -> Option<(Vec<f32>, Vec<f32>)> {
@@ -123,6 +148,7 @@ impl Default for ModelConfig {
             temporal_relative_bias: false,
             x0_skip_schedule: None,
             self_condition: false,
+            timestep_scale: 1.0,
         }
     }
 }
@@ -304,7 +330,7 @@ impl AnyTop {
         let (_b, nf, nj, _) = x.dims4()?;
         let dev = x.device();
         let d = self.config.latent_dim;
-        let ts: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+        let ts: Vec<f32> = timesteps.iter().map(|&t| self.config.network_timestep(t)).collect();
         let t_emb = sinusoidal_embedding(&ts, d, dev)?; // (B, D)
         let tokens = self.input_tokens(x, c, drop)?;
         let (spatial_mask, temporal_mask) = self.masks(c, nj, nf, dev)?;

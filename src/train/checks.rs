@@ -83,6 +83,8 @@ impl ModelConfig {
         if let Some(n) = self.x0_skip_schedule {
             check_count(&f("x0_skip_schedule"), n as u64, 100_000)?;
         }
+        // a refined schedule only ever makes the steps finer
+        check_real(&f("timestep_scale"), self.timestep_scale, 0.0, true, 1.0)?;
         Ok(())
     }
 }

@@ -329,7 +329,8 @@ pub struct TrainOptions {
     /// preset's, pooled as the reference). Fixed for the life of a run: with `resume` it must match the run.
     pub root_std: Option<RootStd>,
     /// Steps of a new run's cosine noise schedule ([`TrainConfig::diffusion_steps`], default: the preset's,
-    /// 100 as the reference). Fixed for the life of a run: with `resume` it must match the run.
+    /// 100 as the reference). With `resume`, more steps than the run's refine its schedule
+    /// ([`refine_schedule`]); fewer are refused.
     pub diffusion_steps: Option<usize>,
     pub text_encoder: TextEncoder,
     pub resume: bool,
@@ -348,6 +349,8 @@ pub struct TrainOptions {
 #[derive(Clone, Debug)]
 pub struct TrainReport {
     pub step: u64,
+    /// Steps this call trained (0 when a resumed run was already at its `--steps`).
+    pub steps_trained: u64,
     pub first_loss: f64,
     pub last_loss: f64,
     pub interrupted: bool,
@@ -640,6 +643,15 @@ fn apply_overrides(t: &mut TrainConfig, m: &mut ModelConfig, opts: &TrainOptions
     }
 }
 
+/// Refine a run's cosine schedule to `steps` steps: the network is shown, for each step of the finer
+/// schedule, the timestep of the coarser one with the same noise level ([`ModelConfig::timestep_scale`]),
+/// so it continues from the function it learned; the input skip's weights follow the new schedule.
+pub fn refine_schedule(t: &mut TrainConfig, m: &mut ModelConfig, steps: usize) {
+    m.timestep_scale *= t.diffusion_steps as f64 / steps as f64;
+    m.x0_skip_schedule = m.x0_skip_schedule.map(|_| steps);
+    t.diffusion_steps = steps;
+}
+
 /// Run (or resume) training.
 pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     opts.validate()?;
@@ -650,7 +662,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let (mut t, mut m) = (rc.train.clone(), rc.model.clone());
         apply_overrides(&mut t, &mut m, opts);
         // a new --steps target alone leaves the record as it is
-        let recipe_changed = t != rc.train || m != rc.model;
+        let mut recipe_changed = t != rc.train || m != rc.model;
         if let Some(s) = opts.steps {
             t.steps = s;
         }
@@ -665,10 +677,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
             ));
         }
         if let Some(n) = opts.diffusion_steps.filter(|&n| n != t.diffusion_steps) {
-            return Err(Error::file(
-                run.join("config.json"),
-                format!("the run's noise schedule has {} steps, not {n}; the network learned its timesteps on it, so it is chosen when a run starts", t.diffusion_steps),
-            ));
+            if n < t.diffusion_steps {
+                return Err(Error::file(
+                    run.join("config.json"),
+                    format!(
+                        "the run's noise schedule has {} steps; a resumed run can refine it (--diffusion-steps above {0}), not coarsen it to {n} (sample --steps {n} samples on fewer steps)",
+                        t.diffusion_steps
+                    ),
+                ));
+            }
+            refine_schedule(&mut t, &mut m, n);
+            recipe_changed = true;
         }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
@@ -826,7 +845,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
     trainer.save(run, &state)?;
     bar.finish();
     let done = state.step - start_step;
-    Ok(TrainReport { step: state.step, first_loss: first, last_loss: last, interrupted, steps_per_second: done as f64 / t0.elapsed().as_secs_f64().max(1e-9) })
+    Ok(TrainReport { step: state.step, steps_trained: done, first_loss: first, last_loss: last, interrupted, steps_per_second: done as f64 / t0.elapsed().as_secs_f64().max(1e-9) })
 }
 
 /// A deterministic validation loss: `n` batches drawn with `seed` (no augmentation, no dropout), timesteps

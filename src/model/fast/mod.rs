@@ -457,7 +457,7 @@ impl FastModel {
     fn timestep_rows(&self, t: u32) -> Vec<f32> {
         let c = &self.config;
         let d = c.latent_dim;
-        let temb = sinusoidal(&[t as f32], d);
+        let temb = sinusoidal(&[c.network_timestep(t)], d);
         let mut out = vec![0f32; c.num_layers * d];
         for (li, lp) in self.layout.layers.iter().enumerate() {
             let (w, bias) = (self.p(lp.te_w, d * d), self.p(lp.te_b, d));
@@ -541,7 +541,7 @@ impl FastModel {
             self.prepare_constants(ws, batch, pass.drop);
         }
         // timestep embeddings per layer and sample (cached per timestep while the parameters are fixed)
-        let ts: Vec<f32> = batch.timesteps.iter().map(|&t| t as f32).collect();
+        let ts: Vec<f32> = batch.timesteps.iter().map(|&t| c.network_timestep(t)).collect();
         ws.temb = sinusoidal(&ts, d);
         ws.te.clear();
         ws.te.resize(c.num_layers * nb * d, 0.0);
