@@ -1130,6 +1130,42 @@ fn a_resumed_run_refines_its_noise_schedule() {
     assert!(e.contains("config.json") && e.contains("2000 steps") && e.contains("refine"), "{e}");
 }
 
+/// `--save-every` on `--resume` sets the checkpoint interval from then on (a run's own interval stays in its
+/// record): a run started with the preset's interval (100 steps) and resumed with 2 writes its checkpoint
+/// while it trains, seen by a reporter that reads `state.json` at each step.
+#[test]
+fn save_every_applies_on_resume() {
+    struct SavedSteps(std::path::PathBuf, std::sync::Arc<std::sync::Mutex<Vec<u64>>>);
+    impl anytop::progress::Task for SavedSteps {
+        fn set_position(&self, _: u64) {
+            let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(self.0.join("state.json")).unwrap()).unwrap();
+            self.1.lock().unwrap().push(s["step"].as_u64().unwrap());
+        }
+        fn inc(&self, _: u64) {}
+        fn set_message(&self, _: String) {}
+        fn finish(&self) {}
+    }
+    struct Watch(std::path::PathBuf, std::sync::Arc<std::sync::Mutex<Vec<u64>>>);
+    impl anytop::progress::Reporter for Watch {
+        fn begin(&self, what: &str, total: u64) -> Box<dyn anytop::progress::Task> {
+            match what {
+                "train" => Box::new(SavedSteps(self.0.clone(), self.1.clone())),
+                _ => anytop::progress::Progress::none().begin(what, total),
+            }
+        }
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = dataset(tmp.path());
+    let run = tmp.path().join("run");
+    train::train(&opts(&ds, &run, "tiny", 2)).unwrap();
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let progress = anytop::progress::Progress::to(std::sync::Arc::new(Watch(run.clone(), seen.clone())));
+    train::train(&TrainOptions { resume: true, save_every: Some(2), progress, ..opts(&ds, &run, "tiny", 8) }).unwrap();
+    let seen = seen.lock().unwrap().clone();
+    assert!(seen.contains(&4) && seen.contains(&6), "checkpoints seen while training: {seen:?}");
+    assert_eq!(train::RunConfig::read(&run).unwrap().train.save_every, train::preset("tiny", 32).unwrap().1.save_every);
+}
+
 /// Records how many denoising steps `sample` announces.
 #[derive(Default)]
 struct StepCount(std::sync::Mutex<Option<u64>>);

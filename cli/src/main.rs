@@ -108,7 +108,7 @@ struct TrainArgs {
     /// Random seed (default 10, as the reference).
     #[arg(long)]
     seed: Option<u64>,
-    /// Save a checkpoint every N steps (default: the preset's).
+    /// Save a checkpoint every N steps (default: the preset's; with --resume, from now on).
     #[arg(long, value_parser = count64::<1, { anytop::train::MAX_STEPS }>)]
     save_every: Option<u64>,
     /// Base learning rate (default: the preset's); with --resume, the run continues with this one.

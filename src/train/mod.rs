@@ -661,10 +661,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let rc = RunConfig::read(run)?;
         let (mut t, mut m) = (rc.train.clone(), rc.model.clone());
         apply_overrides(&mut t, &mut m, opts);
-        // a new --steps target alone leaves the record as it is
+        // a new --steps target or checkpoint interval alone leaves the record as it is
         let mut recipe_changed = t != rc.train || m != rc.model;
         if let Some(s) = opts.steps {
             t.steps = s;
+        }
+        if let Some(s) = opts.save_every {
+            t.save_every = s;
         }
         if let Some(r) = opts.root_std.filter(|&r| r != t.root_std) {
             return Err(Error::file(
