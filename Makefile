@@ -1,7 +1,8 @@
 # anytop — make build | make test | make demo | make bench
 CARGO ?= cargo
 OUT   ?= out
-BIN   := target/release/anytop
+# the binary `build` makes (cargo puts it under CARGO_TARGET_DIR when that is set)
+BIN   := $(or $(CARGO_TARGET_DIR),target)/release/anytop
 
 .PHONY: build test demo bench clean data-shared data-quaternius data-quaternius-bvh gltf-validator check-cuda
 
