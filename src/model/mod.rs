@@ -102,11 +102,8 @@ fn is_unit_scale(s: &f64) -> bool {
 impl ModelConfig {
     /// The timestep the network's embedding sees for step `t` of the schedule ([`ModelConfig::timestep_scale`]).
     pub fn network_timestep(&self, t: u32) -> f32 {
-        if self.timestep_scale == 1.0 {
-            t as f32
-        } else {
-            ((t as f64 + 1.0) * self.timestep_scale - 1.0) as f32
-        }
+        // exact for a scale of 1: (t + 1) · 1 − 1 = t in f64
+        ((t as f64 + 1.0) * self.timestep_scale - 1.0) as f32
     }
 
     /// The skip's weights `(sqrt(ᾱ_t), sqrt(1 − ᾱ_t))` per timestep ([`ModelConfig::x0_skip_schedule`]),

@@ -661,8 +661,20 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
         let rc = RunConfig::read(run)?;
         let (mut t, mut m) = (rc.train.clone(), rc.model.clone());
         apply_overrides(&mut t, &mut m, opts);
+        if let Some(n) = opts.diffusion_steps.filter(|&n| n != t.diffusion_steps) {
+            if n < t.diffusion_steps {
+                return Err(Error::file(
+                    run.join("config.json"),
+                    format!(
+                        "the run's noise schedule has {} steps; a resumed run can refine it (--diffusion-steps above {0}), not coarsen it to {n} (sample --steps {n} samples on fewer steps)",
+                        t.diffusion_steps
+                    ),
+                ));
+            }
+            refine_schedule(&mut t, &mut m, n);
+        }
         // a new --steps target or checkpoint interval alone leaves the record as it is
-        let mut recipe_changed = t != rc.train || m != rc.model;
+        let recipe_changed = t != rc.train || m != rc.model;
         if let Some(s) = opts.steps {
             t.steps = s;
         }
@@ -678,19 +690,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainReport> {
                     r.name()
                 ),
             ));
-        }
-        if let Some(n) = opts.diffusion_steps.filter(|&n| n != t.diffusion_steps) {
-            if n < t.diffusion_steps {
-                return Err(Error::file(
-                    run.join("config.json"),
-                    format!(
-                        "the run's noise schedule has {} steps; a resumed run can refine it (--diffusion-steps above {0}), not coarsen it to {n} (sample --steps {n} samples on fewer steps)",
-                        t.diffusion_steps
-                    ),
-                ));
-            }
-            refine_schedule(&mut t, &mut m, n);
-            recipe_changed = true;
         }
         if opts.x0_skip && m.x0_skip_schedule.is_none() {
             return Err(Error::file(
